@@ -1,0 +1,1 @@
+"""Classical baselines (FPFH + RANSAC through Open3D, an optional extra)."""

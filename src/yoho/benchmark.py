@@ -1,0 +1,214 @@
+"""The benchmark harness: run a registration method over a 3DMatch-style benchmark.
+
+It extracts (and caches) features per fragment, registers every GT pair, and scores the
+3DMatch protocol (see :mod:`yoho.metrics`): per-scene FMR / IR / RR, their mean over scenes,
+the figures pooled over all pairs, and timings. The JSON schema is documented in the README.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import resource
+import time
+import zlib
+from pathlib import Path
+from statistics import median
+
+import numpy as np
+from tqdm import tqdm
+
+from yoho import __version__
+from yoho.datasets import BenchmarkScene, RegistrationBenchmark, load_benchmark
+from yoho.methods import RegistrationMethod
+from yoho.metrics import (
+    counts_for_registration_recall,
+    feature_match_recall,
+    inlier_ratio,
+    rre_rte,
+    transformation_rmse_sq,
+    RMSE_THRESHOLD_M,
+)
+
+DEFAULT_CACHE = Path.home() / ".cache" / "yoho" / "features"
+
+
+def _pair_seed(seed: int, scene: str, i: int, j: int) -> int:
+    return int(np.random.SeedSequence([seed, zlib.crc32(scene.encode()), i, j]).generate_state(1)[0] >> 1)
+
+
+class FeatureCache:
+    """Per-fragment feature files keyed by method config, rotation and fragment identity."""
+
+    def __init__(self, folder: Path | None, method: RegistrationMethod, extra_key: dict):
+        self.folder = folder
+        key = json.dumps({"config": method.config(), **extra_key, "version": __version__},
+                         sort_keys=True, default=str)
+        self.tag = hashlib.sha1(key.encode()).hexdigest()[:16]
+
+    def _path(self, scene: str, k: int, source: Path) -> Path | None:
+        if self.folder is None:
+            return None
+        st = source.stat()
+        ident = hashlib.sha1(f"{source.resolve()}:{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:10]
+        return self.folder / self.tag / scene / f"{k}_{ident}.npz"
+
+    def load(self, scene: str, k: int, source: Path):
+        p = self._path(scene, k, source)
+        if p is not None and p.exists():
+            with np.load(p) as data:
+                arrays = {name: data[name] for name in data.files}
+            seconds = float(arrays.pop("__seconds"))
+            return arrays, seconds
+        return None
+
+    def save(self, scene: str, k: int, source: Path, arrays: dict, seconds: float) -> None:
+        p = self._path(scene, k, source)
+        if p is None:
+            return
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(".tmp.npz")
+        np.savez(tmp, __seconds=np.float64(seconds), **arrays)
+        tmp.replace(p)
+
+
+def _scene_features(bench: RegistrationBenchmark, scene: BenchmarkScene, ids: list[int],
+                    method: RegistrationMethod, cache: FeatureCache, seed: int,
+                    progress: bool) -> tuple[dict, list[float]]:
+    feats: dict[int, dict] = {}
+    seconds: list[float] = []
+    for k in tqdm(ids, desc=f"{scene.name[:28]:28s} features", unit=" fragments",
+                  disable=not progress, leave=False):
+        path = scene.fragment_path(k)
+        hit = cache.load(scene.name, k, path)
+        if hit is None:
+            points = bench.load_fragment(scene, k)
+            t0 = time.perf_counter()
+            arrays = method.extract(points, seed=_pair_seed(seed, scene.name, k, 1 << 30))
+            dt = time.perf_counter() - t0
+            cache.save(scene.name, k, path, arrays, dt)
+        else:
+            arrays, dt = hit
+        feats[k] = arrays
+        seconds.append(dt)
+    return feats, seconds
+
+
+def _mean(values) -> float:
+    """Mean of the finite values (NaN when there are none), without numpy's empty-slice warning."""
+    arr = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if len(arr) else float("nan")
+
+
+def _summary(ir: list[float], success: list[bool], rre: list[float], rte: list[float]) -> dict:
+    return {
+        "n_pairs": len(ir),
+        "n_rr_pairs": len(success),
+        "FMR": feature_match_recall(np.array(ir)),
+        "IR": _mean(ir),
+        "RR": _mean(success),
+        "RRE_deg": _mean(rre),
+        "RTE_m": _mean(rte),
+    }
+
+
+def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMethod, *,
+                  max_pairs: int | None = None, rotated: bool = False, seed: int = 0,
+                  cache_dir: Path | None = DEFAULT_CACHE, scenes: list[str] | None = None,
+                  progress: bool = True) -> dict:
+    """Run ``method`` on every scene of ``benchmark`` found under ``data_root``.
+
+    Args:
+        max_pairs: keep only the first K GT pairs of each scene (None: all).
+        rotated: apply a seeded random rotation to every fragment (the "Rotated" variant).
+        seed: seeds the rotations and every pair's RANSAC.
+        cache_dir: feature cache folder, or None to disable caching.
+        scenes: restrict to these scene names (default: every scene found).
+    Returns:
+        The results dictionary (see the README for its schema). Fractions lie in [0, 1].
+    """
+    bench = load_benchmark(data_root, benchmark, rotation_seed=seed if rotated else None)
+    chosen = [s for s in bench.scenes if scenes is None or s.name in scenes]
+    cache = FeatureCache(cache_dir, method, {"rotation_seed": bench.rotation_seed, "seed": seed})
+    per_scene: dict[str, dict] = {}
+    pairs_out: list[dict] = []
+    feature_seconds: list[float] = []
+    pair_seconds: list[float] = []
+    pooled = {"ir": [], "success": [], "rre": [], "rte": []}
+    for scene in chosen:
+        pairs = scene.pairs[:max_pairs] if max_pairs else scene.pairs
+        ids = sorted({p.i for p in pairs} | {p.j for p in pairs})
+        feats, secs = _scene_features(bench, scene, ids, method, cache, seed, progress)
+        feature_seconds += secs
+        ir_list, succ, rre_list, rte_list = [], [], [], []
+        for pair in tqdm(pairs, desc=f"{scene.name[:28]:28s} pairs", unit=" pairs",
+                         disable=not progress, leave=False):
+            T_gt, info = bench.pair_ground_truth(pair)
+            src, tgt = feats[pair.j], feats[pair.i]
+            t0 = time.perf_counter()
+            outcome = method.register(src, tgt, seed=_pair_seed(seed, scene.name, pair.i, pair.j))
+            pair_seconds.append(time.perf_counter() - t0)
+            corr = outcome.correspondences
+            ir = inlier_ratio(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], T_gt)
+            ir_list.append(ir)
+            record = {"scene": scene.name, "i": pair.i, "j": pair.j, "IR": ir,
+                      "n_correspondences": int(len(corr)), "n_inliers": outcome.num_inliers}
+            rre, rte = rre_rte(outcome.T_target_source, T_gt)
+            record.update(RRE_deg=rre, RTE_m=rte)
+            if counts_for_registration_recall(pair.i, pair.j) and info is not None:
+                rmse_sq = transformation_rmse_sq(outcome.T_target_source, T_gt, info)
+                ok = rmse_sq <= RMSE_THRESHOLD_M ** 2
+                succ.append(ok)
+                record.update(rmse=float(np.sqrt(max(rmse_sq, 0.0))), success=bool(ok))
+                if ok:
+                    rre_list.append(rre)
+                    rte_list.append(rte)
+            pairs_out.append(record)
+        per_scene[scene.name] = _summary(ir_list, succ, rre_list, rte_list)
+        pooled["ir"] += ir_list
+        pooled["success"] += succ
+        pooled["rre"] += rre_list
+        pooled["rte"] += rte_list
+    keys = ("FMR", "IR", "RR", "RRE_deg", "RTE_m")
+    mean = {k: _mean([s[k] for s in per_scene.values()]) for k in keys}
+    return {
+        "benchmark": bench.name,
+        "method": method.name,
+        "mean": mean,
+        "pooled": _summary(pooled["ir"], pooled["success"], pooled["rre"], pooled["rte"]),
+        "scenes": per_scene,
+        "timing": {
+            "feature_s_per_fragment_median": median(feature_seconds) if feature_seconds else None,
+            "registration_s_per_pair_median": median(pair_seconds) if pair_seconds else None,
+            "registration_s_per_pair_mean": float(np.mean(pair_seconds)) if pair_seconds else None,
+            "n_fragments": len(feature_seconds),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        },
+        "config": {**method.config(), "data_root": str(data_root), "rotated": rotated,
+                   "seed": seed, "max_pairs": max_pairs},
+        "version": __version__,
+        "pairs": pairs_out,
+    }
+
+
+def format_table(results: dict) -> str:
+    """A plain-text table: one row per scene, then the mean and the pooled rows."""
+    head = f"{'scene':52s} {'pairs':>5s} {'FMR':>6s} {'IR':>6s} {'RR':>6s} {'RRE°':>6s} {'RTE m':>6s}"
+    lines = [f"{results['method']} on {results['benchmark']}"
+             + (" (rotated)" if results["config"].get("rotated") else ""), head, "-" * len(head)]
+
+    def row(name, s, n):
+        return (f"{name:52s} {n:>5} {s['FMR']:6.3f} {s['IR']:6.3f} {s['RR']:6.3f} "
+                f"{s['RRE_deg']:6.2f} {s['RTE_m']:6.3f}")
+
+    for name, s in results["scenes"].items():
+        lines.append(row(name[:52], s, s["n_pairs"]))
+    lines.append("-" * len(head))
+    lines.append(row("mean over scenes", results["mean"], ""))
+    lines.append(row("pooled over pairs", results["pooled"], results["pooled"]["n_pairs"]))
+    t = results["timing"]
+    lines.append(f"features {t['feature_s_per_fragment_median']:.3f} s/fragment (median), "
+                 f"registration {t['registration_s_per_pair_median']:.3f} s/pair (median), "
+                 f"peak RSS {t['peak_rss_mb']:.0f} MB")
+    return "\n".join(lines)

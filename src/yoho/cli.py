@@ -1,0 +1,98 @@
+"""The ``yoho`` command line: register, merge, benchmark, train, demo."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from yoho import __version__
+from yoho.errors import YohoError
+
+EXAMPLES = """examples:
+  yoho demo                                    register the built-in synthetic example pair
+  yoho register scan_a.ply scan_b.ply --out T.txt --json
+  yoho merge scan_*.ply --out merged.ply
+  yoho benchmark --data ../shared/data/3dmatch_test_predator --benchmark 3DMatch --method yoho-o
+  yoho train --data ../shared/data --out weights.npz --quick
+"""
+
+
+def _add_benchmark(sub) -> None:
+    p = sub.add_parser(
+        "benchmark", help="run a method on a 3DMatch-style benchmark",
+        description="Score a method with the 3DMatch protocol (FMR, IR, RR) per scene; "
+                    "scenes are found by listing DATA. Layouts: DATA/fragments/<scene>/cloud_bin_K.npz "
+                    "+ DATA/benchmarks/<bench>/<scene>/gt.log, or DATA/<scene>/cloud_bin_K.ply + "
+                    "DATA/<scene>-evaluation/gt.log.")
+    p.add_argument("--data", required=True, help="dataset root folder")
+    p.add_argument("--benchmark", default="3DMatch", help="3DMatch or 3DLoMatch")
+    p.add_argument("--method", default="yoho-o", help="yoho-o, yoho-c, ransac or fpfh-ransac")
+    p.add_argument("--keypoints", type=int, default=5000, help="keypoints per fragment (yoho methods)")
+    p.add_argument("--iters", type=int, default=None,
+                   help="RANSAC iterations (default: 1000 for yoho methods, 50000 for fpfh-ransac)")
+    p.add_argument("--max-pairs", type=int, default=None, help="first K pairs of each scene only")
+    p.add_argument("--scenes", nargs="*", default=None, help="only these scene names")
+    p.add_argument("--rotated", action="store_true", help="rotate every fragment randomly (seeded)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weights", default=None, help="weights .npz (default: the shipped ones)")
+    p.add_argument("--cache-dir", default=None, help="feature cache (default ~/.cache/yoho/features)")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the feature cache")
+    p.add_argument("--out", default=None, help="write the results JSON here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _cmd_benchmark(args) -> int:
+    from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
+    from yoho.methods import make_method
+
+    method = make_method(args.method, iters=args.iters, num_keypoints=args.keypoints,
+                         weights=args.weights)
+    cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE
+    results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
+                            rotated=args.rotated, seed=args.seed, cache_dir=cache,
+                            scenes=args.scenes, progress=not args.quiet)
+    print(format_table(results))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+        print(f"wrote {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="yoho", description="Point-cloud registration with rotation-equivariant descriptors.",
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"yoho {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_benchmark(sub)
+    try:
+        from yoho import cli_register
+
+        cli_register.add_commands(sub)
+    except ImportError:  # pragma: no cover
+        pass
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = {"benchmark": _cmd_benchmark}.get(args.command) or getattr(args, "handler", None)
+    warnings.simplefilter("default")
+    warnings.formatwarning = lambda msg, *a, **k: f"warning: {msg}\n"
+    try:
+        return int(handler(args) or 0)
+    except YohoError as exc:
+        print(f"yoho: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("yoho: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

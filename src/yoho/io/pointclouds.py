@@ -1,0 +1,224 @@
+"""Read and write point clouds: .ply, .pcd, .npy, .npz, .xyz/.txt/.csv and KITTI .bin.
+
+Every reader returns an (N, 3) float64 array of x, y, z (other fields are dropped). Errors are
+:class:`yoho.errors.InputError` with a message that names the file and says what is wrong.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from yoho.errors import InputError
+
+SUPPORTED_SUFFIXES = (".ply", ".pcd", ".npy", ".npz", ".xyz", ".txt", ".csv", ".pts", ".bin")
+
+
+def read_point_cloud(path: str | Path) -> NDArray[np.float64]:
+    """Read the x, y, z coordinates of a point cloud file, choosing the reader by suffix.
+
+    Args:
+        path: file path; the suffix picks the format (see ``SUPPORTED_SUFFIXES``).
+    Returns:
+        (N, 3) float64 points in the file's units.
+    Raises:
+        InputError: missing file, unknown suffix, unreadable content or no x/y/z fields.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such file")
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder, expected a point cloud file")
+    suffix = p.suffix.lower()
+    readers = {
+        ".ply": _read_ply,
+        ".pcd": _read_pcd,
+        ".npy": _read_npy,
+        ".npz": _read_npz,
+        ".xyz": _read_text,
+        ".txt": _read_text,
+        ".csv": _read_text,
+        ".pts": _read_text,
+        ".bin": _read_kitti_bin,
+    }
+    if suffix not in readers:
+        raise InputError(
+            f"{p}: unknown point cloud format '{suffix}'; supported: {', '.join(SUPPORTED_SUFFIXES)}"
+        )
+    try:
+        points = readers[suffix](p)
+    except InputError:
+        raise
+    except Exception as exc:  # a parser's own error: report it with the file name
+        raise InputError(f"{p}: could not read as {suffix[1:]}: {exc}") from exc
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError(f"{p}: expected N x 3 coordinates, got shape {points.shape}")
+    return points
+
+
+def _read_ply(path: Path) -> NDArray:
+    from plyfile import PlyData
+
+    with open(path, "rb") as fh:
+        if fh.read(3) != b"ply":
+            raise InputError(f"{path}: not a PLY file (missing 'ply' magic line)")
+    ply = PlyData.read(str(path))
+    if "vertex" not in ply:
+        raise InputError(f"{path}: PLY file has no 'vertex' element")
+    vertex = ply["vertex"].data
+    names = vertex.dtype.names or ()
+    if not all(n in names for n in ("x", "y", "z")):
+        raise InputError(f"{path}: PLY vertex element lacks x, y, z properties (has {names})")
+    return np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1)
+
+
+_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
+              ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+
+
+def _read_pcd(path: Path) -> NDArray:
+    raw = path.read_bytes()
+    header: dict[str, list[str]] = {}
+    offset = 0
+    while True:
+        end = raw.find(b"\n", offset)
+        if end < 0:
+            raise InputError(f"{path}: PCD header has no DATA line")
+        line = raw[offset:end].decode("ascii", errors="replace").strip()
+        offset = end + 1
+        if not line or line.startswith("#"):
+            continue
+        key, *values = line.split()
+        header[key.upper()] = values
+        if key.upper() == "DATA":
+            break
+    try:
+        fields = header["FIELDS"]
+        sizes = [int(s) for s in header["SIZE"]]
+        types = header["TYPE"]
+        counts = [int(c) for c in header.get("COUNT", ["1"] * len(fields))]
+        n_points = int(header["POINTS"][0]) if "POINTS" in header else (
+            int(header["WIDTH"][0]) * int(header.get("HEIGHT", ["1"])[0]))
+    except (KeyError, ValueError, IndexError) as exc:
+        raise InputError(f"{path}: malformed PCD header ({exc})") from exc
+    if not all(f in fields for f in ("x", "y", "z")):
+        raise InputError(f"{path}: PCD file lacks x, y, z fields (has {fields})")
+    mode = header["DATA"][0].lower()
+    columns = []  # (name, dtype, count)
+    for name, size, typ, count in zip(fields, sizes, types, counts):
+        if (typ.upper(), size) not in _PCD_TYPES:
+            raise InputError(f"{path}: unsupported PCD field type {typ}{size} for '{name}'")
+        columns.append((name, _PCD_TYPES[(typ.upper(), size)], count))
+    if mode == "ascii":
+        table = np.loadtxt(raw[offset:].decode("ascii").splitlines(), ndmin=2)
+        starts = np.cumsum([0] + [c for _, _, c in columns])
+        idx = [int(starts[fields.index(f)]) for f in ("x", "y", "z")]
+        return table[:n_points, idx]
+    if mode == "binary":
+        dtype = np.dtype([(f"{n}_{i}", dt, (c,)) if c > 1 else (f"{n}_{i}", dt)
+                          for i, (n, dt, c) in enumerate(columns)]).newbyteorder("<")
+        need = dtype.itemsize * n_points
+        if len(raw) - offset < need:
+            raise InputError(f"{path}: PCD binary data is truncated ({len(raw) - offset} of {need} bytes)")
+        data = np.frombuffer(raw, dtype=dtype, count=n_points, offset=offset)
+        return np.stack([data[f"{f}_{fields.index(f)}"] for f in ("x", "y", "z")], axis=1)
+    raise InputError(
+        f"{path}: PCD DATA '{mode}' is not supported (ascii and binary are); "
+        "convert it, e.g. with Open3D, to binary PCD or PLY")
+
+
+def _points_from_array(path: Path, arr: NDArray) -> NDArray:
+    arr = np.asarray(arr)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise InputError(f"{path}: expected an N x 3 (or wider) array, got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number):
+        raise InputError(f"{path}: array is not numeric (dtype {arr.dtype})")
+    return arr[:, :3]
+
+
+def _read_npy(path: Path) -> NDArray:
+    return _points_from_array(path, np.load(path, allow_pickle=False))
+
+
+def _read_npz(path: Path) -> NDArray:
+    with np.load(path, allow_pickle=False) as data:
+        for key in ("points", "xyz", "pcd", "coords"):
+            if key in data:
+                return _points_from_array(path, data[key])
+        keys = list(data.keys())
+        for key in keys:
+            arr = data[key]
+            if arr.ndim == 2 and arr.shape[1] >= 3:
+                return _points_from_array(path, arr)
+    raise InputError(f"{path}: no N x 3 array in npz (keys: {keys}); store it under 'points'")
+
+
+def _read_text(path: Path) -> NDArray:
+    text = path.read_text(errors="replace").replace(",", " ")
+    rows = []
+    for line in text.splitlines():
+        parts = line.split()
+        if not parts or parts[0].startswith("#") or parts[0].startswith("//"):
+            continue
+        try:
+            rows.append([float(v) for v in parts[:3]])
+        except ValueError:
+            if rows:
+                raise InputError(f"{path}: non-numeric line after data: {line[:60]!r}")
+            continue  # a header line before the data
+        if len(rows[-1]) < 3:
+            raise InputError(f"{path}: line with fewer than 3 values: {line[:60]!r}")
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def _read_kitti_bin(path: Path) -> NDArray:
+    size = path.stat().st_size
+    if size % 16 != 0:
+        raise InputError(f"{path}: KITTI .bin must hold float32 x,y,z,intensity records "
+                         f"(size {size} is not a multiple of 16 bytes)")
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)[:, :3]
+
+
+def write_ply(path: str | Path, points: NDArray, colors: NDArray | None = None,
+              binary: bool = True) -> None:
+    """Write (N, 3) points, optionally with (N, 3) uint8 colours, to a PLY file."""
+    from plyfile import PlyData, PlyElement
+
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"{path}: write_ply expects N x 3 points, got shape {pts.shape}")
+    fields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    vertex = np.empty(len(pts), dtype=fields)
+    vertex["x"], vertex["y"], vertex["z"] = pts.T
+    if colors is not None:
+        c = np.asarray(colors, dtype=np.uint8)
+        vertex["red"], vertex["green"], vertex["blue"] = c.T
+    PlyData([PlyElement.describe(vertex, "vertex")], text=not binary).write(str(path))
+
+
+def validate_points(points: NDArray, name: str = "points", min_points: int = 3) -> NDArray[np.float64]:
+    """Check an (N, 3) array is usable and return it as float64.
+
+    Raises:
+        InputError: wrong shape, empty, too few points, or NaN/inf coordinates.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"{name}: expected an N x 3 array of coordinates, got shape {pts.shape}")
+    if len(pts) == 0:
+        raise InputError(f"{name}: the point cloud is empty")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.all():
+        raise InputError(f"{name}: every point has a NaN or infinite coordinate")
+    if bad.any():
+        warnings.warn(f"{name}: dropped {int(bad.sum())} points with NaN or infinite coordinates")
+        pts = pts[~bad]
+    if len(pts) < min_points:
+        raise InputError(f"{name}: only {len(pts)} valid points; at least {min_points} are needed")
+    return pts

@@ -1,0 +1,70 @@
+"""The 3DMatch / 3DLoMatch evaluation protocol (Zeng et al. 2017; Huang et al. 2021).
+
+Conventions: gt.log pair ``i j`` holds T with x_i = T x_j, so the *source* is fragment j and
+the *target* is fragment i, and T = T_target_source.
+
+* Inlier ratio (IR): fraction of putative correspondences (p_k in source, q_k in target) with
+  ||T_gt p_k - q_k|| < tau1 = 0.1 m.
+* Feature matching recall (FMR): fraction of pairs with IR > tau2 = 0.05.
+* Registration recall (RR): with dT = T_gt^-1 T_est and e = [t; -q_xyz] (q the unit
+  quaternion of dT's rotation, w >= 0), a pair succeeds when e^T Info e / Info[0,0] <= 0.2^2.
+  Only pairs with j - i > 1 count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from yoho.geometry import apply_transform, invert_transform, matrix_to_quaternion, transform_errors
+
+INLIER_DISTANCE_M = 0.1  # tau1
+FMR_INLIER_RATIO = 0.05  # tau2
+RMSE_THRESHOLD_M = 0.2  # tau_r; the test is on its square
+
+
+def inlier_ratio(
+    source_points: NDArray, target_points: NDArray, T_target_source: NDArray,
+    threshold: float = INLIER_DISTANCE_M,
+) -> float:
+    """Fraction of correspondences (rows of (K, 3) arrays) within ``threshold`` under the GT.
+
+    Returns 0.0 for an empty correspondence set.
+    """
+    src = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
+    tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+    if len(src) == 0:
+        return 0.0
+    d = np.linalg.norm(apply_transform(T_target_source, src) - tgt, axis=1)
+    return float(np.mean(d < threshold))
+
+
+def feature_match_recall(inlier_ratios: NDArray, threshold: float = FMR_INLIER_RATIO) -> float:
+    """Fraction of pairs whose inlier ratio exceeds ``threshold`` (NaN for no pairs)."""
+    ir = np.asarray(inlier_ratios, dtype=np.float64)
+    return float(np.mean(ir > threshold)) if len(ir) else float("nan")
+
+
+def transformation_rmse_sq(T_est: NDArray, T_gt: NDArray, information: NDArray) -> float:
+    """The 3DMatch squared-RMSE proxy e^T Info e / Info[0, 0] of an estimate (in m^2)."""
+    delta = invert_transform(T_gt) @ np.asarray(T_est, dtype=np.float64)
+    q = matrix_to_quaternion(delta[:3, :3])
+    e = np.concatenate([delta[:3, 3], -q[1:]])
+    info = np.asarray(information, dtype=np.float64)
+    return float(e @ info @ e / info[0, 0])
+
+
+def is_registration_success(T_est: NDArray, T_gt: NDArray, information: NDArray,
+                            threshold: float = RMSE_THRESHOLD_M) -> bool:
+    """True when the RMSE proxy is within ``threshold`` (metres), i.e. <= threshold^2."""
+    return transformation_rmse_sq(T_est, T_gt, information) <= threshold ** 2
+
+
+def counts_for_registration_recall(i: int, j: int) -> bool:
+    """3DMatch counts only non-adjacent fragment pairs (j - i > 1) for RR."""
+    return j - i > 1
+
+
+def rre_rte(T_est: NDArray, T_gt: NDArray) -> tuple[float, float]:
+    """Relative rotation error (degrees) and translation error (metres) of one pair."""
+    return transform_errors(T_est, T_gt)

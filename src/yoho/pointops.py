@@ -1,0 +1,81 @@
+"""Point-cloud operations on numpy arrays: voxel grid, normals, local PCA, scale checks."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+
+def voxel_downsample(points: NDArray, voxel_size: float) -> NDArray[np.float64]:
+    """Average the points falling in each cubic voxel of edge ``voxel_size`` (same units).
+
+    Args:
+        points: (N, 3).
+        voxel_size: voxel edge length (> 0).
+    Returns:
+        (M, 3) voxel centroids, ordered by voxel key (deterministic).
+    """
+    if voxel_size <= 0:
+        raise ValueError("voxel_size must be positive")
+    pts = np.asarray(points, dtype=np.float64)
+    keys = np.floor(pts / voxel_size).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, pts)
+    return sums / counts[:, None]
+
+
+def local_pca(points: NDArray, centres: NDArray, radius: float, max_neighbours: int = 64,
+              tree: cKDTree | None = None) -> tuple[NDArray, NDArray]:
+    """PCA of the neighbourhood (within ``radius``) of each centre.
+
+    Returns:
+        eigenvalues (M, 3) ascending (units^2) and eigenvectors (M, 3, 3) as columns;
+        the first column is the normal direction. Centres with < 3 neighbours get zeros.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    tree = tree if tree is not None else cKDTree(pts)
+    k = min(max_neighbours, len(pts))
+    dist, idx = tree.query(centres, k=k, distance_upper_bound=radius)
+    valid = np.isfinite(dist)
+    idx = np.where(valid, idx, 0)
+    nbr = pts[idx]  # (M, k, 3)
+    w = valid.astype(np.float64)
+    cnt = w.sum(axis=1)
+    mean = np.einsum("mk,mki->mi", w, nbr) / np.maximum(cnt, 1)[:, None]
+    diff = (nbr - mean[:, None, :]) * w[..., None]
+    cov = np.einsum("mki,mkj->mij", diff, diff) / np.maximum(cnt, 1)[:, None, None]
+    evals, evecs = np.linalg.eigh(cov)
+    evals[cnt < 3] = 0.0
+    return evals, evecs
+
+
+def estimate_normals(points: NDArray, radius: float, max_neighbours: int = 30,
+                     viewpoint: NDArray | None = None) -> NDArray[np.float64]:
+    """Unit normals (N, 3) by local PCA, oriented towards ``viewpoint`` (default origin)."""
+    pts = np.asarray(points, dtype=np.float64)
+    _, evecs = local_pca(pts, pts, radius, max_neighbours)
+    normals = evecs[:, :, 0]
+    vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    flip = np.einsum("ni,ni->n", normals, vp - pts) < 0
+    normals[flip] *= -1
+    return normals
+
+
+def median_spacing(points: NDArray, sample: int = 2000, seed: int = 0) -> float:
+    """Median nearest-neighbour distance over a seeded sample of points (input units)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(pts), size=min(sample, len(pts)), replace=False)
+    d, _ = cKDTree(pts).query(pts[pick], k=2)
+    return float(np.median(d[:, 1]))
+
+
+def bounding_extent(points: NDArray) -> float:
+    """Largest side of the axis-aligned bounding box (input units)."""
+    pts = np.asarray(points, dtype=np.float64)
+    return float((pts.max(axis=0) - pts.min(axis=0)).max())

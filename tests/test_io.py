@@ -1,0 +1,127 @@
+import json
+import struct
+
+import numpy as np
+import pytest
+
+from yoho.errors import InputError
+from yoho.io import (LogRecord, read_info, read_log, read_point_cloud, read_transform,
+                     validate_points, write_info, write_log, write_ply, write_transform)
+
+
+@pytest.fixture
+def points(rng):
+    return rng.normal(size=(25, 3)).astype(np.float32).astype(np.float64)
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_ply_round_trip(tmp_path, points, binary):
+    p = tmp_path / "a.ply"
+    write_ply(p, points, binary=binary)
+    np.testing.assert_allclose(read_point_cloud(p), points, atol=1e-6)
+
+
+def test_ply_with_extra_properties_and_faces(tmp_path):
+    text = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            "property float z\nproperty uchar red\nelement face 1\nproperty list uchar int vertex_indices\n"
+            "end_header\n0 0 0 255\n1 0 0 0\n0 1 0 9\n3 0 1 2\n")
+    p = tmp_path / "m.ply"
+    p.write_text(text)
+    np.testing.assert_allclose(read_point_cloud(p), [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+
+
+def _pcd_header(n, data):
+    return (f"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\n"
+            f"COUNT 1 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n")
+
+
+def test_pcd_ascii(tmp_path, points):
+    p = tmp_path / "a.pcd"
+    body = "\n".join(" ".join(f"{v:.7f}" for v in row) + " 0.5" for row in points)
+    p.write_text(_pcd_header(len(points), "ascii") + body + "\n")
+    np.testing.assert_allclose(read_point_cloud(p), points, atol=1e-6)
+
+
+def test_pcd_binary(tmp_path, points):
+    p = tmp_path / "b.pcd"
+    payload = b"".join(struct.pack("<4f", *row, 1.0) for row in points)
+    p.write_bytes(_pcd_header(len(points), "binary").encode() + payload)
+    np.testing.assert_allclose(read_point_cloud(p), points, atol=1e-6)
+
+
+def test_pcd_truncated_and_compressed_give_clear_errors(tmp_path, points):
+    p = tmp_path / "t.pcd"
+    p.write_bytes(_pcd_header(len(points), "binary").encode() + b"\0" * 10)
+    with pytest.raises(InputError, match="truncated"):
+        read_point_cloud(p)
+    p.write_bytes(_pcd_header(len(points), "binary_compressed").encode() + b"\0" * 10)
+    with pytest.raises(InputError, match="binary_compressed"):
+        read_point_cloud(p)
+
+
+def test_numpy_text_and_kitti(tmp_path, points):
+    np.save(tmp_path / "a.npy", points)
+    np.savez(tmp_path / "a.npz", points=points)
+    np.savez(tmp_path / "b.npz", whatever=np.hstack([points, points]))
+    (tmp_path / "a.xyz").write_text("x y z\n" + "\n".join(" ".join(repr(float(v)) for v in r) for r in points))
+    (tmp_path / "a.csv").write_text("\n".join(",".join(repr(float(v)) for v in r) for r in points))
+    np.hstack([points, np.ones((len(points), 1))]).astype("<f4").tofile(tmp_path / "a.bin")
+    for name in ("a.npy", "a.npz", "b.npz", "a.xyz", "a.csv"):
+        np.testing.assert_allclose(read_point_cloud(tmp_path / name), points, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(read_point_cloud(tmp_path / "a.bin"), points, atol=1e-6)
+
+
+def test_read_errors_name_the_file(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        read_point_cloud(tmp_path / "missing.ply")
+    (tmp_path / "a.obj").write_text("v 0 0 0\n")
+    with pytest.raises(InputError, match="unknown point cloud format"):
+        read_point_cloud(tmp_path / "a.obj")
+    (tmp_path / "bad.ply").write_text("not a ply\n")
+    with pytest.raises(InputError, match="bad.ply"):
+        read_point_cloud(tmp_path / "bad.ply")
+    (tmp_path / "bad.bin").write_bytes(b"\0" * 10)
+    with pytest.raises(InputError, match="multiple of 16"):
+        read_point_cloud(tmp_path / "bad.bin")
+    np.save(tmp_path / "flat.npy", np.zeros(5))
+    with pytest.raises(InputError, match="N x 3"):
+        read_point_cloud(tmp_path / "flat.npy")
+
+
+def test_validate_points():
+    with pytest.raises(InputError, match="empty"):
+        validate_points(np.zeros((0, 3)))
+    with pytest.raises(InputError, match="NaN"):
+        validate_points(np.full((5, 3), np.nan))
+    with pytest.raises(InputError, match="at least"):
+        validate_points(np.zeros((2, 3)), min_points=10)
+    with pytest.warns(UserWarning, match="dropped 1"):
+        out = validate_points(np.array([[0, 0, 0], [np.nan, 0, 0], [1, 1, 1], [2, 2, 2.0]]))
+    assert out.shape == (3, 3)
+
+
+def test_log_and_info_round_trip(tmp_path, rng):
+    recs = [LogRecord(0, k + 2, 10, np.vstack([rng.normal(size=(3, 4)), [0, 0, 0, 1]])) for k in range(3)]
+    write_log(tmp_path / "a.log", recs)
+    back = read_log(tmp_path / "a.log")
+    assert [(r.i, r.j, r.n_fragments) for r in back] == [(0, 2, 10), (0, 3, 10), (0, 4, 10)]
+    for a, b in zip(recs, back):
+        np.testing.assert_allclose(a.matrix, b.matrix, rtol=1e-8)
+    infos = [LogRecord(1, 2, 10, rng.normal(size=(6, 6)))]
+    write_info(tmp_path / "a.info", infos)
+    np.testing.assert_allclose(read_info(tmp_path / "a.info")[0].matrix, infos[0].matrix, rtol=1e-8)
+    (tmp_path / "broken.log").write_text("0 1 2\n1 0 0 0\n")
+    with pytest.raises(InputError, match="broken.log"):
+        read_log(tmp_path / "broken.log")
+
+
+def test_transform_text_and_json(tmp_path, rng):
+    T = np.vstack([rng.normal(size=(3, 4)), [0, 0, 0, 1]])
+    write_transform(tmp_path / "T.txt", T)
+    write_transform(tmp_path / "T.json", T)
+    np.testing.assert_allclose(read_transform(tmp_path / "T.txt"), T, rtol=1e-9)
+    np.testing.assert_allclose(read_transform(tmp_path / "T.json"), T)
+    assert "T_target_source" in json.loads((tmp_path / "T.json").read_text())
+    (tmp_path / "bad.txt").write_text("1 2 3\n")
+    with pytest.raises(InputError, match="4x4"):
+        read_transform(tmp_path / "bad.txt")

@@ -1,0 +1,65 @@
+"""Each metric against cases worked out by hand."""
+
+import numpy as np
+import pytest
+
+from yoho.geometry import make_transform, quaternion_to_matrix
+from yoho.metrics import (counts_for_registration_recall, feature_match_recall, inlier_ratio,
+                          is_registration_success, rre_rte, transformation_rmse_sq)
+
+
+def test_inlier_ratio_by_hand():
+    src = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    T = make_transform(np.eye(3), [1.0, 0, 0])
+    tgt = np.array([[1.05, 0, 0], [2.0, 0.099, 0], [1, 1.2, 0], [5, 5, 5]])
+    # distances: 0.05, 0.099, 0.2, far -> 2 of 4 within 0.1 m
+    assert inlier_ratio(src, tgt, T) == pytest.approx(0.5)
+    assert inlier_ratio(np.zeros((0, 3)), np.zeros((0, 3)), T) == 0.0
+
+
+def test_fmr_by_hand():
+    assert feature_match_recall([0.01, 0.05, 0.051, 0.5]) == pytest.approx(0.5)  # strict '>'
+
+
+def test_rmse_translation_only():
+    info = np.diag([4.0, 4, 4, 1, 1, 1])
+    est = make_transform(np.eye(3), [0.1, 0.0, 0.0])
+    # e = [0.1, 0, 0, 0, 0, 0] -> e^T I e / I00 = 4 * 0.01 / 4 = 0.01
+    assert transformation_rmse_sq(est, np.eye(4), info) == pytest.approx(0.01)
+    assert is_registration_success(est, np.eye(4), info)
+    far = make_transform(np.eye(3), [0.0, 0.3, 0.0])  # 0.09 > 0.04
+    assert not is_registration_success(far, np.eye(4), info)
+
+
+def test_rmse_rotation_and_sign_of_cross_term():
+    theta = np.radians(20.0)
+    q = np.array([np.cos(theta / 2), np.sin(theta / 2), 0, 0])  # about x
+    est = make_transform(quaternion_to_matrix(q), [0.1, 0, 0])
+    info = np.eye(6)
+    info[0, 3] = info[3, 0] = 0.5
+    # e = [0.1, 0, 0, -sin(10deg), 0, 0]
+    s = np.sin(theta / 2)
+    expected = 0.1 ** 2 + s ** 2 + 2 * 0.5 * 0.1 * (-s)
+    assert transformation_rmse_sq(est, np.eye(4), info) == pytest.approx(expected)
+
+
+def test_rmse_uses_relative_transform():
+    T_gt = make_transform(quaternion_to_matrix([0.9, 0.1, 0.3, 0.2]), [1.0, 2.0, 3.0])
+    info = np.diag([10.0, 10, 10, 3, 3, 3])
+    assert transformation_rmse_sq(T_gt, T_gt, info) == pytest.approx(0.0, abs=1e-20)
+    offset = make_transform(np.eye(3), [0.0, 0.0, 0.2])
+    # dT = T_gt^-1 (T_gt offset) = offset -> 10 * 0.04 / 10
+    assert transformation_rmse_sq(T_gt @ offset, T_gt, info) == pytest.approx(0.04)
+
+
+def test_only_non_adjacent_pairs_count():
+    assert not counts_for_registration_recall(3, 4)
+    assert counts_for_registration_recall(3, 5)
+
+
+def test_rre_rte():
+    est = make_transform(quaternion_to_matrix([np.cos(np.radians(15)), 0, np.sin(np.radians(15)), 0]),
+                         [0.0, 0.0, 0.25])
+    rre, rte = rre_rte(est, np.eye(4))
+    assert rre == pytest.approx(30.0)
+    assert rte == pytest.approx(0.25)
