@@ -1,0 +1,166 @@
+"""CLI sub-commands that register clouds: ``register``, ``merge``, ``demo`` and ``train``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from yoho.errors import InputError
+
+
+def _print_result(res, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(res.to_dict(), indent=2))
+        return
+    print(f"method {res.method}, seed {res.seed}: {res.num_inliers} inliers of "
+          f"{res.num_correspondences} correspondences (ratio {res.inlier_ratio:.3f})")
+    print("T_target_source (maps source points into the target frame):")
+    for row in res.T_target_source:
+        print("  " + " ".join(f"{v:12.6f}" for v in row))
+    t = res.timings
+    print("time: " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in t.items()))
+
+
+def _cmd_register(args) -> int:
+    from yoho.geometry import apply_transform
+    from yoho.io import read_point_cloud, write_ply, write_transform
+    from yoho.pipeline import register
+
+    source = read_point_cloud(args.source)
+    target = read_point_cloud(args.target)
+    res = register(source, target, method=args.method, voxel_size=args.voxel_size,
+                   iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
+                   weights=args.weights, icp=args.icp)
+    _print_result(res, args.json)
+    if not res.confident:
+        print(f"warning: {res.message}", file=sys.stderr)
+    if args.out:
+        write_transform(args.out, res.T_target_source)
+    if args.save_merged:
+        moved = apply_transform(res.T_target_source, source)
+        colors = np.vstack([np.tile([230, 120, 30], (len(moved), 1)), np.tile([40, 120, 230], (len(target), 1))])
+        write_ply(args.save_merged, np.vstack([moved, target]), colors=colors)
+    return 0 if res.confident else 3
+
+
+def _cmd_merge(args) -> int:
+    from yoho.io import read_point_cloud, write_ply, write_transform
+    from yoho.multiway import merge_scans
+
+    clouds = [read_point_cloud(p) for p in args.scans]
+    merged = merge_scans(clouds, method=args.method, voxel_size=args.voxel_size, iters=args.iters,
+                         seed=args.seed, weights=args.weights)
+    for k, (path, T) in enumerate(zip(args.scans, merged.T_world_scan)):
+        print(f"{path}: {'ok' if merged.connected[k] else 'NOT REGISTERED'}")
+        if args.poses_dir:
+            Path(args.poses_dir).mkdir(parents=True, exist_ok=True)
+            write_transform(Path(args.poses_dir) / f"{Path(path).stem}.txt", T)
+    write_ply(args.out, merged.points)
+    print(f"wrote {args.out} ({len(merged.points)} points)")
+    return 0 if all(merged.connected) else 3
+
+
+def _cmd_demo(args) -> int:
+    from yoho.geometry import transform_errors
+    from yoho.pipeline import register
+    from yoho.synthetic import example_pair
+
+    ex = example_pair(seed=args.seed)
+    print(f"built-in example: a procedural room scanned from two poses "
+          f"({len(ex.source)} and {len(ex.target)} points, 2.5 cm grid, Kinect-like noise)")
+    res = register(ex.source, ex.target, method=args.method, iters=args.iters, seed=args.seed)
+    _print_result(res, False)
+    rre, rte = transform_errors(res.T_target_source, ex.T_target_source)
+    ok = rre < 5.0 and rte < 0.1
+    print(f"error against the known ground truth: rotation {rre:.2f} deg, translation {rte * 100:.1f} cm"
+          f" -> {'success' if ok else 'FAILED'}")
+    if args.save_merged:
+        from yoho.geometry import apply_transform
+        from yoho.io import write_ply
+
+        moved = apply_transform(res.T_target_source, ex.source)
+        colors = np.vstack([np.tile([230, 120, 30], (len(moved), 1)), np.tile([40, 120, 230], (len(ex.target), 1))])
+        write_ply(args.save_merged, np.vstack([moved, ex.target]), colors=colors)
+        print(f"wrote {args.save_merged}")
+    return 0 if ok else 1
+
+
+def _cmd_train(args) -> int:
+    try:
+        from yoho.train.trainer import TrainConfig, train
+    except ImportError as exc:
+        raise InputError(f"training needs the train extra (pip install 'yoho[train]'): {exc}") from exc
+    cfg = TrainConfig(data_root=args.data, out=args.out, val_scene=args.val_scene, seed=args.seed,
+                      quick=args.quick)
+    if args.epochs:
+        cfg.epochs = tuple(args.epochs)
+    log_file = open(args.log, "w") if args.log else None
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+        if log_file:
+            log_file.write(msg + "\n")
+            log_file.flush()
+
+    result = train(cfg, log)
+    if args.log:
+        log_file.close()
+        Path(args.log).with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+def _common(p, iters_default=1000) -> None:
+    p.add_argument("--method", default="yoho-o", choices=["yoho-o", "yoho-c", "ransac"],
+                   help="yoho-o: one correspondence per hypothesis; yoho-c: triplets sharing a coarse "
+                        "rotation; ransac: classic 3-point (default yoho-o)")
+    p.add_argument("--iters", type=int, default=iters_default, help="RANSAC iterations (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed for keypoints and RANSAC (default 0)")
+    p.add_argument("--weights", default=None, help="weights .npz (default: the shipped ones)")
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("register", help="register SRC onto TGT and print T_target_source",
+                       description="Estimate the rigid transform that maps SRC into TGT's frame. "
+                                   "Formats: .ply .pcd .npy .npz .xyz .txt .csv .pts, KITTI .bin. "
+                                   "Exit code 3 means a low-confidence result.")
+    p.add_argument("source", help="source point cloud (SRC)")
+    p.add_argument("target", help="target point cloud (TGT)")
+    _common(p)
+    p.add_argument("--voxel-size", type=float, default=0.025,
+                   help="keypoint grid in the data's units (default 0.025, i.e. 2.5 cm for metres)")
+    p.add_argument("--keypoints", type=int, default=5000)
+    p.add_argument("--icp", action="store_true", help="refine with point-to-plane ICP")
+    p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--save-merged", default=None, help="write SRC (moved, orange) + TGT (blue) as .ply")
+    p.set_defaults(handler=_cmd_register)
+
+    p = sub.add_parser("merge", help="register many scans into one cloud",
+                       description="Register every pair of scans, chain the confident pairwise "
+                                   "transforms along a maximum spanning tree, and write the merged cloud.")
+    p.add_argument("scans", nargs="+")
+    _common(p)
+    p.add_argument("--voxel-size", type=float, default=0.025)
+    p.add_argument("--out", required=True, help="merged .ply")
+    p.add_argument("--poses-dir", default=None, help="write each scan's T_world_scan here")
+    p.set_defaults(handler=_cmd_merge)
+
+    p = sub.add_parser("demo", help="register the built-in synthetic example pair")
+    _common(p)
+    p.add_argument("--save-merged", default=None, help="write the aligned pair as .ply")
+    p.set_defaults(handler=_cmd_demo)
+
+    p = sub.add_parser("train", help="train the YOHO networks (needs the train extra)",
+                       description="Train backbone, embedder and regressor in turn on the real data "
+                                   "under DATA (3DMatch-layout fragments, fused RGB-D frames, bunny scans).")
+    p.add_argument("--data", required=True, help="folder holding the datasets (e.g. ../shared/data)")
+    p.add_argument("--out", required=True, help="output weights .npz")
+    p.add_argument("--val-scene", default=None, help="3DMatch scene held out for validation")
+    p.add_argument("--epochs", type=int, nargs=3, default=None, help="epochs per stage")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
+    p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")
+    p.set_defaults(handler=_cmd_train)

@@ -1,0 +1,178 @@
+"""Numpy inference of the YOHO networks from exported weights (no torch needed).
+
+Three networks, trained in this order by ``yoho train`` (see :mod:`yoho.train`):
+
+* backbone phi: an MLP applied to each of the 60 rotated histograms -> f0 (N, 60, n0);
+* group feature embedder: 4 group convolutions over the 13-element neighbourhood (BatchNorm
+  folded into the weights at export, ReLU between layers) plus a residual from f0 -> f_l;
+  the invariant descriptor d is the mean of f_l over G, L2-normalised, and f_l is
+  L2-normalised per group element;
+* rotation residual regressor eta: 3 group convolutions on [f0_q; fl_q; P_Rc f0_p; P_Rc fl_p],
+  then a per-element 3-layer MLP that outputs a quaternion Q_g for every element. Row g sees the
+  pair rotated by R_g, whose residual is R_g R_eps R_g^T, so each Q_g is mapped back,
+  R_g^T Q_g R_g, and the 60 estimates are averaged (an equivariant average pool).
+
+Weights are stored in an .npz: arrays named ``<net>.<layer>.weight`` / ``.bias`` and a JSON
+string ``config``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from yoho import group as G
+from yoho.errors import YohoError
+from yoho.geometry import matrix_to_quaternion
+
+DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "yoho_pn.npz"
+
+
+def _conjugation_matrices() -> NDArray[np.float64]:
+    """(60, 4, 4) C_g with quat(R_g^T R(Q) R_g) = C_g @ Q for (w, x, y, z) quaternions."""
+    qg = matrix_to_quaternion(G.ROTATIONS)  # (60, 4)
+
+    def left(q):  # matrix of q ⊗ .
+        w, x, y, z = q
+        return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+    def right(q):  # matrix of . ⊗ q
+        w, x, y, z = q
+        return np.array([[w, -x, -y, -z], [x, w, z, -y], [y, -z, w, x], [z, y, -x, w]])
+
+    conj = np.array([1.0, -1.0, -1.0, -1.0])
+    return np.stack([left(q * conj) @ right(q) for q in qg])
+
+
+CONJUGATION: NDArray[np.float64] = _conjugation_matrices()
+
+
+def relu(x: NDArray) -> NDArray:
+    return np.maximum(x, 0.0)
+
+
+def group_conv(feature: NDArray, weight: NDArray, bias: NDArray) -> NDArray:
+    """Group convolution (paper eq. 2): (N, 60, c_in) -> (N, 60, c_out).
+
+    weight is (13 * c_in, c_out) with rows ordered (neighbour k, channel c).
+    """
+    n, _, c = feature.shape
+    gathered = feature[:, G.NEIGHBOURS, :].reshape(n * 60, 13 * c)
+    return (gathered @ weight + bias).reshape(n, 60, -1)
+
+
+def dense_group_conv_weight(weight: NDArray) -> NDArray[np.float32]:
+    """The group convolution as one dense (60 c_in, 60 c_out) matrix.
+
+    A (N, 60 c_in) @ (60 c_in, 60 c_out) product runs far faster in BLAS than gathering the 13
+    neighbours of every element for large N; the result is the same as :func:`group_conv`.
+    """
+    c_out = weight.shape[1]
+    c_in = weight.shape[0] // 13
+    w = weight.reshape(13, c_in, c_out)
+    dense = np.zeros((60, c_in, 60, c_out), dtype=np.float32)
+    for k in range(13):
+        dense[G.NEIGHBOURS[:, k], :, np.arange(60), :] += w[k]
+    return dense.reshape(60 * c_in, 60 * c_out)
+
+
+def l2_normalise(x: NDArray, axis: int = -1) -> NDArray:
+    return x / np.maximum(np.linalg.norm(x, axis=axis, keepdims=True), 1e-8)
+
+
+@dataclass
+class YohoNetworks:
+    """The exported weights and the forward passes of the three networks."""
+
+    params: dict[str, NDArray]
+    config: dict
+    _derived: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "YohoNetworks":
+        p = Path(path) if path is not None else DEFAULT_WEIGHTS
+        if not p.exists():
+            raise YohoError(f"{p}: weights file not found (train some with `yoho train`)")
+        with np.load(p, allow_pickle=False) as data:
+            params = {k: data[k].astype(np.float32) for k in data.files if k != "config"}
+            config = json.loads(str(data["config"]))
+        return cls(params, config)
+
+    def _layers(self, prefix: str) -> list[tuple[NDArray, NDArray]]:
+        out, k = [], 0
+        while f"{prefix}.{k}.weight" in self.params:
+            out.append((self.params[f"{prefix}.{k}.weight"], self.params[f"{prefix}.{k}.bias"]))
+            k += 1
+        return out
+
+    def _first_layer_all_rotations(self) -> NDArray[np.float32]:
+        """Backbone layer 1 for all 60 rotated copies at once: (60 S, 60 h).
+
+        Copy g reads hist[BIN_PERMUTATIONS[g]], so its weights are the first-layer weights
+        with rows permuted by the inverse of that permutation; one product serves all copies.
+        """
+        if "backbone_w1" not in self._derived:
+            from yoho.features import BIN_PERMUTATIONS
+
+            w1 = self.params["backbone.0.weight"]  # (60 S, h)
+            s = w1.shape[0] // 60
+            w1 = w1.reshape(60, s, -1)
+            inv = np.argsort(BIN_PERMUTATIONS, axis=1)  # inv[g][k'] = k with perm[g][k] = k'
+            stacked = np.stack([w1[inv[g]] for g in range(60)], axis=2)  # (60 bins, S, 60 g, h)
+            self._derived["backbone_w1"] = stacked.reshape(60 * s, -1).astype(np.float32)
+        return self._derived["backbone_w1"]
+
+    def backbone(self, hist: NDArray) -> NDArray[np.float32]:
+        """(N, 60, S) histograms of the unrotated patches -> f0 (N, 60, n0).
+
+        Row g is phi applied to the histogram of R_g · patch.
+        """
+        n = len(hist)
+        layers = self._layers("backbone")
+        x = hist.reshape(n, -1).astype(np.float32) @ self._first_layer_all_rotations()
+        x = x.reshape(n * 60, -1) + layers[0][1]
+        for w, b in layers[1:]:
+            x = relu(x) @ w + b
+        return x.reshape(n, 60, -1)
+
+    def embed(self, f0: NDArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """f0 (N, 60, n0) -> (f_l (N, 60, n) row-normalised, d (N, n) unit descriptors)."""
+        n = len(f0)
+        x = f0.astype(np.float32).reshape(n, -1)
+        layers = self._layers("embedder")
+        for k, (w, b) in enumerate(layers):
+            key = f"embedder_dense_{k}"
+            if key not in self._derived:
+                self._derived[key] = dense_group_conv_weight(w)
+            x = x @ self._derived[key] + np.tile(b, 60)
+            if k < len(layers) - 1:
+                x = relu(x)
+        x = x.reshape(n, 60, -1)
+        x = x + f0
+        d = l2_normalise(x.mean(axis=1))
+        return l2_normalise(x), d
+
+    def regress(self, f0_q: NDArray, fl_q: NDArray, f0_p_aligned: NDArray,
+                fl_p_aligned: NDArray) -> NDArray[np.float64]:
+        """Residual rotation quaternions (C, 4) (w, x, y, z), R = R_eps @ R_c.
+
+        The source features must already be permuted by the coarse rotation (P_Rc).
+        """
+        x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1).astype(np.float32)
+        for w, b in self._layers("regressor_conv"):
+            x = relu(group_conv(x, w, b))
+        n = len(x)
+        x = x.reshape(n * 60, -1)
+        mlp = self._layers("regressor_mlp")
+        for k, (w, b) in enumerate(mlp):
+            x = x @ w + b
+            if k < len(mlp) - 1:
+                x = relu(x)
+        per_element = x.reshape(n, 60, 4).astype(np.float64)
+        q = np.einsum("gij,ngj->ni", CONJUGATION, per_element) / 60.0
+        q = l2_normalise(q)
+        return q * np.where(q[:, :1] < 0, -1.0, 1.0)

@@ -1,0 +1,267 @@
+"""YOHO registration: extract -> match -> estimate, as one call or step by step.
+
+Lengths scale with ``voxel_size`` (default 0.025 m, the 3DMatch grid): the patch radius is
+12 voxels, the support cloud 2 voxels, the RANSAC inlier threshold 3 voxels.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from yoho import group as G
+from yoho.errors import InputError
+from yoho.features import (PatchConfig, bin_patches, patch_offsets, patch_planarity,
+                           select_keypoints)
+from yoho.geometry import quaternion_to_matrix
+from yoho.io import validate_points
+from yoho.matching import mutual_nearest_neighbours
+from yoho.methods import Features, PairOutcome, register_method
+from yoho.nn import YohoNetworks
+from yoho.pointops import bounding_extent, voxel_downsample
+from yoho.ransac import RansacResult, ransac_coarse_verified, ransac_one_shot, ransac_triplets
+
+REFERENCE_VOXEL = 0.025
+METHODS = ("yoho-o", "yoho-c", "ransac")
+MIN_KEYPOINTS = 20
+
+
+@dataclass(frozen=True)
+class YohoConfig:
+    """Settings of the YOHO pipeline (lengths in the data's units, metres by default)."""
+
+    voxel_size: float = REFERENCE_VOXEL
+    num_keypoints: int = 5000
+    planarity_min: float = 0.01  # drop patches whose smallest PCA eigenvalue ratio is below
+    inlier_voxels: float = 3.0  # RANSAC inlier threshold in voxels
+    iters: int = 1000
+    min_inliers: int = 10  # fewer inliers than this: low-confidence result
+
+    @property
+    def patch(self) -> PatchConfig:
+        return PatchConfig().scaled(self.voxel_size / REFERENCE_VOXEL)
+
+    @property
+    def inlier_threshold(self) -> float:
+        return self.inlier_voxels * self.voxel_size
+
+
+def check_scale(points: NDArray, voxel_size: float, name: str) -> None:
+    """Warn when the cloud's extent makes the voxel size look wrong (e.g. millimetres)."""
+    extent = bounding_extent(points)
+    if extent > 2000 * voxel_size:
+        warnings.warn(f"{name}: extent {extent:.4g} is {extent / voxel_size:.0f} voxels of "
+                      f"{voxel_size}; are the units millimetres? Set --voxel-size to match your units")
+    elif extent < 8 * voxel_size:
+        warnings.warn(f"{name}: extent {extent:.4g} is only {extent / voxel_size:.1f} voxels of "
+                      f"{voxel_size}; for a small object use a smaller --voxel-size "
+                      f"(about extent / 40 = {extent / 40:.3g})")
+
+
+class YohoExtractor:
+    """Computes YOHO features (keypoints, invariant descriptors, group features) of a cloud."""
+
+    def __init__(self, networks: YohoNetworks | None = None, config: YohoConfig = YohoConfig()):
+        self.networks = networks if networks is not None else YohoNetworks.load()
+        self.config = config
+
+    def extract(self, points: NDArray, seed: int = 0, name: str = "points") -> Features:
+        """Features of one cloud.
+
+        Returns:
+            dict with 'keypoints' (N, 3), 'descriptors' d (N, n) unit rows, 'f0' (N, 60, n0) and
+            'fl' (N, 60, n) group features (float16 to halve memory), 'timing' (3,) seconds.
+        Raises:
+            InputError: empty/NaN/too-small input, or too few non-planar keypoints.
+        """
+        cfg = self.config
+        t0 = time.perf_counter()
+        pts = validate_points(points, name)
+        check_scale(pts, cfg.voxel_size, name)
+        down = voxel_downsample(pts, cfg.voxel_size)
+        if len(down) < MIN_KEYPOINTS:
+            raise InputError(f"{name}: only {len(down)} points remain after voxel downsampling at "
+                             f"{cfg.voxel_size}; use a smaller --voxel-size or a denser cloud")
+        support = voxel_downsample(down, cfg.patch.support_voxel)
+        # Draw extra candidates so that planar ones can be dropped.
+        candidates = down[select_keypoints(down, int(cfg.num_keypoints * 1.25), seed)]
+        offsets, valid = patch_offsets(support, candidates, cfg.patch, cKDTree(support))
+        keep = (patch_planarity(offsets, valid) >= cfg.planarity_min) & (valid.sum(axis=1) >= 8)
+        keep_idx = np.flatnonzero(keep)[: cfg.num_keypoints]
+        if len(keep_idx) < MIN_KEYPOINTS:
+            raise InputError(
+                f"{name}: only {len(keep_idx)} keypoints have non-planar neighbourhoods; the "
+                "geometry is degenerate (planar or too sparse) for rotation estimation")
+        t1 = time.perf_counter()
+        hist = bin_patches(offsets[keep_idx], valid[keep_idx], cfg.patch)
+        f0 = self.networks.backbone(hist)
+        t2 = time.perf_counter()
+        fl, d = self.networks.embed(f0)
+        t3 = time.perf_counter()
+        return {"keypoints": candidates[keep_idx], "descriptors": d.astype(np.float32),
+                "f0": f0.astype(np.float16), "fl": fl.astype(np.float16),
+                "timing": np.array([t1 - t0, t2 - t1, t3 - t2])}
+
+
+def coarse_rotations(source: Features, target: Features, corr: NDArray) -> NDArray[np.int64]:
+    """Coarse rotation index (argmax over the 60 permutations of f_l) of each correspondence."""
+    out = np.empty(len(corr), dtype=np.int64)
+    for s in range(0, len(corr), 1024):
+        c = corr[s:s + 1024]
+        scores = G.coarse_rotation_scores(target["fl"][c[:, 1]].astype(np.float32),
+                                          source["fl"][c[:, 0]].astype(np.float32))
+        out[s:s + 1024] = np.argmax(scores, axis=1)
+    return out
+
+
+def refined_rotations(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
+                      coarse: NDArray) -> NDArray[np.float64]:
+    """Refined rotations R_r = R_eps R_c (C, 3, 3) from the rotation residual regressor."""
+    out = np.empty((len(corr), 3, 3))
+    for s in range(0, len(corr), 512):
+        c, g = corr[s:s + 512], coarse[s:s + 512]
+        perm = G.PERMUTATIONS[g]  # (n, 60): rows of P_Rc
+        rows = np.arange(len(c))[:, None]
+        f0_p = source["f0"][c[:, 0]][rows, perm].astype(np.float32)
+        fl_p = source["fl"][c[:, 0]][rows, perm].astype(np.float32)
+        q = networks.regress(target["f0"][c[:, 1]].astype(np.float32),
+                             target["fl"][c[:, 1]].astype(np.float32), f0_p, fl_p)
+        out[s:s + 512] = quaternion_to_matrix(q) @ G.ROTATIONS[g]
+    return out
+
+
+def estimate(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
+             method: str, threshold: float, iters: int, seed: int) -> tuple[RansacResult, dict]:
+    """Run one estimator on matched features; returns the RANSAC result and timings."""
+    if method not in METHODS:
+        raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
+    src = source["keypoints"][corr[:, 0]]
+    tgt = target["keypoints"][corr[:, 1]]
+    t0 = time.perf_counter()
+    info: dict = {}
+    if method == "ransac":
+        res = ransac_triplets(src, tgt, threshold, iters, seed)
+    else:
+        coarse = coarse_rotations(source, target, corr)
+        if method == "yoho-c":
+            res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed)
+        else:
+            rot = refined_rotations(networks, source, target, corr, coarse)
+            info["rotation_s"] = time.perf_counter() - t0
+            res = ransac_one_shot(src, tgt, rot, threshold, iters, seed)
+    info["estimate_s"] = time.perf_counter() - t0
+    return res, info
+
+
+class YohoMethod:
+    """A YOHO estimator as a benchmark method (see :mod:`yoho.methods`)."""
+
+    def __init__(self, variant: str = "yoho-o", iters: int = 1000, num_keypoints: int = 5000,
+                 weights: str | None = None, voxel_size: float = REFERENCE_VOXEL):
+        self.name = variant
+        self.config_ = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters)
+        self.weights = weights
+        self.extractor = YohoExtractor(YohoNetworks.load(weights), self.config_)
+
+    def config(self) -> dict:
+        c = self.config_
+        return {"method": self.name, "voxel_size": c.voxel_size, "num_keypoints": c.num_keypoints,
+                "iters": c.iters, "inlier_threshold": c.inlier_threshold,
+                "planarity_min": c.planarity_min, "patch": c.patch.__dict__,
+                "weights": self.weights or "shipped",
+                "weights_tag": self.extractor.networks.config.get("tag", "")}
+
+    def extract(self, points: NDArray, seed: int = 0) -> Features:
+        return self.extractor.extract(points, seed)
+
+    def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
+        corr = mutual_nearest_neighbours(source["descriptors"], target["descriptors"])
+        res, info = estimate(self.extractor.networks, source, target, corr, self.name,
+                             self.config_.inlier_threshold, self.config_.iters, seed)
+        return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
+
+
+for _variant in METHODS:
+    register_method(_variant)(functools.partial(YohoMethod, _variant))
+
+
+@dataclass
+class RegistrationResult:
+    """The outcome of :func:`register`.
+
+    Attributes:
+        T_target_source: (4, 4) maps source points into the target frame.
+        num_inliers: correspondences within the inlier threshold of the final transform.
+        num_correspondences: putative (mutual nearest neighbour) correspondences.
+        inlier_ratio: num_inliers / num_correspondences.
+        confident: False when the evidence is too weak to trust T (see ``message``).
+        method, seed: what produced it. timings: seconds per step.
+    """
+
+    T_target_source: NDArray[np.float64]
+    num_inliers: int
+    num_correspondences: int
+    inlier_ratio: float
+    confident: bool
+    method: str
+    seed: int
+    timings: dict = field(default_factory=dict)
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        return {"T_target_source": self.T_target_source.tolist(), "num_inliers": self.num_inliers,
+                "num_correspondences": self.num_correspondences, "inlier_ratio": self.inlier_ratio,
+                "confident": self.confident, "method": self.method, "seed": self.seed,
+                "timings": self.timings, "message": self.message}
+
+
+def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
+             voxel_size: float = REFERENCE_VOXEL, iters: int = 1000, seed: int = 0,
+             num_keypoints: int = 5000, weights: str | None = None, icp: bool = False
+             ) -> RegistrationResult:
+    """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
+
+    Args:
+        method: "yoho-o" (one-shot), "yoho-c" (coarse-rotation-verified) or "ransac".
+        voxel_size: grid of the keypoints; other lengths scale with it.
+        iters: RANSAC hypotheses.
+        seed: makes keypoint sampling and RANSAC reproducible.
+        icp: refine with point-to-plane ICP on the full clouds.
+    Returns:
+        A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
+    cfg = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters)
+    extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
+    t0 = time.perf_counter()
+    src_f = extractor.extract(source, seed, "source")
+    tgt_f = extractor.extract(target, seed + 1, "target")
+    t1 = time.perf_counter()
+    corr = mutual_nearest_neighbours(src_f["descriptors"], tgt_f["descriptors"])
+    t2 = time.perf_counter()
+    res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
+                         iters, seed)
+    t3 = time.perf_counter()
+    T = res.T_target_source
+    timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
+    if icp and res.num_inliers >= cfg.min_inliers:
+        from yoho.icp import icp_point_to_plane
+
+        T = icp_point_to_plane(np.asarray(source, float), np.asarray(target, float), T,
+                               max_distance=2 * cfg.voxel_size, voxel_size=cfg.voxel_size)
+        timings["icp_s"] = time.perf_counter() - t3
+    n_corr = len(corr)
+    ratio = res.num_inliers / n_corr if n_corr else 0.0
+    confident = res.num_inliers >= cfg.min_inliers
+    message = "" if confident else (
+        f"low confidence: only {res.num_inliers} of {n_corr} correspondences agree with the "
+        "estimate; the clouds may not overlap, or the voxel size may not suit the data")
+    return RegistrationResult(T, res.num_inliers, n_corr, ratio, confident, method, seed,
+                              timings, message)

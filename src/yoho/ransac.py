@@ -1,0 +1,158 @@
+"""Vectorised, seeded RANSAC estimators over putative correspondences.
+
+* ``ransac_triplets``: classic 3-point RANSAC (uniform triplets, Kabsch per triplet).
+* ``ransac_coarse_verified`` (YOHO-C): triplets drawn only among correspondences that share
+  the same coarse rotation (group element).
+* ``ransac_one_shot`` (YOHO-O): one correspondence per hypothesis, R = R_r, t = q - R p.
+
+Every estimator scores hypotheses by the number of correspondences within
+``inlier_threshold`` (metres) and refits the best one by least squares on its inliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from yoho.geometry import kabsch, make_transform
+
+
+@dataclass
+class RansacResult:
+    """T_target_source, the inlier mask over correspondences, and search statistics."""
+
+    T_target_source: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    num_hypotheses: int
+
+    @property
+    def num_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def count_inliers(rotations: NDArray, translations: NDArray, source: NDArray, target: NDArray,
+                  threshold: float, chunk: int = 256) -> NDArray[np.int64]:
+    """Inlier counts of H hypotheses ((H, 3, 3), (H, 3)) over C correspondences ((C, 3) each)."""
+    src = source.astype(np.float32)
+    tgt = target.astype(np.float32)
+    thr2 = np.float32(threshold * threshold)
+    counts = np.empty(len(rotations), dtype=np.int64)
+    for s in range(0, len(rotations), chunk):
+        r = rotations[s:s + chunk].astype(np.float32)
+        t = translations[s:s + chunk].astype(np.float32)
+        moved = np.einsum("hij,cj->hci", r, src) + t[:, None, :]
+        d2 = ((moved - tgt[None]) ** 2).sum(axis=-1)
+        counts[s:s + chunk] = (d2 < thr2).sum(axis=1)
+    return counts
+
+
+def refine_on_inliers(T: NDArray, source: NDArray, target: NDArray, threshold: float,
+                      rounds: int = 3) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Least-squares refit on the inliers of T, repeated ``rounds`` times."""
+    inliers = _inlier_mask(T, source, target, threshold)
+    for _ in range(rounds):
+        if inliers.sum() < 3:
+            break
+        T_new = kabsch(source[inliers], target[inliers])
+        new_inliers = _inlier_mask(T_new, source, target, threshold)
+        if new_inliers.sum() < inliers.sum():
+            break
+        T, inliers = T_new, new_inliers
+    return T, inliers
+
+
+def _inlier_mask(T: NDArray, source: NDArray, target: NDArray, threshold: float) -> NDArray[np.bool_]:
+    d = np.linalg.norm(source @ T[:3, :3].T + T[:3, 3] - target, axis=1)
+    return d < threshold
+
+
+def _best(rotations, translations, source, target, threshold) -> RansacResult:
+    counts = count_inliers(rotations, translations, source, target, threshold)
+    k = int(np.argmax(counts))  # first best: deterministic
+    T0 = make_transform(rotations[k], translations[k])
+    T, inliers = refine_on_inliers(T0, source, target, threshold)
+    return RansacResult(T, inliers, len(rotations))
+
+
+def _empty(n: int) -> RansacResult:
+    return RansacResult(np.eye(4), np.zeros(n, dtype=bool), 0)
+
+
+def _triplets_kabsch(source, target, triplets):
+    T = kabsch(source[triplets], target[triplets])
+    return T[:, :3, :3], T[:, :3, 3]
+
+
+def ransac_triplets(source: NDArray, target: NDArray, threshold: float, iters: int = 1000,
+                    seed: int = 0) -> RansacResult:
+    """Classic RANSAC: ``iters`` random 3-correspondence hypotheses.
+
+    Args:
+        source, target: (C, 3) corresponding points (metres).
+        threshold: inlier distance (metres).
+    """
+    c = len(source)
+    if c < 3:
+        return _empty(c)
+    rng = np.random.default_rng(seed)
+    triplets = _distinct_triplets(rng, c, iters)
+    rot, trans = _triplets_kabsch(source, target, triplets)
+    return _best(rot, trans, source, target, threshold)
+
+
+def _distinct_triplets(rng: np.random.Generator, n: int, count: int) -> NDArray[np.int64]:
+    """(count, 3) index triplets with three distinct entries each, drawn from range(n)."""
+    a = rng.integers(0, n, size=count)
+    b = (a + rng.integers(1, n, size=count)) % n
+    c = rng.integers(0, n - 2, size=count)
+    # Map c into range(n) minus {a, b}: skip past the smaller, then the larger, of a and b.
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    c = c + (c >= lo)
+    c = c + (c >= hi)
+    return np.stack([a, b, c], axis=1)
+
+
+def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArray,
+                           threshold: float, iters: int = 1000, seed: int = 0) -> RansacResult:
+    """YOHO-C: triplets whose three correspondences share one coarse rotation.
+
+    Args:
+        coarse_index: (C,) group index of each correspondence's coarse rotation.
+    """
+    c = len(source)
+    rng = np.random.default_rng(seed)
+    groups = [np.flatnonzero(coarse_index == g) for g in np.unique(coarse_index)]
+    groups = [m for m in groups if len(m) >= 3]
+    if not groups:
+        return ransac_triplets(source, target, threshold, iters, seed) if c >= 3 else _empty(c)
+    sizes = np.array([len(m) for m in groups], dtype=np.float64)
+    # Pick a group with probability proportional to its size (as drawing a first member would).
+    choice = rng.choice(len(groups), size=iters, p=sizes / sizes.sum())
+    triplets = np.empty((iters, 3), dtype=np.int64)
+    for gi in np.unique(choice):
+        rows = np.flatnonzero(choice == gi)
+        members = groups[gi]
+        local = _distinct_triplets(rng, len(members), len(rows))
+        triplets[rows] = members[local]
+    rot, trans = _triplets_kabsch(source, target, triplets)
+    return _best(rot, trans, source, target, threshold)
+
+
+def ransac_one_shot(source: NDArray, target: NDArray, rotations: NDArray, threshold: float,
+                    iters: int = 1000, seed: int = 0) -> RansacResult:
+    """YOHO-O: each hypothesis is one correspondence with its refined rotation.
+
+    Args:
+        rotations: (C, 3, 3) refined rotation R_r of each correspondence (source -> target).
+        iters: at most this many correspondences are tried (all of them if there are fewer).
+    """
+    c = len(source)
+    if c == 0:
+        return _empty(c)
+    rng = np.random.default_rng(seed)
+    pick = np.arange(c) if c <= iters else np.sort(rng.choice(c, size=iters, replace=False))
+    rot = rotations[pick]
+    trans = target[pick] - np.einsum("hij,hj->hi", rot, source[pick])
+    return _best(rot, trans, source, target, threshold)

@@ -1,0 +1,1 @@
+"""Training of the YOHO networks (needs the ``train`` extra: torch, pillow)."""

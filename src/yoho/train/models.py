@@ -1,0 +1,150 @@
+"""Torch versions of the three YOHO networks, and their export to numpy weights.
+
+The layer layout matches :mod:`yoho.nn` exactly; :func:`export_weights` folds each BatchNorm
+into the preceding linear map so that the numpy forward pass equals the torch one in eval mode.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+from torch import nn
+
+from yoho import group as G
+from yoho.features import BIN_PERMUTATIONS
+from yoho.nn import CONJUGATION
+
+NEIGHBOURS_T = torch.as_tensor(G.NEIGHBOURS)
+MULTIPLICATION_T = torch.as_tensor(G.MULTIPLICATION)
+BIN_PERMUTATIONS_T = torch.as_tensor(BIN_PERMUTATIONS)
+CONJUGATION_T = torch.as_tensor(CONJUGATION, dtype=torch.float32)
+
+
+class GroupConv(nn.Module):
+    """out[g] = sum_k W_k f[index(H_k R_g)] + b, optionally followed by BatchNorm and ReLU."""
+
+    def __init__(self, c_in: int, c_out: int, norm_act: bool = True):
+        super().__init__()
+        self.linear = nn.Linear(13 * c_in, c_out)
+        self.bn = nn.BatchNorm1d(c_out) if norm_act else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 60, c_in)
+        b = x.shape[0]
+        y = self.linear(x[:, NEIGHBOURS_T, :].reshape(b, 60, -1))
+        if self.bn is not None:
+            y = torch.relu(self.bn(y.reshape(b * 60, -1)).reshape(b, 60, -1))
+        return y
+
+
+class MLP(nn.Module):
+    """Linear layers with BatchNorm + ReLU between them (none after the last)."""
+
+    def __init__(self, dims: list[int], batch_norm: bool = True):
+        super().__init__()
+        self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.bns = nn.ModuleList(nn.BatchNorm1d(b) if batch_norm else nn.Identity() for b in dims[1:-1])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (R, dims[0])
+        for k, lin in enumerate(self.linears):
+            x = lin(x)
+            if k < len(self.bns):
+                x = torch.relu(self.bns[k](x))
+        return x
+
+
+class Backbone(nn.Module):
+    """phi on the 60 rotated histograms: (B, 60, S) histograms -> f0 (B, 60, n0)."""
+
+    def __init__(self, n_bins: int, dims: list[int]):
+        super().__init__()
+        self.mlp = MLP([n_bins] + dims, batch_norm=False)
+
+    def forward(self, hist: torch.Tensor) -> torch.Tensor:
+        b = hist.shape[0]
+        rotated = hist[:, BIN_PERMUTATIONS_T, :].reshape(b * 60, -1)
+        return self.mlp(rotated).reshape(b, 60, -1)
+
+
+class Embedder(nn.Module):
+    """Four group convolutions plus a residual from f0; returns (f_l row-normalised, d)."""
+
+    def __init__(self, channels: int, layers: int = 4):
+        super().__init__()
+        self.convs = nn.ModuleList(GroupConv(channels, channels, norm_act=k < layers - 1)
+                                   for k in range(layers))
+
+    def forward(self, f0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = f0
+        for conv in self.convs:
+            x = conv(x)
+        x = x + f0
+        d = nn.functional.normalize(x.mean(dim=1), dim=-1)
+        return nn.functional.normalize(x, dim=-1), d
+
+
+class Regressor(nn.Module):
+    """Rotation residual regressor: three group convs, a per-element MLP, equivariant average."""
+
+    def __init__(self, c_in: int, channels: int, mlp: list[int]):
+        super().__init__()
+        self.convs = nn.ModuleList([GroupConv(c_in, channels), GroupConv(channels, channels),
+                                    GroupConv(channels, channels)])
+        self.mlp = MLP([channels] + mlp + [4])
+        with torch.no_grad():
+            self.mlp.linears[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 60, c_in) -> (B, 4)
+        for conv in self.convs:
+            x = conv(x)
+        b = x.shape[0]
+        per_element = self.mlp(x.reshape(b * 60, -1)).reshape(b, 60, 4)
+        q = torch.einsum("gij,bgj->bi", CONJUGATION_T, per_element) / 60.0
+        return nn.functional.normalize(q, dim=-1)
+
+
+class YohoModel(nn.Module):
+    """All three networks with the architecture hyper-parameters in ``arch``."""
+
+    def __init__(self, arch: dict):
+        super().__init__()
+        self.arch = arch
+        n0 = arch["n0"]
+        self.backbone = Backbone(60 * arch["n_shells"], arch["backbone"] + [n0])
+        self.embedder = Embedder(n0, arch["embedder_layers"])
+        self.regressor = Regressor(4 * n0, arch["regressor_channels"], arch["regressor_mlp"])
+
+
+DEFAULT_ARCH = {"n_shells": 4, "n0": 32, "backbone": [128], "embedder_layers": 4,
+                "regressor_channels": 16, "regressor_mlp": [32, 16]}
+
+
+def _fold(linear: nn.Linear, bn: nn.BatchNorm1d | None) -> tuple[np.ndarray, np.ndarray]:
+    w = linear.weight.detach().double().numpy().T  # (in, out)
+    b = linear.bias.detach().double().numpy()
+    if bn is not None and isinstance(bn, nn.BatchNorm1d):
+        scale = (bn.weight.detach().double() / torch.sqrt(bn.running_var.double() + bn.eps)).numpy()
+        w = w * scale
+        b = (b - bn.running_mean.double().numpy()) * scale + bn.bias.detach().double().numpy()
+    return w.astype(np.float32), b.astype(np.float32)
+
+
+def export_weights(model: YohoModel, path, extra_config: dict) -> None:
+    """Write the numpy weights file read by :class:`yoho.nn.YohoNetworks`."""
+    params: dict[str, np.ndarray] = {}
+
+    def put(prefix, k, wb):
+        params[f"{prefix}.{k}.weight"], params[f"{prefix}.{k}.bias"] = wb
+
+    for k, lin in enumerate(model.backbone.mlp.linears):
+        put("backbone", k, _fold(lin, None))
+    for k, conv in enumerate(model.embedder.convs):
+        put("embedder", k, _fold(conv.linear, conv.bn))
+    for k, conv in enumerate(model.regressor.convs):
+        put("regressor_conv", k, _fold(conv.linear, conv.bn))
+    mlp = model.regressor.mlp
+    for k, lin in enumerate(mlp.linears):
+        put("regressor_mlp", k, _fold(lin, mlp.bns[k] if k < len(mlp.bns) else None))
+    config = {"arch": model.arch, **extra_config}
+    np.savez_compressed(path, config=np.array(json.dumps(config)), **params)

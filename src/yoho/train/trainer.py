@@ -1,0 +1,273 @@
+"""``yoho train``: build patch pairs from real data and train backbone, embedder, regressor.
+
+Stages, in the paper's order (each one frozen before the next):
+
+1. backbone phi: batch-hard loss l1 on the G-averaged f0 plus the rotation loss l2 on f0;
+2. group feature embedder: l_d = lambda * l1(d) + l2(f_l), lambda = 5 (paper);
+3. rotation residual regressor: quaternion L2 between predicted and true residual
+   R_eps+ = R_gt g+^T, with the source features aligned by the true coarse rotation g+.
+
+Every patch pair gets independent uniform random rotations of its two patches.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from yoho import group as G
+from yoho.features import bin_patches, patch_offsets, patch_planarity
+from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
+from yoho.pipeline import YohoConfig
+from yoho.pointops import voxel_downsample
+from yoho.train.models import DEFAULT_ARCH, MULTIPLICATION_T, YohoModel, export_weights
+from yoho.train.sources import FragmentPair, bunny_pairs, rgbd_pairs, threedmatch_pairs
+
+LAMBDA_DESCRIPTOR = 5.0
+
+
+@dataclass
+class TrainConfig:
+    data_root: str
+    out: str
+    val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
+    patches_per_pair: int = 48
+    epochs: tuple[int, int, int] = (5, 6, 5)
+    batch_size: int = 64
+    lr: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
+    decay_every: float = 2.0  # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs)
+    seed: int = 0
+    quick: bool = False
+    use_rgbd: bool = True
+    use_bunny: bool = True
+
+
+def _prepare(points, cfg: YohoConfig):
+    down = voxel_downsample(points, cfg.voxel_size)
+    support = voxel_downsample(down, cfg.patch.support_voxel)
+    return down, support, cKDTree(down), cKDTree(support)
+
+
+def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig,
+                       rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Corresponding patches (source p, target q) with random rotations and their GT rotation.
+
+    Returns arrays: hist_p, hist_q (P, 60, S) float32 and R_gt (P, 3, 3) with
+    q-patch = R_gt p-patch.
+    """
+    prepared: dict[int, tuple] = {}
+    hp, hq, rots = [], [], []
+    for pair in pairs:
+        for arr in (pair.source, pair.target):
+            if id(arr) not in prepared:
+                prepared[id(arr)] = _prepare(arr, cfg)
+        s_down, s_sup, _, s_tree = prepared[id(pair.source)]
+        t_down, t_sup, t_down_tree, t_tree = prepared[id(pair.target)]
+        cand = s_down[rng.choice(len(s_down), size=min(len(s_down), per_pair * 6), replace=False)]
+        dist, idx = t_down_tree.query(apply_transform(pair.T_target_source, cand))
+        ok = dist < cfg.voxel_size
+        if ok.sum() < 4:
+            continue
+        p, q = cand[ok], t_down[idx[ok]]
+        off_p, val_p = patch_offsets(s_sup, p, cfg.patch, s_tree)
+        off_q, val_q = patch_offsets(t_sup, q, cfg.patch, t_tree)
+        keep = ((patch_planarity(off_p, val_p) >= cfg.planarity_min)
+                & (patch_planarity(off_q, val_q) >= cfg.planarity_min)
+                & (val_p.sum(1) >= 8) & (val_q.sum(1) >= 8))
+        keep = np.flatnonzero(keep)[:per_pair]
+        if len(keep) == 0:
+            continue
+        n = len(keep)
+        r_a = random_rotations(n, rng)
+        r_b = random_rotations(n, rng)
+        off_p = np.einsum("nij,nkj->nki", r_a, off_p[keep]).astype(np.float32)
+        off_q = np.einsum("nij,nkj->nki", r_b, off_q[keep]).astype(np.float32)
+        hp.append(bin_patches(off_p, val_p[keep], cfg.patch))
+        hq.append(bin_patches(off_q, val_q[keep], cfg.patch))
+        rots.append(r_b @ pair.T_target_source[:3, :3] @ np.transpose(r_a, (0, 2, 1)))
+    return {"hist_p": np.concatenate(hp), "hist_q": np.concatenate(hq),
+            "R_gt": np.concatenate(rots)}
+
+
+# ---------------------------------------------------------------- losses
+
+def batch_hard_loss(d: torch.Tensor, d_pos: torch.Tensor) -> torch.Tensor:
+    """Paper eq. (l1): (e^{|d-d+|} - min_neg e^{|d-d-|}) / (e^{|d-d+|} + sum_neg e^{|d-d-|})."""
+    dist = torch.cdist(d, d_pos)  # (B, B); diagonal are positives
+    pos = torch.diagonal(dist)
+    eye = torch.eye(len(d), dtype=torch.bool)
+    e_pos = torch.exp(pos)
+    e_neg = torch.exp(dist.masked_fill(eye, float("inf")))
+    e_neg_sum = torch.exp(dist).masked_fill(eye, 0.0).sum(dim=1)
+    return ((e_pos - e_neg.min(dim=1).values) / (e_pos + e_neg_sum)).mean()
+
+
+def rotation_scores(f_q: torch.Tensor, f_p: torch.Tensor) -> torch.Tensor:
+    """(B, 60) <f_q, P_m f_p> for every group element m."""
+    gram = torch.einsum("bgc,bhc->bgh", f_q, f_p)
+    rows = torch.arange(60)[:, None]
+    return gram[:, rows, MULTIPLICATION_T].sum(dim=1)
+
+
+def rotation_loss(f_q: torch.Tensor, f_p: torch.Tensor, g_true: torch.Tensor) -> torch.Tensor:
+    """Paper eq. (l2): cross-entropy of the true coarse rotation over the 60 permutations."""
+    return torch.nn.functional.cross_entropy(rotation_scores(f_q, f_p), g_true)
+
+
+# ---------------------------------------------------------------- training loop
+
+def _tensors(data: dict) -> dict[str, torch.Tensor]:
+    g = G.nearest_element(data["R_gt"])
+    residual = data["R_gt"] @ np.transpose(G.ROTATIONS[g], (0, 2, 1))
+    return {"hist_p": torch.as_tensor(data["hist_p"]), "hist_q": torch.as_tensor(data["hist_q"]),
+            "g": torch.as_tensor(g), "q_res": torch.as_tensor(matrix_to_quaternion(residual), dtype=torch.float32)}
+
+
+def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
+    with torch.no_grad():
+        f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+        fl_p, _ = model.embedder(f0_p)
+        fl_q, _ = model.embedder(f0_q)
+    perm = MULTIPLICATION_T.T[batch["g"]]  # rows of P_g+
+    idx = perm[:, :, None]
+    f0_pa = torch.gather(f0_p, 1, idx.expand(-1, -1, f0_p.shape[2]))
+    fl_pa = torch.gather(fl_p, 1, idx.expand(-1, -1, fl_p.shape[2]))
+    return torch.cat([f0_q, fl_q, f0_pa, fl_pa], dim=-1)
+
+
+def _stage_loss(stage: int, model: YohoModel, batch: dict) -> torch.Tensor:
+    if stage == 0:
+        f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+        d_p = torch.nn.functional.normalize(f0_p.mean(1), dim=-1)
+        d_q = torch.nn.functional.normalize(f0_q.mean(1), dim=-1)
+        fn = torch.nn.functional.normalize
+        return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p) + rotation_loss(fn(f0_q, dim=-1), fn(f0_p, dim=-1), batch["g"])
+    if stage == 1:
+        with torch.no_grad():
+            f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+        fl_p, d_p = model.embedder(f0_p)
+        fl_q, d_q = model.embedder(f0_q)
+        return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p) + rotation_loss(fl_q, fl_p, batch["g"])
+    q = model.regressor(_aligned_inputs(model, batch))
+    return torch.linalg.norm(q - batch["q_res"], dim=-1).mean()
+
+
+@torch.no_grad()
+def evaluate(model: YohoModel, data: dict[str, torch.Tensor], group_size: int = 256) -> dict:
+    """Validation: descriptor top-1 matching recall within groups of ``group_size`` patch
+    pairs, coarse-rotation accuracy, and the refined rotation's mean error (degrees)."""
+    model.eval()
+    n = len(data["g"])
+    group_size = max(2, min(group_size, n))
+    hits, coarse_ok, rot_err = [], [], []
+    for s in range(0, n - group_size + 1, group_size):
+        batch = {k: v[s:s + group_size] for k, v in data.items()}
+        f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+        fl_p, d_p = model.embedder(f0_p)
+        fl_q, d_q = model.embedder(f0_q)
+        nn_idx = torch.cdist(d_q, d_p).argmin(dim=1)
+        hits.append((nn_idx == torch.arange(len(nn_idx))).float().mean().item())
+        pred_g = rotation_scores(fl_q, fl_p).argmax(dim=1)
+        coarse_ok.append((pred_g == batch["g"]).float().mean().item())
+        q = model.regressor(_aligned_inputs(model, batch))
+        cos = (q * batch["q_res"]).sum(-1).abs().clamp(max=1.0)
+        rot_err.append(torch.rad2deg(2 * torch.acos(cos)).mean().item())
+    model.train()
+    return {"matching_recall_top1": float(np.mean(hits)) if hits else float("nan"),
+            "coarse_rotation_accuracy": float(np.mean(coarse_ok)) if coarse_ok else float("nan"),
+            "residual_rotation_error_deg": float(np.mean(rot_err)) if rot_err else float("nan")}
+
+
+def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[FragmentPair]]:
+    root = Path(cfg.data_root)
+    match_root = next((p for p in [root, *sorted(root.iterdir())] if (p / "fragments").is_dir()
+                       or (p / "benchmarks").is_dir()), None) if root.is_dir() else None
+    if match_root is None:
+        raise SystemExit(f"yoho train: no 3DMatch-layout data under {root}")
+    limit = 6 if cfg.quick else None
+    all_pairs = threedmatch_pairs(match_root, None, max_pairs_per_scene=limit)
+    val = [p for p in all_pairs if cfg.val_scene and p.group == cfg.val_scene]
+    train = [p for p in all_pairs if not (cfg.val_scene and p.group == cfg.val_scene)]
+    log(f"3DMatch-layout pairs: {len(train)} train, {len(val)} validation ({match_root})")
+    if cfg.use_rgbd:
+        rgbd_root = next((p for p in sorted(root.iterdir()) if p.is_dir() and any(p.glob("*/frame-*.depth.png"))), None)
+        if rgbd_root is not None:
+            extra = rgbd_pairs(rgbd_root)
+            train += extra[:4] if cfg.quick else extra
+            log(f"fused RGB-D pairs: {len(extra)} ({rgbd_root})")
+    if cfg.use_bunny:
+        bunny_root = next((p for p in sorted(root.iterdir()) if (p / "scans" / "poses_scan_to_world.txt").exists()), None)
+        if bunny_root is not None:
+            extra = bunny_pairs(bunny_root)
+            train += extra[:4] if cfg.quick else extra
+            log(f"bunny pairs (x20): {len(extra)} ({bunny_root})")
+    if not val:  # no held-out scene: validate on a seeded 10% of the training pairs
+        rng = np.random.default_rng(cfg.seed)
+        pick = set(rng.choice(len(train), size=max(1, len(train) // 10), replace=False).tolist())
+        val = [p for k, p in enumerate(train) if k in pick]
+    return train, val
+
+
+def train(cfg: TrainConfig, log=print) -> dict:
+    """Run all three stages and export numpy weights to ``cfg.out``; returns the log."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    rng = np.random.default_rng(cfg.seed)
+    t_start = time.time()
+    ycfg = YohoConfig()
+    train_pairs, val_pairs = _collect_pairs(cfg, log)
+    per_pair = 8 if cfg.quick else cfg.patches_per_pair
+    train_data = _tensors(sample_patch_pairs(train_pairs, per_pair, ycfg, rng))
+    val_data = _tensors(sample_patch_pairs(val_pairs, per_pair, ycfg, np.random.default_rng(cfg.seed + 1)))
+    log(f"patch pairs: {len(train_data['g'])} train, {len(val_data['g'])} validation "
+        f"({time.time() - t_start:.0f} s)")
+    arch = dict(DEFAULT_ARCH)
+    model = YohoModel(arch)
+    history = []
+    epochs = (1, 1, 1) if cfg.quick else cfg.epochs
+    parts = [model.backbone, model.embedder, model.regressor]
+    n = len(train_data["g"])
+    steps_per_epoch = max(1, n // cfg.batch_size)
+    for stage, (name, module) in enumerate(zip(("backbone", "embedder", "regressor"), parts)):
+        for other in parts:
+            other.requires_grad_(other is module)
+        opt = torch.optim.Adam(module.parameters(), lr=cfg.lr[stage])
+        sched = torch.optim.lr_scheduler.StepLR(
+            opt, step_size=max(1, int(cfg.decay_every * steps_per_epoch)), gamma=0.5)
+        for epoch in range(epochs[stage]):
+            model.train()
+            for other in parts:  # frozen stages keep their BatchNorm statistics
+                if other is not module:
+                    other.eval()
+            perm = torch.as_tensor(np.random.default_rng([cfg.seed, stage, epoch]).permutation(n))
+            losses = []
+            for s in range(0, n - cfg.batch_size + 1, cfg.batch_size):
+                idx = perm[s:s + cfg.batch_size]
+                batch = {k: v[idx] for k, v in train_data.items()}
+                loss = _stage_loss(stage, model, batch)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                sched.step()
+                losses.append(loss.item())
+            val = evaluate(model, val_data)
+            entry = {"stage": name, "epoch": epoch + 1, "loss": float(np.mean(losses)),
+                     "elapsed_s": round(time.time() - t_start, 1), **val}
+            history.append(entry)
+            log(json.dumps(entry))
+    model.eval()
+    final_val = evaluate(model, val_data)
+    meta = {"tag": f"yoho-pn-seed{cfg.seed}-{'quick' if cfg.quick else 'full'}",
+            "train_config": {k: v for k, v in asdict(cfg).items()},
+            "n_train_patch_pairs": int(n), "n_val_patch_pairs": int(len(val_data["g"])),
+            "validation": final_val, "train_seconds": round(time.time() - t_start, 1)}
+    Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+    export_weights(model, cfg.out, meta)
+    log(f"wrote {cfg.out} ({time.time() - t_start:.0f} s); validation {json.dumps(final_val)}")
+    return {"history": history, **meta}
