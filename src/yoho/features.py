@@ -89,12 +89,15 @@ def bin_patches(offsets: NDArray, valid: NDArray, cfg: PatchConfig,
         w = valid[s:s + chunk].astype(np.float32)
         r = np.linalg.norm(off, axis=-1)
         unit = off / np.maximum(r, 1e-9)[..., None]
-        ang = np.exp(cfg.kappa * (unit @ dirs.T - 1.0))  # (n, K, 60)
-        ang /= ang.sum(axis=-1, keepdims=True)
+        # Soft direction weights exp(kappa (cos - 1)), normalised over the 60 bins: (n, K, 60).
+        ang = unit @ (cfg.kappa * dirs.T)
+        ang -= np.float32(cfg.kappa)
+        np.exp(ang, out=ang)
+        norm = ang.sum(axis=-1, keepdims=True)
         rho = r / cfg.radius
         shell = np.clip(1.0 - np.abs(rho[..., None] - centres) / width, 0.0, None)  # (n, K, S)
-        shell /= np.maximum(shell.sum(axis=-1, keepdims=True), 1e-9)
-        hist = np.einsum("nk,nkd,nks->nds", w, ang, shell, optimize=True)
+        shell *= (w / np.maximum(norm[..., 0], 1e-30) / np.maximum(shell.sum(axis=-1), 1e-9))[..., None]
+        hist = np.matmul(ang.transpose(0, 2, 1), shell)  # (n, 60, S)
         total = np.maximum(w.sum(axis=1), 1.0)
         out[s:s + chunk] = hist / total[:, None, None]
     return out

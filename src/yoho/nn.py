@@ -109,6 +109,15 @@ class YohoNetworks:
             k += 1
         return out
 
+    def _dense_conv(self, x: NDArray, prefix: str, k: int) -> NDArray:
+        """Group convolution layer k of ``prefix`` on flattened (N, 60 c_in) features."""
+        key = f"{prefix}_dense_{k}"
+        if key not in self._derived:
+            w, b = self.params[f"{prefix}.{k}.weight"], self.params[f"{prefix}.{k}.bias"]
+            self._derived[key] = (dense_group_conv_weight(w), np.tile(b, 60))
+        w_dense, b_dense = self._derived[key]
+        return x @ w_dense + b_dense
+
     def _first_layer_all_rotations(self) -> NDArray[np.float32]:
         """Backbone layer 1 for all 60 rotated copies at once: (60 S, 60 h).
 
@@ -144,11 +153,8 @@ class YohoNetworks:
         n = len(f0)
         x = f0.astype(np.float32).reshape(n, -1)
         layers = self._layers("embedder")
-        for k, (w, b) in enumerate(layers):
-            key = f"embedder_dense_{k}"
-            if key not in self._derived:
-                self._derived[key] = dense_group_conv_weight(w)
-            x = x @ self._derived[key] + np.tile(b, 60)
+        for k in range(len(layers)):
+            x = self._dense_conv(x, "embedder", k)
             if k < len(layers) - 1:
                 x = relu(x)
         x = x.reshape(n, 60, -1)
@@ -163,9 +169,10 @@ class YohoNetworks:
         The source features must already be permuted by the coarse rotation (P_Rc).
         """
         x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1).astype(np.float32)
-        for w, b in self._layers("regressor_conv"):
-            x = relu(group_conv(x, w, b))
         n = len(x)
+        x = x.reshape(n, -1)
+        for k in range(len(self._layers("regressor_conv"))):
+            x = relu(self._dense_conv(x, "regressor_conv", k))
         x = x.reshape(n * 60, -1)
         mlp = self._layers("regressor_mlp")
         for k, (w, b) in enumerate(mlp):

@@ -22,6 +22,17 @@ BIN_PERMUTATIONS_T = torch.as_tensor(BIN_PERMUTATIONS)
 CONJUGATION_T = torch.as_tensor(CONJUGATION, dtype=torch.float32)
 
 
+def _neighbour_selector() -> torch.Tensor:
+    """(13, 60, 60) one-hot A[k, h, g] = 1 where NEIGHBOURS[g, k] == h."""
+    sel = np.zeros((13, 60, 60), dtype=np.float32)
+    for k in range(13):
+        sel[k, G.NEIGHBOURS[:, k], np.arange(60)] = 1.0
+    return torch.as_tensor(sel)
+
+
+NEIGHBOUR_SELECTOR = _neighbour_selector()
+
+
 class GroupConv(nn.Module):
     """out[g] = sum_k W_k f[index(H_k R_g)] + b, optionally followed by BatchNorm and ReLU."""
 
@@ -31,8 +42,12 @@ class GroupConv(nn.Module):
         self.bn = nn.BatchNorm1d(c_out) if norm_act else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 60, c_in)
-        b = x.shape[0]
-        y = self.linear(x[:, NEIGHBOURS_T, :].reshape(b, 60, -1))
+        # As one dense (60 c_in, 60 c_out) matrix built from the 13 kernels: gathering the
+        # neighbours of the input instead is equal but its backward pass is very slow on CPU.
+        b, _, c_in = x.shape
+        w = self.linear.weight.T.reshape(13, c_in, -1)
+        dense = torch.einsum("khg,kio->higo", NEIGHBOUR_SELECTOR, w).reshape(60 * c_in, -1)
+        y = (x.reshape(b, -1) @ dense).reshape(b, 60, -1) + self.linear.bias
         if self.bn is not None:
             y = torch.relu(self.bn(y.reshape(b * 60, -1)).reshape(b, 60, -1))
         return y

@@ -38,10 +38,10 @@ class TrainConfig:
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
     patches_per_pair: int = 48
-    epochs: tuple[int, int, int] = (5, 6, 5)
-    batch_size: int = 64
-    lr: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)
-    decay_every: float = 2.0  # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs)
+    epochs: tuple[int, int, int] = (4, 4, 3)
+    batch_size: int = 128
+    lr: tuple[float, float, float] = (2e-3, 2e-3, 2e-3)
+    decay_every: float = 1.5  # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs)
     seed: int = 0
     quick: bool = False
     use_rgbd: bool = True
@@ -131,9 +131,10 @@ def _tensors(data: dict) -> dict[str, torch.Tensor]:
 
 def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
     with torch.no_grad():
-        f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
-        fl_p, _ = model.embedder(f0_p)
-        fl_q, _ = model.embedder(f0_q)
+        b = len(batch["hist_p"])
+        f0 = model.backbone(torch.cat([batch["hist_p"], batch["hist_q"]]))
+        fl, _ = model.embedder(f0)
+        f0_p, f0_q, fl_p, fl_q = f0[:b], f0[b:], fl[:b], fl[b:]
     perm = MULTIPLICATION_T.T[batch["g"]]  # rows of P_g+
     idx = perm[:, :, None]
     f0_pa = torch.gather(f0_p, 1, idx.expand(-1, -1, f0_p.shape[2]))
@@ -151,8 +152,9 @@ def _stage_loss(stage: int, model: YohoModel, batch: dict) -> torch.Tensor:
     if stage == 1:
         with torch.no_grad():
             f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
-        fl_p, d_p = model.embedder(f0_p)
-        fl_q, d_q = model.embedder(f0_q)
+        fl, d = model.embedder(torch.cat([f0_p, f0_q]))  # one pass for both sides
+        b = len(f0_p)
+        fl_p, fl_q, d_p, d_q = fl[:b], fl[b:], d[:b], d[b:]
         return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p) + rotation_loss(fl_q, fl_p, batch["g"])
     q = model.regressor(_aligned_inputs(model, batch))
     return torch.linalg.norm(q - batch["q_res"], dim=-1).mean()

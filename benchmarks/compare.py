@@ -1,0 +1,89 @@
+"""Compare YOHO (1k iterations) with FPFH + RANSAC (50k) in one run, on the same scenes.
+
+Prints per-benchmark RR / FMR / IR and the speed figures as ratios against fpfh-ransac measured
+in this same run, and writes everything to JSON.
+
+    python benchmarks/compare.py --data ../shared/data/3dmatch_test_predator \
+        --scenes sun3d-mit_lab_hj-lab_hj_tea_nov_2_2012_scan1_erika --out benchmarks/results/compare.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
+from yoho.methods import make_method
+
+TARGETS = {"feature_s_per_fragment": 2.0, "registration_s_per_pair": 0.1, "peak_rss_mb": 4096}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene found")
+    ap.add_argument("--benchmarks", nargs="*", default=["3DMatch", "3DLoMatch"])
+    ap.add_argument("--methods", nargs="*", default=["yoho-o", "yoho-c", "ransac"])
+    ap.add_argument("--variants", nargs="*", default=["origin", "rotated"])
+    ap.add_argument("--iters", type=int, default=1000)
+    ap.add_argument("--baseline-iters", type=int, default=50_000)
+    ap.add_argument("--weights", default=None)
+    ap.add_argument("--max-pairs", type=int, default=None)
+    ap.add_argument("--out", default="benchmarks/results/compare.json")
+    args = ap.parse_args(argv)
+
+    report: dict = {"runs": {}, "targets": TARGETS}
+    for variant in args.variants:
+        for bench in args.benchmarks:
+            key = f"{bench}/{variant}"
+            runs = {}
+            for name in ["fpfh-ransac"] + args.methods:
+                iters = args.baseline_iters if name == "fpfh-ransac" else args.iters
+                method = make_method(name, iters=iters, weights=args.weights)
+                res = run_benchmark(args.data, bench, method, rotated=variant == "rotated",
+                                    scenes=args.scenes, max_pairs=args.max_pairs,
+                                    cache_dir=DEFAULT_CACHE, progress=False)
+                print(format_table(res), flush=True)
+                res.pop("pairs")
+                runs[name] = res
+            base = runs["fpfh-ransac"]
+            summary = {}
+            for name in args.methods:
+                r = runs[name]
+                summary[name] = {
+                    "RR": r["mean"]["RR"], "RR_minus_fpfh": r["mean"]["RR"] - base["mean"]["RR"],
+                    "FMR": r["mean"]["FMR"], "IR": r["mean"]["IR"],
+                    "feature_s_per_fragment": r["timing"]["feature_s_per_fragment_median"],
+                    "registration_s_per_pair": r["timing"]["registration_s_per_pair_median"],
+                    "feature_time_ratio_vs_fpfh": r["timing"]["feature_s_per_fragment_median"]
+                    / base["timing"]["feature_s_per_fragment_median"],
+                    "registration_time_ratio_vs_fpfh": r["timing"]["registration_s_per_pair_median"]
+                    / base["timing"]["registration_s_per_pair_median"],
+                }
+            summary["fpfh-ransac"] = {"RR": base["mean"]["RR"], "FMR": base["mean"]["FMR"],
+                                      "IR": base["mean"]["IR"],
+                                      "feature_s_per_fragment": base["timing"]["feature_s_per_fragment_median"],
+                                      "registration_s_per_pair": base["timing"]["registration_s_per_pair_median"]}
+            report["runs"][key] = {"summary": summary, "results": runs}
+            print(f"\n== {key}: RR (mean over scenes) and time ratios against fpfh-ransac "
+                  f"{args.baseline_iters} iterations, same run")
+            for name, s in summary.items():
+                extra = "" if name == "fpfh-ransac" else (
+                    f"  dRR {s['RR_minus_fpfh']:+.3f}  feature x{s['feature_time_ratio_vs_fpfh']:.1f}"
+                    f"  registration x{s['registration_time_ratio_vs_fpfh']:.2f}")
+                print(f"  {name:12s} RR {s['RR']:.3f}  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
+                      f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s{extra}",
+                      flush=True)
+    import resource
+
+    report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+    print(f"peak RSS {report['peak_rss_mb']:.0f} MB; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

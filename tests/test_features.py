@@ -1,0 +1,113 @@
+"""Exact equivariance of binning, backbone, embedder and regressor over all 60 rotations."""
+
+import numpy as np
+import pytest
+
+from yoho import group as G
+from yoho.features import (BIN_DIRECTIONS, BIN_PERMUTATIONS, PatchConfig, bin_patches, patch_offsets,
+                           patch_planarity)
+from yoho.geometry import quaternion_to_matrix
+from yoho.nn import YohoNetworks
+
+CFG = PatchConfig()
+
+
+def random_networks(rng, n0=8, hidden=16, reg=6):
+    p = {}
+
+    def lin(name, a, b):
+        p[f"{name}.weight"] = rng.normal(size=(a, b)).astype(np.float32) / np.sqrt(a)
+        p[f"{name}.bias"] = rng.normal(size=b).astype(np.float32) * 0.1
+
+    lin("backbone.0", 60 * CFG.n_shells, hidden)
+    lin("backbone.1", hidden, n0)
+    for k in range(4):
+        lin(f"embedder.{k}", 13 * n0, n0)
+    lin("regressor_conv.0", 13 * 4 * n0, reg)
+    lin("regressor_conv.1", 13 * reg, reg)
+    lin("regressor_conv.2", 13 * reg, reg)
+    lin("regressor_mlp.0", reg, 8)
+    lin("regressor_mlp.1", 8, 4)
+    p["regressor_mlp.1.bias"] = np.array([3.0, 0, 0, 0], np.float32)
+    return YohoNetworks(p, {})
+
+
+@pytest.fixture
+def patches(rng):
+    """Three random non-planar patches as (N, K, 3) offsets with masks."""
+    support = rng.uniform(-0.3, 0.3, size=(600, 3))
+    keypoints = rng.uniform(-0.05, 0.05, size=(3, 3))
+    return patch_offsets(support, keypoints, CFG)
+
+
+def test_orbit_directions_are_distinct_and_permuted():
+    assert len(np.unique(np.round(BIN_DIRECTIONS, 6), axis=0)) == 60
+    np.testing.assert_allclose(np.linalg.norm(BIN_DIRECTIONS, axis=1), 1.0)
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_binning_rotating_patch_permutes_bins(patches, m):
+    off, valid = patches
+    rotated = (off @ G.ROTATIONS[m].T).astype(np.float32)
+    np.testing.assert_allclose(bin_patches(rotated, valid, CFG),
+                               bin_patches(off, valid, CFG)[:, BIN_PERMUTATIONS[m]], atol=1e-6)
+
+
+def test_histograms_are_normalised(patches):
+    off, valid = patches
+    np.testing.assert_allclose(bin_patches(off, valid, CFG).sum(axis=(1, 2)), 1.0, atol=1e-5)
+
+
+def test_backbone_row_g_is_phi_of_rotated_patch(patches, rng):
+    nets = random_networks(rng)
+    off, valid = patches
+    f0 = nets.backbone(bin_patches(off, valid, CFG))
+    for g in (0, 7, 33, 59):
+        rotated = (off @ G.ROTATIONS[g].T).astype(np.float32)
+        np.testing.assert_allclose(f0[:, g], nets.backbone(bin_patches(rotated, valid, CFG))[:, 0],
+                                   atol=1e-4)
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_group_features_and_descriptor_equivariance(patches, rng, m):
+    nets = random_networks(rng)
+    off, valid = patches
+    f0 = nets.backbone(bin_patches(off, valid, CFG))
+    fl, d = nets.embed(f0)
+    rotated = (off @ G.ROTATIONS[m].T).astype(np.float32)
+    f0_r = nets.backbone(bin_patches(rotated, valid, CFG))
+    fl_r, d_r = nets.embed(f0_r)
+    np.testing.assert_allclose(f0_r, G.permute_group_feature(f0, m), atol=1e-4)
+    np.testing.assert_allclose(fl_r, G.permute_group_feature(fl, m), atol=1e-4)
+    np.testing.assert_allclose(d_r, d, atol=1e-4)
+
+
+@pytest.mark.parametrize("h", range(0, 60, 3))
+def test_regressor_rotates_with_the_pair(rng, h):
+    """Rotating both patches by R_h turns the predicted residual R into R_h R R_h^T."""
+    nets = random_networks(rng)
+    feats = [rng.normal(size=(2, 60, 8)).astype(np.float32) for _ in range(4)]
+    q = nets.regress(*feats)
+    q_rot = nets.regress(*[G.permute_group_feature(f, h) for f in feats])
+    R, R_rot = quaternion_to_matrix(q), quaternion_to_matrix(q_rot)
+    np.testing.assert_allclose(R_rot, G.ROTATIONS[h] @ R @ G.ROTATIONS[h].T, atol=1e-5)
+
+
+def test_dense_group_conv_equals_gather(rng):
+    from yoho.nn import dense_group_conv_weight, group_conv
+
+    f = rng.normal(size=(4, 60, 5)).astype(np.float32)
+    w = rng.normal(size=(13 * 5, 3)).astype(np.float32)
+    b = rng.normal(size=3).astype(np.float32)
+    dense = (f.reshape(4, -1) @ dense_group_conv_weight(w)).reshape(4, 60, 3) + b
+    np.testing.assert_allclose(dense, group_conv(f, w, b), atol=1e-5)
+
+
+def test_planarity_separates_plane_from_corner(rng):
+    xy = rng.uniform(-0.3, 0.3, size=(400, 2))
+    plane = np.column_stack([xy, 0.001 * rng.normal(size=400)])
+    corner = np.vstack([plane, np.column_stack([xy[:, 0], np.zeros(400), np.abs(xy[:, 1])])])
+    centre = np.zeros((1, 3))
+    p_plane = patch_planarity(*patch_offsets(plane, centre, CFG))
+    p_corner = patch_planarity(*patch_offsets(corner, centre, CFG))
+    assert p_plane[0] < 0.005 < p_corner[0]

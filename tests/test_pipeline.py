@@ -1,0 +1,118 @@
+"""End to end with the shipped weights: the built-in example, bad inputs, determinism, CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from yoho.cli import main
+from yoho.errors import InputError
+from yoho.geometry import apply_transform, make_transform, random_rotations, transform_errors
+from yoho.io import write_ply
+from yoho.nn import DEFAULT_WEIGHTS
+from yoho.pipeline import register
+from yoho.synthetic import example_pair
+
+pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no shipped weights")
+
+
+@pytest.fixture(scope="module")
+def example():
+    return example_pair(seed=0)
+
+
+@pytest.mark.parametrize("method", ["yoho-o", "yoho-c"])
+def test_registers_the_builtin_example(example, method):
+    res = register(example.source, example.target, method=method, seed=0)
+    rre, rte = transform_errors(res.T_target_source, example.T_target_source)
+    assert res.confident
+    assert rre < 5.0 and rte < 0.1, (rre, rte)
+    assert res.num_inliers >= 10 and 0 < res.inlier_ratio <= 1
+
+
+def test_same_seed_same_result(example):
+    a = register(example.source, example.target, seed=3)
+    b = register(example.source, example.target, seed=3)
+    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+
+
+def test_arbitrary_rotation_of_the_source(example):
+    R = make_transform(random_rotations(1, seed=21)[0], [1.0, -2.0, 0.5])
+    moved = apply_transform(R, example.source)
+    res = register(moved, example.target, seed=0)
+    rre, rte = transform_errors(res.T_target_source @ R, example.T_target_source)
+    assert rre < 5.0 and rte < 0.1, (rre, rte)
+
+
+def test_unrelated_clouds_give_low_confidence_not_silent_identity(rng):
+    a = example_pair(seed=0).source
+    b = rng.uniform(-2, 2, size=(4000, 3))
+    res = register(a, b, seed=0)
+    assert not res.confident
+    assert "low confidence" in res.message
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((0, 3)), "empty"),
+    (np.full((100, 3), np.nan), "NaN"),
+    (np.random.default_rng(0).uniform(size=(5, 3)), "only"),
+])
+def test_bad_input_raises_clear_errors(example, bad, match):
+    with pytest.raises(InputError, match=match):
+        register(bad, example.target)
+
+
+def test_planar_input_is_reported_as_degenerate(rng):
+    xy = rng.uniform(-2, 2, size=(20000, 2))
+    plane = np.column_stack([xy, 0.0005 * rng.normal(size=len(xy))])
+    with pytest.raises(InputError, match="planar"):
+        register(plane, plane + 0.1)
+
+
+def test_millimetre_input_warns(example):
+    with pytest.warns(UserWarning, match="millimetres"):
+        with pytest.raises(InputError):
+            register(example.source * 1000, example.target * 1000)
+
+
+def test_cli_register_json_and_errors(example, tmp_path, capsys):
+    write_ply(tmp_path / "s.ply", example.source)
+    write_ply(tmp_path / "t.ply", example.target)
+    code = main(["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--json",
+                 "--out", str(tmp_path / "T.txt"), "--save-merged", str(tmp_path / "m.ply")])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    T = np.array(out["T_target_source"])
+    rre, rte = transform_errors(T, example.T_target_source)
+    assert rre < 5.0 and rte < 0.1
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "T.txt"), T, rtol=1e-8)
+    assert (tmp_path / "m.ply").exists()
+    code = main(["register", str(tmp_path / "missing.ply"), str(tmp_path / "t.ply")])
+    err = capsys.readouterr().err
+    assert code == 2 and "no such file" in err and "Traceback" not in err
+
+
+def test_cli_demo(capsys):
+    assert main(["demo"]) == 0
+    assert "success" in capsys.readouterr().out
+
+
+def test_merge_three_scans(tmp_path):
+    from yoho.multiway import merge_scans
+    from yoho.synthetic import look_at, make_room, render_depth_scan
+    from yoho.pointops import voxel_downsample
+    from yoho.geometry import invert_transform
+
+    prims = make_room(0)
+    poses, clouds = [], []
+    for k in range(3):
+        yaw = 0.5 + 0.5 * k
+        eye = np.array([0.1 * k, 0.0, 1.5])
+        pose = look_at(eye, eye + np.array([np.cos(yaw), np.sin(yaw), -0.45]))
+        poses.append(pose)
+        clouds.append(voxel_downsample(render_depth_scan(prims, pose, seed=k, width=240, height=180), 0.025))
+    res = merge_scans(clouds, seed=0)
+    assert all(res.connected)
+    for k in (1, 2):
+        rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
+        assert rre < 5.0 and rte < 0.1

@@ -1,0 +1,80 @@
+import numpy as np
+import pytest
+
+from yoho import group as G
+from yoho.geometry import apply_transform, make_transform, random_rotations, transform_errors
+from yoho.matching import mutual_nearest_neighbours, nearest_neighbours
+from yoho.ransac import (_distinct_triplets, ransac_coarse_verified, ransac_one_shot,
+                         ransac_triplets)
+
+
+@pytest.fixture
+def problem(rng):
+    """400 correspondences, 15% inliers with 1 cm noise, the rest random (metres)."""
+    R = random_rotations(1, seed=11)[0]
+    T = make_transform(R, [0.5, -0.2, 1.0])
+    src = rng.uniform(-2, 2, size=(400, 3))
+    tgt = rng.uniform(-2, 2, size=(400, 3))
+    inlier = np.zeros(400, bool)
+    inlier[rng.choice(400, 60, replace=False)] = True
+    tgt[inlier] = apply_transform(T, src[inlier]) + rng.normal(scale=0.01, size=(60, 3))
+    return src, tgt, T, inlier
+
+
+def _check(res, T, inlier):
+    rre, rte = transform_errors(res.T_target_source, T)
+    assert rre < 2.0 and rte < 0.05
+    assert res.inliers[inlier].mean() > 0.9 and res.inliers[~inlier].mean() < 0.05
+
+
+def test_classic_ransac(problem):
+    src, tgt, T, inlier = problem
+    _check(ransac_triplets(src, tgt, 0.05, iters=3000, seed=0), T, inlier)
+
+
+def test_one_shot_with_rotations(problem, rng):
+    src, tgt, T, inlier = problem
+    rots = random_rotations(400, seed=3)
+    rots[inlier] = T[:3, :3]
+    res = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0)
+    _check(res, T, inlier)
+    assert res.num_hypotheses == 400  # fewer correspondences than iterations: all tried
+
+
+def test_coarse_verified(problem, rng):
+    src, tgt, T, inlier = problem
+    coarse = rng.integers(0, 60, size=400)
+    coarse[inlier] = G.nearest_element(T[:3, :3])
+    _check(ransac_coarse_verified(src, tgt, coarse, 0.05, iters=300, seed=0), T, inlier)
+
+
+def test_estimators_are_deterministic_for_a_seed(problem):
+    src, tgt, _, _ = problem
+    a = ransac_triplets(src, tgt, 0.05, iters=200, seed=5)
+    b = ransac_triplets(src, tgt, 0.05, iters=200, seed=5)
+    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+
+
+def test_too_few_correspondences_is_reported_not_hidden():
+    res = ransac_triplets(np.zeros((2, 3)), np.zeros((2, 3)), 0.05)
+    assert res.num_inliers == 0 and res.num_hypotheses == 0
+
+
+def test_distinct_triplets(rng):
+    t = _distinct_triplets(rng, 5, 5000)
+    assert (t >= 0).all() and (t < 5).all()
+    assert (t[:, 0] != t[:, 1]).all() and (t[:, 0] != t[:, 2]).all() and (t[:, 1] != t[:, 2]).all()
+    assert len(np.unique(t, axis=0)) == 60  # every ordered triplet of 5 appears
+
+
+def test_mutual_nearest_neighbours_matches_brute_force(rng):
+    a = rng.normal(size=(300, 8))
+    b = rng.normal(size=(250, 8))
+    d = ((a[:, None] - b[None]) ** 2).sum(-1)
+    s2t, t2s = d.argmin(1), d.argmin(0)
+    expected = [(i, s2t[i]) for i in range(300) if t2s[s2t[i]] == i]
+    got = mutual_nearest_neighbours(a, b, chunk=64)
+    assert [tuple(x) for x in got] == expected
+    idx, dist = nearest_neighbours(a, b, chunk=50)
+    np.testing.assert_array_equal(idx, s2t)
+    np.testing.assert_allclose(dist, d.min(1), rtol=1e-4, atol=1e-4)

@@ -1,0 +1,42 @@
+"""The numpy forward pass equals the torch one (eval mode) to 1e-5."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from yoho.nn import YohoNetworks  # noqa: E402
+from yoho.train.models import DEFAULT_ARCH, YohoModel, export_weights  # noqa: E402
+
+
+def _randomise_batchnorm(model, rng):
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.copy_(torch.as_tensor(rng.normal(size=m.num_features) * 0.1))
+            m.running_var.copy_(torch.as_tensor(rng.uniform(0.5, 2.0, size=m.num_features)))
+            m.weight.data.copy_(torch.as_tensor(rng.uniform(0.5, 1.5, size=m.num_features)))
+            m.bias.data.copy_(torch.as_tensor(rng.normal(size=m.num_features) * 0.1))
+
+
+def test_numpy_matches_torch(tmp_path, rng):
+    torch.manual_seed(0)
+    model = YohoModel(dict(DEFAULT_ARCH)).eval()
+    _randomise_batchnorm(model, rng)
+    path = tmp_path / "w.npz"
+    export_weights(model, path, {"tag": "test"})
+    nets = YohoNetworks.load(path)
+    hist = rng.random(size=(5, 60, DEFAULT_ARCH["n_shells"])).astype(np.float32)
+    hist /= hist.sum(axis=(1, 2), keepdims=True)
+    with torch.no_grad():
+        f0_t = model.backbone(torch.as_tensor(hist))
+        fl_t, d_t = model.embedder(f0_t)
+        x = torch.cat([f0_t, fl_t, f0_t.flip(0), fl_t.flip(0)], dim=-1)
+        q_t = model.regressor(x)
+    f0_n = nets.backbone(hist)
+    fl_n, d_n = nets.embed(f0_n)
+    q_n = nets.regress(f0_n, fl_n, f0_n[::-1], fl_n[::-1])
+    np.testing.assert_allclose(f0_n, f0_t.numpy(), atol=1e-5)
+    np.testing.assert_allclose(fl_n, fl_t.numpy(), atol=1e-5)
+    np.testing.assert_allclose(d_n, d_t.numpy(), atol=1e-5)
+    q_t = q_t.numpy() * np.where(q_t.numpy()[:, :1] < 0, -1, 1)
+    np.testing.assert_allclose(q_n, q_t, atol=1e-5)
