@@ -42,7 +42,9 @@ class FeatureCache:
 
     def __init__(self, folder: Path | None, method: RegistrationMethod, extra_key: dict):
         self.folder = folder
-        key = json.dumps({"config": method.config(), **extra_key, "version": __version__},
+        # Methods that share features (yoho-o / yoho-c / ransac) share cache entries.
+        config = method.feature_config() if hasattr(method, "feature_config") else method.config()
+        key = json.dumps({"config": config, **extra_key, "version": __version__},
                          sort_keys=True, default=str)
         self.tag = hashlib.sha1(key.encode()).hexdigest()[:16]
 

@@ -18,6 +18,7 @@ string ``config``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,6 +101,7 @@ class YohoNetworks:
         with np.load(p, allow_pickle=False) as data:
             params = {k: data[k].astype(np.float32) for k in data.files if k != "config"}
             config = json.loads(str(data["config"]))
+        config["sha1"] = hashlib.sha1(p.read_bytes()).hexdigest()[:12]
         return cls(params, config)
 
     def _layers(self, prefix: str) -> list[tuple[NDArray, NDArray]]:

@@ -175,7 +175,15 @@ class YohoMethod:
                 "iters": c.iters, "inlier_threshold": c.inlier_threshold,
                 "planarity_min": c.planarity_min, "patch": c.patch.__dict__,
                 "weights": self.weights or "shipped",
-                "weights_tag": self.extractor.networks.config.get("tag", "")}
+                "weights_tag": self.extractor.networks.config.get("tag", ""),
+                "weights_sha1": self.extractor.networks.config["sha1"]}
+
+    def feature_config(self) -> dict:
+        """What the features depend on (not the estimator): the cache key of the harness."""
+        cfg = self.config()
+        for key in ("method", "iters", "inlier_threshold"):
+            cfg.pop(key)
+        return cfg
 
     def extract(self, points: NDArray, seed: int = 0) -> Features:
         return self.extractor.extract(points, seed)
