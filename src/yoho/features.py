@@ -28,7 +28,7 @@ ORBIT_SEED_DIRECTION = np.array([0.26, 0.41, 0.87])
 BIN_DIRECTIONS: NDArray[np.float64] = G.orbit(ORBIT_SEED_DIRECTION)
 """(60, 3) unit directions D_k = R_k u."""
 
-BIN_PERMUTATIONS: NDArray[np.int64] = G.MULTIPLICATION[G.INVERSE][:, :]
+BIN_PERMUTATIONS: NDArray[np.int64] = G.MULTIPLICATION[G.INVERSE]
 """(60, 60): row g lists, for each bin k, the bin of the unrotated histogram it reads,
 index(R_g^T R_k)."""
 
@@ -101,12 +101,6 @@ def bin_patches(offsets: NDArray, valid: NDArray, cfg: PatchConfig,
         total = np.maximum(w.sum(axis=1), 1.0)
         out[s:s + chunk] = hist / total[:, None, None]
     return out
-
-
-def rotated_copies(hist: NDArray) -> NDArray:
-    """(N, 60, S) histograms -> (N, 60, 60*S): row g is the flattened histogram of R_g · patch."""
-    n, _, s = hist.shape
-    return hist[:, BIN_PERMUTATIONS, :].reshape(n, 60, 60 * s)
 
 
 def patch_planarity(offsets: NDArray, valid: NDArray) -> NDArray[np.float64]:
