@@ -93,14 +93,27 @@ def test_regressor_rotates_with_the_pair(rng, h):
     np.testing.assert_allclose(R_rot, G.ROTATIONS[h] @ R @ G.ROTATIONS[h].T, atol=1e-5)
 
 
-def test_dense_group_conv_equals_gather(rng):
-    from yoho.nn import dense_group_conv_weight, group_conv
+def test_spectral_group_conv_equals_gather(rng):
+    from yoho.nn import group_conv, spectral_group_conv, spectral_group_conv_kernels
 
     f = rng.normal(size=(4, 60, 5)).astype(np.float32)
     w = rng.normal(size=(13 * 5, 3)).astype(np.float32)
     b = rng.normal(size=3).astype(np.float32)
-    dense = (f.reshape(4, -1) @ dense_group_conv_weight(w)).reshape(4, 60, 3) + b
-    np.testing.assert_allclose(dense, group_conv(f, w, b), atol=1e-5)
+    f_gm = np.ascontiguousarray(f.transpose(1, 0, 2))
+    spectral = spectral_group_conv(f_gm, spectral_group_conv_kernels(w), b).transpose(1, 0, 2)
+    np.testing.assert_allclose(spectral, group_conv(f, w, b), atol=1e-4)
+
+
+def test_fourier_basis_block_diagonalises_every_left_translation():
+    basis = G.FOURIER_BASIS
+    np.testing.assert_allclose(basis.T @ basis, np.eye(60), atol=1e-10)
+    mask = np.zeros((60, 60), bool)
+    for start, size in G.FOURIER_BLOCKS:
+        mask[start:start + size, start:start + size] = True
+    assert sorted(s for _, s in G.FOURIER_BLOCKS) == [1] + [3] * 6 + [4] * 4 + [5] * 5
+    for h in range(60):
+        coeff = basis.T @ G.left_translation(h) @ basis
+        assert np.abs(coeff[~mask]).max() < 1e-10
 
 
 def test_planarity_separates_plane_from_corner(rng):

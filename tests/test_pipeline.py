@@ -116,3 +116,27 @@ def test_merge_three_scans(tmp_path):
     for k in (1, 2):
         rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
         assert rre < 5.0 and rte < 0.1
+
+
+def test_refined_rotations_feed_the_regressor_the_coarsely_aligned_source(rng):
+    from yoho import group as G
+    from yoho.geometry import quaternion_to_matrix
+    from yoho.nn import YohoNetworks
+    from yoho.pipeline import refined_rotations
+
+    nets = YohoNetworks.load()
+    n0 = nets.config["arch"]["n0"]
+
+    def feats(k):
+        return {"f0": rng.normal(size=(k, 60, n0)).astype(np.float16),
+                "fl": rng.normal(size=(k, 60, n0)).astype(np.float16)}
+
+    src, tgt = feats(7), feats(6)
+    corr = np.array([[0, 5], [3, 1], [6, 0], [2, 2]])
+    coarse = np.array([0, 17, 42, 59])
+    got = refined_rotations(nets, src, tgt, corr, coarse)
+    for (i, j), g, rot in zip(corr, coarse, got):
+        q = nets.regress(tgt["f0"][j:j + 1].astype(np.float32), tgt["fl"][j:j + 1].astype(np.float32),
+                         G.permute_group_feature(src["f0"][i:i + 1].astype(np.float32), g),
+                         G.permute_group_feature(src["fl"][i:i + 1].astype(np.float32), g))
+        np.testing.assert_allclose(rot, quaternion_to_matrix(q)[0] @ G.ROTATIONS[g], atol=1e-6)

@@ -4,8 +4,8 @@ import pytest
 from yoho import group as G
 from yoho.geometry import apply_transform, make_transform, random_rotations, transform_errors
 from yoho.matching import mutual_nearest_neighbours, nearest_neighbours
-from yoho.ransac import (_distinct_triplets, ransac_coarse_verified, ransac_one_shot,
-                         ransac_triplets)
+from yoho.ransac import (_distinct_triplets, count_inliers, ransac_coarse_verified,
+                         ransac_one_shot, ransac_triplets)
 
 
 @pytest.fixture
@@ -78,3 +78,38 @@ def test_mutual_nearest_neighbours_matches_brute_force(rng):
     idx, dist = nearest_neighbours(a, b, chunk=50)
     np.testing.assert_array_equal(idx, s2t)
     np.testing.assert_allclose(dist, d.min(1), rtol=1e-4, atol=1e-4)
+
+
+def test_mutual_nearest_neighbours_ties_keep_first_source(rng):
+    b = rng.normal(size=(20, 4))
+    a = np.concatenate([b[:5], b[:5]])  # sources 0-4 and 5-9 are equal: 5-9 lose the tie
+    got = mutual_nearest_neighbours(a, b, chunk=3)
+    assert [tuple(x) for x in got] == [(i, i) for i in range(5)]
+
+
+def test_count_inliers_equals_direct_residuals(rng):
+    src = rng.normal(size=(400, 3)) * 2.0 + 5.0  # off-centre, metres
+    rots = random_rotations(64, rng)
+    trans = rng.normal(size=(64, 3))
+    tgt = src @ rots[0].T + trans[0] + rng.normal(scale=0.03, size=(400, 3))
+    expected = [(np.linalg.norm(src @ r.T + t - tgt, axis=1) < 0.08).sum() for r, t in zip(rots, trans)]
+    got = count_inliers(rots, trans, src, tgt, 0.08, chunk=10)
+    np.testing.assert_array_equal(got, expected)
+    assert 0 < got[0] < 400 and got[0] > got[1:].max()  # the true hypothesis, some noise out
+
+
+def test_one_shot_callable_gets_only_the_sampled_correspondences(problem):
+    src, tgt, T, inlier = problem
+    rots = random_rotations(400, seed=3)
+    rots[inlier] = T[:3, :3]
+    asked = []
+
+    def rotations_of(pick):
+        asked.append(pick.copy())
+        return rots[pick]
+
+    res = ransac_one_shot(src, tgt, rotations_of, 0.05, iters=150, seed=0)
+    assert len(asked) == 1 and len(asked[0]) == 150 and len(np.unique(asked[0])) == 150
+    same = ransac_one_shot(src, tgt, rots, 0.05, iters=150, seed=0)
+    np.testing.assert_array_equal(res.T_target_source, same.T_target_source)
+    _check(res, T, inlier)

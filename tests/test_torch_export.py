@@ -18,9 +18,10 @@ def _randomise_batchnorm(model, rng):
             m.bias.data.copy_(torch.as_tensor(rng.normal(size=m.num_features) * 0.1))
 
 
-def test_numpy_matches_torch(tmp_path, rng):
+@pytest.mark.parametrize("projection", [0, 12])
+def test_numpy_matches_torch(tmp_path, rng, projection):
     torch.manual_seed(0)
-    model = YohoModel(dict(DEFAULT_ARCH)).eval()
+    model = YohoModel({**DEFAULT_ARCH, "regressor_projection": projection}).eval()
     _randomise_batchnorm(model, rng)
     path = tmp_path / "w.npz"
     export_weights(model, path, {"tag": "test"})

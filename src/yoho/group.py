@@ -161,6 +161,49 @@ def coarse_rotation_scores(feature_target: NDArray, feature_source: NDArray) -> 
         i.e. the group element that best maps the source patch onto the target patch.
     """
     # gram[i, a, b] = <f_q[a], f_p[b]>; score[m] = sum_g gram[g, M[g, m]].
-    gram = np.einsum("iak,ibk->iab", feature_target, feature_source)
-    rows = np.arange(GROUP_ORDER)[:, None]
-    return gram[:, rows, MULTIPLICATION].sum(axis=1)
+    gram = np.matmul(feature_target, np.swapaxes(feature_source, -1, -2))
+    flat = gram.reshape(len(gram), GROUP_ORDER * GROUP_ORDER)[:, _SCORE_GATHER]
+    return flat.reshape(len(gram), GROUP_ORDER, GROUP_ORDER).sum(axis=-1)
+
+
+# Flat (m, g) -> g * 60 + M[g, m] positions of the gram entries summed into score[m].
+_SCORE_GATHER = (np.arange(GROUP_ORDER)[:, None] * GROUP_ORDER + MULTIPLICATION).T.ravel()
+
+
+# ---------------------------------------------------------------- Fourier basis of G
+
+IRREP_DIMENSIONS = (1, 3, 3, 4, 5)
+"""Dimensions of the real irreducible representations of the icosahedral rotation group."""
+
+
+def left_translation(h: int) -> NDArray[np.float64]:
+    """(60, 60) matrix L_h of (L_h F)[g] = F[index(R_h R_g)] (a group conv is sum_k W_k L_{H_k})."""
+    out = np.zeros((GROUP_ORDER, GROUP_ORDER))
+    out[np.arange(GROUP_ORDER), MULTIPLICATION[h]] = 1.0
+    return out
+
+
+def _fourier_basis() -> tuple[NDArray[np.float64], tuple[tuple[int, int], ...]]:
+    """An orthogonal basis U of R^60 whose column blocks are irreducible under all L_h.
+
+    Left translations commute with right ones, so every eigenspace of a generic symmetric
+    combination B of right translations is invariant under all L_h; it is one copy of an
+    irreducible representation (dimension d, appearing d times). In that basis every group
+    convolution is block diagonal: sum_d d^2 * d^2-entry blocks instead of 60 x 60.
+    """
+    rng = np.random.default_rng(0)
+    weights = rng.standard_normal(GROUP_ORDER)
+    right = np.zeros((GROUP_ORDER, GROUP_ORDER))
+    for h in range(GROUP_ORDER):  # (R_h F)[g] = F[index(R_g R_h)]
+        right[np.arange(GROUP_ORDER), MULTIPLICATION[:, h]] += weights[h]
+    eigenvalues, basis = np.linalg.eigh(right + right.T)
+    starts = [0] + [i for i in range(1, GROUP_ORDER) if eigenvalues[i] - eigenvalues[i - 1] > 1e-6]
+    blocks = tuple((s, e - s) for s, e in zip(starts, starts[1:] + [GROUP_ORDER]))
+    expected = sorted(d for d in IRREP_DIMENSIONS for _ in range(d))
+    if sorted(size for _, size in blocks) != expected:  # pragma: no cover - numerical failure
+        raise RuntimeError(f"Fourier basis: eigenspace sizes {[s for _, s in blocks]}")
+    return basis, blocks
+
+
+FOURIER_BASIS, FOURIER_BLOCKS = _fourier_basis()
+"""(60, 60) orthogonal U and its (start, size) column blocks; U^T L_h U is block diagonal."""

@@ -6,6 +6,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 
+def _half_sq_distances(block: NDArray, database: NDArray, db_sq: NDArray) -> NDArray:
+    """(n, M) values ||b||^2 / 2 - a.b for a (n, D) block of rows a and (M, D) rows b.
+
+    That is half the squared distance minus ||a||^2 / 2: the row argmins are those of the
+    distance, and adding ``||a||^2 / 2`` per row gives half the squared distance.
+    """
+    out = block @ database.T
+    out *= -1.0
+    out += 0.5 * db_sq[None, :]
+    return out
+
+
 def nearest_neighbours(queries: NDArray, database: NDArray, chunk: int = 2048
                        ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Exact L2 nearest neighbour in ``database`` (M, D) of every row of ``queries`` (N, D).
@@ -20,18 +32,21 @@ def nearest_neighbours(queries: NDArray, database: NDArray, chunk: int = 2048
     dist = np.empty(len(q), dtype=np.float64)
     for start in range(0, len(q), chunk):
         block = q[start:start + chunk]
-        # ||a - b||^2 = ||a||^2 + ||b||^2 - 2 a.b ; the ||a||^2 term does not change the argmin.
-        d = db_sq[None, :] - 2.0 * (block @ db.T)
+        d = _half_sq_distances(block, db, db_sq)
         best = np.argmin(d, axis=1)
         idx[start:start + chunk] = best
         dist[start:start + chunk] = np.maximum(
-            d[np.arange(len(block)), best] + np.einsum("nd,nd->n", block, block), 0.0)
+            2.0 * d[np.arange(len(block)), best] + np.einsum("nd,nd->n", block, block), 0.0)
     return idx, dist
 
 
 def mutual_nearest_neighbours(source_descriptors: NDArray, target_descriptors: NDArray,
                               chunk: int = 2048) -> NDArray[np.int64]:
     """Pairs (s, t) where t is s's nearest target descriptor and s is t's nearest source one.
+
+    One pass over the (N, M) distance matrix, in row chunks: each chunk gives its rows' nearest
+    targets and updates every target's nearest distance so far. A source s with nearest target
+    t is mutual when no source is closer to t; on exact ties the smallest source index wins.
 
     Args:
         source_descriptors: (N, D).
@@ -41,8 +56,22 @@ def mutual_nearest_neighbours(source_descriptors: NDArray, target_descriptors: N
     """
     if len(source_descriptors) == 0 or len(target_descriptors) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    s2t, _ = nearest_neighbours(source_descriptors, target_descriptors, chunk)
-    t2s, _ = nearest_neighbours(target_descriptors, source_descriptors, chunk)
-    src = np.arange(len(s2t))
-    mutual = t2s[s2t] == src
-    return np.stack([src[mutual], s2t[mutual]], axis=1).astype(np.int64)
+    src = np.asarray(source_descriptors, dtype=np.float32)
+    tgt = np.asarray(target_descriptors, dtype=np.float32)
+    tgt_sq = np.einsum("md,md->m", tgt, tgt)
+    src_half_sq = 0.5 * np.einsum("nd,nd->n", src, src)
+    s2t = np.empty(len(src), dtype=np.int64)
+    row_best = np.empty(len(src), dtype=np.float32)  # half squared distance to s2t
+    col_best = np.full(len(tgt), np.inf, dtype=np.float32)
+    for start in range(0, len(src), chunk):
+        d = _half_sq_distances(src[start:start + chunk], tgt, tgt_sq)
+        d += src_half_sq[start:start + chunk, None]
+        best = np.argmin(d, axis=1)
+        s2t[start:start + chunk] = best
+        row_best[start:start + chunk] = d[np.arange(len(d)), best]
+        np.minimum(col_best, d.min(axis=0), out=col_best)
+    candidates = np.flatnonzero(row_best <= col_best[s2t])
+    # Ties: keep the first source of each target (candidates are sorted by source index).
+    _, first = np.unique(s2t[candidates], return_index=True)
+    keep = np.sort(candidates[first])
+    return np.stack([keep, s2t[keep]], axis=1).astype(np.int64)

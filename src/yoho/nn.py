@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from yoho import group as G
 from yoho.errors import YohoError
+from yoho.features import PatchConfig
 from yoho.geometry import matrix_to_quaternion
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "yoho_pn.npz"
@@ -66,19 +67,50 @@ def group_conv(feature: NDArray, weight: NDArray, bias: NDArray) -> NDArray:
     return (gathered @ weight + bias).reshape(n, 60, -1)
 
 
-def dense_group_conv_weight(weight: NDArray) -> NDArray[np.float32]:
-    """The group convolution as one dense (60 c_in, 60 c_out) matrix.
+def spectral_group_conv_kernels(weight: NDArray) -> list[NDArray[np.float32]]:
+    """The group convolution in the Fourier basis of G: one small matrix per irreducible block.
 
-    A (N, 60 c_in) @ (60 c_in, 60 c_out) product runs far faster in BLAS than gathering the 13
-    neighbours of every element for large N; the result is the same as :func:`group_conv`.
+    In the basis U = ``group.FOURIER_BASIS`` every left translation is block diagonal, so the
+    convolution sum_k L_{H_k} F W_k becomes, per block of size d, one (d c_in, d c_out) matrix
+    on the block's (d, c_in) coefficients: 244 c_in c_out multiply-adds per batch element
+    instead of the 3600 c_in c_out of the dense (60 c_in, 60 c_out) form.
+
+    Args:
+        weight: (13 c_in, c_out), rows ordered (neighbour k, channel c), as in :func:`group_conv`.
     """
     c_out = weight.shape[1]
     c_in = weight.shape[0] // 13
-    w = weight.reshape(13, c_in, c_out)
-    dense = np.zeros((60, c_in, 60, c_out), dtype=np.float32)
-    for k in range(13):
-        dense[G.NEIGHBOURS[:, k], :, np.arange(60), :] += w[k]
-    return dense.reshape(60 * c_in, 60 * c_out)
+    w = weight.reshape(13, c_in, c_out).astype(np.float64)
+    kernels = []
+    for start, size in G.FOURIER_BLOCKS:
+        u = G.FOURIER_BASIS[:, start:start + size]
+        blocks = np.stack([u.T @ G.left_translation(h) @ u for h in G.NEIGHBOURHOOD])  # (13, d, d)
+        k = np.einsum("kab,kij->jaib", w, blocks).reshape(size * c_in, size * c_out)
+        kernels.append(k.astype(np.float32))
+    return kernels
+
+
+def spectral_group_conv(x: NDArray, kernels: list[NDArray], bias: NDArray) -> NDArray[np.float32]:
+    """Group convolution of group-major features: (60, N, c_in) -> (60, N, c_out).
+
+    Equal to :func:`group_conv` up to float rounding, for ``kernels`` from
+    :func:`spectral_group_conv_kernels`. The group-major layout makes both changes of basis
+    single (60, 60) @ (60, N c) products.
+    """
+    _, n, c_in = x.shape
+    coeff = (_FOURIER_T_F32 @ x.reshape(60, -1)).reshape(60, n, c_in)
+    c_out = kernels[0].shape[1] // G.FOURIER_BLOCKS[0][1]
+    out = np.empty((60, n, c_out), dtype=np.float32)
+    for (start, size), k in zip(G.FOURIER_BLOCKS, kernels):
+        block = coeff[start:start + size].transpose(1, 0, 2).reshape(n, size * c_in)
+        out[start:start + size] = (block @ k).reshape(n, size, c_out).transpose(1, 0, 2)
+    out = (_FOURIER_F32 @ out.reshape(60, -1)).reshape(60, n, c_out)
+    out += bias
+    return out
+
+
+_FOURIER_F32 = G.FOURIER_BASIS.astype(np.float32)
+_FOURIER_T_F32 = np.ascontiguousarray(_FOURIER_F32.T)
 
 
 def l2_normalise(x: NDArray, axis: int = -1) -> NDArray:
@@ -104,6 +136,11 @@ class YohoNetworks:
         config["sha1"] = hashlib.sha1(p.read_bytes()).hexdigest()[:12]
         return cls(params, config)
 
+    @property
+    def patch_config(self) -> PatchConfig:
+        """The patch and histogram the weights were trained on (at the 0.025 m reference voxel)."""
+        return PatchConfig(**self.config.get("arch", {}).get("patch", {}))
+
     def _layers(self, prefix: str) -> list[tuple[NDArray, NDArray]]:
         out, k = [], 0
         while f"{prefix}.{k}.weight" in self.params:
@@ -111,14 +148,14 @@ class YohoNetworks:
             k += 1
         return out
 
-    def _dense_conv(self, x: NDArray, prefix: str, k: int) -> NDArray:
-        """Group convolution layer k of ``prefix`` on flattened (N, 60 c_in) features."""
-        key = f"{prefix}_dense_{k}"
+    def _conv(self, x: NDArray, prefix: str, k: int) -> NDArray[np.float32]:
+        """Group convolution layer k of ``prefix`` on group-major (60, N, c_in) features."""
+        key = f"{prefix}_spectral_{k}"
         if key not in self._derived:
             w, b = self.params[f"{prefix}.{k}.weight"], self.params[f"{prefix}.{k}.bias"]
-            self._derived[key] = (dense_group_conv_weight(w), np.tile(b, 60))
-        w_dense, b_dense = self._derived[key]
-        return x @ w_dense + b_dense
+            self._derived[key] = (spectral_group_conv_kernels(w), b)
+        kernels, bias = self._derived[key]
+        return spectral_group_conv(x, kernels, bias)
 
     def _first_layer_all_rotations(self) -> NDArray[np.float32]:
         """Backbone layer 1 for all 60 rotated copies at once: (60 S, 60 h).
@@ -152,15 +189,15 @@ class YohoNetworks:
 
     def embed(self, f0: NDArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """f0 (N, 60, n0) -> (f_l (N, 60, n) row-normalised, d (N, n) unit descriptors)."""
-        n = len(f0)
-        x = f0.astype(np.float32).reshape(n, -1)
-        layers = self._layers("embedder")
-        for k in range(len(layers)):
-            x = self._dense_conv(x, "embedder", k)
-            if k < len(layers) - 1:
-                x = relu(x)
-        x = x.reshape(n, 60, -1)
-        x = x + f0
+        f0_gm = np.ascontiguousarray(np.asarray(f0, dtype=np.float32).transpose(1, 0, 2))
+        x = f0_gm
+        n_layers = len(self._layers("embedder"))
+        for k in range(n_layers):
+            x = self._conv(x, "embedder", k)
+            if k < n_layers - 1:
+                np.maximum(x, 0.0, out=x)
+        x += f0_gm
+        x = x.transpose(1, 0, 2)
         d = l2_normalise(x.mean(axis=1))
         return l2_normalise(x), d
 
@@ -168,14 +205,21 @@ class YohoNetworks:
                 fl_p_aligned: NDArray) -> NDArray[np.float64]:
         """Residual rotation quaternions (C, 4) (w, x, y, z), R = R_eps @ R_c.
 
-        The source features must already be permuted by the coarse rotation (P_Rc).
+        Inputs are (C, 60, n) each; the source features must already be permuted by the
+        coarse rotation (P_Rc).
         """
-        x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1).astype(np.float32)
-        n = len(x)
-        x = x.reshape(n, -1)
+        x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1)
+        return self.regress_group_major(np.ascontiguousarray(x.transpose(1, 0, 2)))
+
+    def regress_group_major(self, x: NDArray) -> NDArray[np.float64]:
+        """:meth:`regress` on the concatenated input laid out group-major, (60, C, 4 n0)."""
+        x = np.asarray(x, dtype=np.float32)
+        n = x.shape[1]
+        if "regressor_project.0.weight" in self.params:  # per-element linear projection
+            x = x @ self.params["regressor_project.0.weight"] + self.params["regressor_project.0.bias"]
         for k in range(len(self._layers("regressor_conv"))):
-            x = relu(self._dense_conv(x, "regressor_conv", k))
-        x = x.reshape(n * 60, -1)
+            x = relu(self._conv(x, "regressor_conv", k))
+        x = x.transpose(1, 0, 2).reshape(n * 60, -1)
         mlp = self._layers("regressor_mlp")
         for k, (w, b) in enumerate(mlp):
             x = x @ w + b

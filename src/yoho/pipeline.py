@@ -6,6 +6,7 @@ Lengths scale with ``voxel_size`` (default 0.025 m, the 3DMatch grid): the patch
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 import warnings
@@ -42,10 +43,12 @@ class YohoConfig:
     inlier_voxels: float = 3.0  # RANSAC inlier threshold in voxels
     iters: int = 1000
     min_inliers: int = 10  # fewer inliers than this: low-confidence result
+    patch_reference: PatchConfig = PatchConfig()  # the patch at the reference voxel (0.025 m)
 
     @property
     def patch(self) -> PatchConfig:
-        return PatchConfig().scaled(self.voxel_size / REFERENCE_VOXEL)
+        """The patch scaled to ``voxel_size``."""
+        return self.patch_reference.scaled(self.voxel_size / REFERENCE_VOXEL)
 
     @property
     def inlier_threshold(self) -> float:
@@ -69,7 +72,8 @@ class YohoExtractor:
 
     def __init__(self, networks: YohoNetworks | None = None, config: YohoConfig = YohoConfig()):
         self.networks = networks if networks is not None else YohoNetworks.load()
-        self.config = config
+        # The histogram layout is part of the trained weights.
+        self.config = dataclasses.replace(config, patch_reference=self.networks.patch_config)
 
     def extract(self, points: NDArray, seed: int = 0, name: str = "points") -> Features:
         """Features of one cloud.
@@ -124,15 +128,17 @@ def refined_rotations(networks: YohoNetworks, source: Features, target: Features
                       coarse: NDArray) -> NDArray[np.float64]:
     """Refined rotations R_r = R_eps R_c (C, 3, 3) from the rotation residual regressor."""
     out = np.empty((len(corr), 3, 3))
-    for s in range(0, len(corr), 512):
-        c, g = corr[s:s + 512], coarse[s:s + 512]
-        perm = G.PERMUTATIONS[g]  # (n, 60): rows of P_Rc
-        rows = np.arange(len(c))[:, None]
-        f0_p = source["f0"][c[:, 0]][rows, perm].astype(np.float32)
-        fl_p = source["fl"][c[:, 0]][rows, perm].astype(np.float32)
-        q = networks.regress(target["f0"][c[:, 1]].astype(np.float32),
-                             target["fl"][c[:, 1]].astype(np.float32), f0_p, fl_p)
-        out[s:s + 512] = quaternion_to_matrix(q) @ G.ROTATIONS[g]
+    for s in range(0, len(corr), 1024):
+        c, g = corr[s:s + 1024], coarse[s:s + 1024]
+        # Gather straight into the regressor's group-major layout (60, n, channels):
+        # element h of P_Rc f_p is f_p[PERMUTATIONS[Rc, h]].
+        src_rows = G.PERMUTATIONS[g].T  # (60, n)
+        tgt_rows = np.broadcast_to(np.arange(60)[:, None], src_rows.shape)
+        x = np.concatenate([target["f0"][c[:, 1], tgt_rows], target["fl"][c[:, 1], tgt_rows],
+                            source["f0"][c[:, 0], src_rows], source["fl"][c[:, 0], src_rows]],
+                           axis=-1, dtype=np.float32)
+        q = networks.regress_group_major(x)
+        out[s:s + 1024] = quaternion_to_matrix(q) @ G.ROTATIONS[g]
     return out
 
 
@@ -147,14 +153,15 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
     info: dict = {}
     if method == "ransac":
         res = ransac_triplets(src, tgt, threshold, iters, seed)
-    else:
+    elif method == "yoho-c":
         coarse = coarse_rotations(source, target, corr)
-        if method == "yoho-c":
-            res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed)
-        else:
-            rot = refined_rotations(networks, source, target, corr, coarse)
-            info["rotation_s"] = time.perf_counter() - t0
-            res = ransac_one_shot(src, tgt, rot, threshold, iters, seed)
+        res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed)
+    else:
+        def rotations_of(pick: NDArray) -> NDArray:  # only the sampled correspondences
+            coarse = coarse_rotations(source, target, corr[pick])
+            return refined_rotations(networks, source, target, corr[pick], coarse)
+
+        res = ransac_one_shot(src, tgt, rotations_of, threshold, iters, seed)
     info["estimate_s"] = time.perf_counter() - t0
     return res, info
 
@@ -165,9 +172,10 @@ class YohoMethod:
     def __init__(self, variant: str = "yoho-o", iters: int = 1000, num_keypoints: int = 5000,
                  weights: str | None = None, voxel_size: float = REFERENCE_VOXEL):
         self.name = variant
-        self.config_ = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters)
         self.weights = weights
-        self.extractor = YohoExtractor(YohoNetworks.load(weights), self.config_)
+        self.extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
+            voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
+        self.config_ = self.extractor.config
 
     def config(self) -> dict:
         c = self.config_
@@ -246,8 +254,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     """
     if method not in METHODS:
         raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
-    cfg = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters)
-    extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
+    extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
+        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
+    cfg = extractor.config
     t0 = time.perf_counter()
     src_f = extractor.extract(source, seed, "source")
     tgt_f = extractor.extract(target, seed + 1, "target")

@@ -12,6 +12,7 @@ Every estimator scores hypotheses by the number of correspondences within
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,17 +34,29 @@ class RansacResult:
 
 
 def count_inliers(rotations: NDArray, translations: NDArray, source: NDArray, target: NDArray,
-                  threshold: float, chunk: int = 256) -> NDArray[np.int64]:
-    """Inlier counts of H hypotheses ((H, 3, 3), (H, 3)) over C correspondences ((C, 3) each)."""
-    src = source.astype(np.float32)
-    tgt = target.astype(np.float32)
-    thr2 = np.float32(threshold * threshold)
-    counts = np.empty(len(rotations), dtype=np.int64)
-    for s in range(0, len(rotations), chunk):
-        r = rotations[s:s + chunk].astype(np.float32)
-        t = translations[s:s + chunk].astype(np.float32)
-        moved = np.einsum("hij,cj->hci", r, src) + t[:, None, :]
-        d2 = ((moved - tgt[None]) ** 2).sum(axis=-1)
+                  threshold: float, chunk: int = 2048) -> NDArray[np.int64]:
+    """Inlier counts of H hypotheses ((H, 3, 3), (H, 3)) over C correspondences ((C, 3) each).
+
+    Expands ||R p + t - q||^2 = |p|^2 + |q|^2 + |t|^2 + 2 p.(R^T t) - 2 t.q - 2 <R, q p^T>,
+    so that all H x C residuals come from one (H, 15) @ (15, C) product. Points are centred
+    first (which shifts t) to keep the expansion well conditioned.
+    """
+    p_mean, q_mean = source.mean(axis=0), target.mean(axis=0)
+    p = np.asarray(source, np.float64) - p_mean
+    q = np.asarray(target, np.float64) - q_mean
+    rot = np.asarray(rotations, np.float64)
+    t = np.asarray(translations, np.float64) + rot @ p_mean - q_mean
+    per_corr = np.concatenate([np.einsum("ci,cj->cij", q, p).reshape(-1, 9), p, q], axis=1).T
+    per_corr_sq = (p * p).sum(axis=1) + (q * q).sum(axis=1)
+    thr2 = threshold * threshold
+    counts = np.empty(len(rot), dtype=np.int64)
+    for s in range(0, len(rot), chunk):
+        r, tt = rot[s:s + chunk], t[s:s + chunk]
+        per_hyp = np.concatenate([-2.0 * r.reshape(-1, 9), 2.0 * np.einsum("hji,hj->hi", r, tt),
+                                  -2.0 * tt], axis=1)
+        d2 = per_hyp @ per_corr
+        d2 += per_corr_sq[None, :]
+        d2 += (tt * tt).sum(axis=1)[:, None]
         counts[s:s + chunk] = (d2 < thr2).sum(axis=1)
     return counts
 
@@ -68,12 +81,21 @@ def _inlier_mask(T: NDArray, source: NDArray, target: NDArray, threshold: float)
     return d < threshold
 
 
-def _best(rotations, translations, source, target, threshold) -> RansacResult:
+def _best(rotations, translations, source, target, threshold, refine_top: int = 10) -> RansacResult:
+    """Refit the ``refine_top`` best-scoring hypotheses on their inliers; keep the best refit.
+
+    Refitting a few runners-up as well as the winner costs little and rescues cases where a
+    slightly wrong hypothesis has the most inliers but a nearby one refits better.
+    """
     counts = count_inliers(rotations, translations, source, target, threshold)
-    k = int(np.argmax(counts))  # first best: deterministic
-    T0 = make_transform(rotations[k], translations[k])
-    T, inliers = refine_on_inliers(T0, source, target, threshold)
-    return RansacResult(T, inliers, len(rotations))
+    order = np.argsort(-counts, kind="stable")[:refine_top]  # ties: first hypothesis first
+    best: tuple | None = None
+    for k in order:
+        T, inliers = refine_on_inliers(make_transform(rotations[k], translations[k]),
+                                       source, target, threshold)
+        if best is None or inliers.sum() > best[1].sum():
+            best = (T, inliers)
+    return RansacResult(best[0], best[1], len(rotations))
 
 
 def _empty(n: int) -> RansacResult:
@@ -140,12 +162,15 @@ def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArr
     return _best(rot, trans, source, target, threshold)
 
 
-def ransac_one_shot(source: NDArray, target: NDArray, rotations: NDArray, threshold: float,
+def ransac_one_shot(source: NDArray, target: NDArray,
+                    rotations: NDArray | Callable[[NDArray], NDArray], threshold: float,
                     iters: int = 1000, seed: int = 0) -> RansacResult:
     """YOHO-O: each hypothesis is one correspondence with its refined rotation.
 
     Args:
-        rotations: (C, 3, 3) refined rotation R_r of each correspondence (source -> target).
+        rotations: (C, 3, 3) refined rotation R_r of each correspondence (source -> target), or
+            a function from (H,) correspondence indices to their (H, 3, 3) rotations, so that
+            only the sampled correspondences pay for the rotation regressor.
         iters: at most this many correspondences are tried (all of them if there are fewer).
     """
     c = len(source)
@@ -153,6 +178,6 @@ def ransac_one_shot(source: NDArray, target: NDArray, rotations: NDArray, thresh
         return _empty(c)
     rng = np.random.default_rng(seed)
     pick = np.arange(c) if c <= iters else np.sort(rng.choice(c, size=iters, replace=False))
-    rot = rotations[pick]
+    rot = rotations(pick) if callable(rotations) else rotations[pick]
     trans = target[pick] - np.einsum("hij,hj->hi", rot, source[pick])
     return _best(rot, trans, source, target, threshold)

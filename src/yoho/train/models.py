@@ -100,17 +100,24 @@ class Embedder(nn.Module):
 
 
 class Regressor(nn.Module):
-    """Rotation residual regressor: three group convs, a per-element MLP, equivariant average."""
+    """Rotation residual regressor: an optional per-element linear projection of the input,
+    three group convs, a per-element MLP, and the equivariant average of the 60 estimates."""
 
-    def __init__(self, c_in: int, channels: int, mlp: list[int]):
+    def __init__(self, c_in: int, channels: int, mlp: list[int], projection: int = 0):
         super().__init__()
-        self.convs = nn.ModuleList([GroupConv(c_in, channels), GroupConv(channels, channels),
+        # A per-element linear map commutes with the group action; it makes the first group
+        # conv act on ``projection`` instead of c_in channels (a low-rank first layer).
+        self.project = nn.Linear(c_in, projection) if projection else None
+        c_conv = projection or c_in
+        self.convs = nn.ModuleList([GroupConv(c_conv, channels), GroupConv(channels, channels),
                                     GroupConv(channels, channels)])
         self.mlp = MLP([channels] + mlp + [4])
         with torch.no_grad():
             self.mlp.linears[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 60, c_in) -> (B, 4)
+        if self.project is not None:
+            x = self.project(x)
         for conv in self.convs:
             x = conv(x)
         b = x.shape[0]
@@ -128,7 +135,8 @@ class YohoModel(nn.Module):
         n0 = arch["n0"]
         self.backbone = Backbone(60 * arch["n_shells"], arch["backbone"] + [n0])
         self.embedder = Embedder(n0, arch["embedder_layers"])
-        self.regressor = Regressor(4 * n0, arch["regressor_channels"], arch["regressor_mlp"])
+        self.regressor = Regressor(4 * n0, arch["regressor_channels"], arch["regressor_mlp"],
+                                   arch.get("regressor_projection", 0))
 
 
 DEFAULT_ARCH = {"n_shells": 4, "n0": 32, "backbone": [128], "embedder_layers": 4,
@@ -156,6 +164,8 @@ def export_weights(model: YohoModel, path, extra_config: dict) -> None:
         put("backbone", k, _fold(lin, None))
     for k, conv in enumerate(model.embedder.convs):
         put("embedder", k, _fold(conv.linear, conv.bn))
+    if model.regressor.project is not None:
+        put("regressor_project", 0, _fold(model.regressor.project, None))
     for k, conv in enumerate(model.regressor.convs):
         put("regressor_conv", k, _fold(conv.linear, conv.bn))
     mlp = model.regressor.mlp

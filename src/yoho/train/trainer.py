@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from yoho import group as G
-from yoho.features import bin_patches, patch_offsets, patch_planarity
+from yoho.features import PatchConfig, bin_patches, patch_offsets, patch_planarity
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
@@ -38,6 +38,7 @@ class TrainConfig:
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
     patches_per_pair: int = 48
+    val_patches_per_pair: int = 48
     epochs: tuple[int, int, int] = (4, 4, 3)
     batch_size: int = 128
     lr: tuple[float, float, float] = (2e-3, 2e-3, 2e-3)
@@ -46,6 +47,8 @@ class TrainConfig:
     quick: bool = False
     use_rgbd: bool = True
     use_bunny: bool = True
+    arch: dict = field(default_factory=dict)  # overrides of models.DEFAULT_ARCH
+    patch: dict = field(default_factory=dict)  # overrides of features.PatchConfig
 
 
 def _prepare(points, cfg: YohoConfig):
@@ -222,14 +225,17 @@ def train(cfg: TrainConfig, log=print) -> dict:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     rng = np.random.default_rng(cfg.seed)
     t_start = time.time()
-    ycfg = YohoConfig()
+    patch = PatchConfig(**cfg.patch)
+    ycfg = YohoConfig(patch_reference=patch)
     train_pairs, val_pairs = _collect_pairs(cfg, log)
     per_pair = 8 if cfg.quick else cfg.patches_per_pair
+    val_per_pair = 8 if cfg.quick else cfg.val_patches_per_pair
     train_data = _tensors(sample_patch_pairs(train_pairs, per_pair, ycfg, rng))
-    val_data = _tensors(sample_patch_pairs(val_pairs, per_pair, ycfg, np.random.default_rng(cfg.seed + 1)))
+    val_data = _tensors(sample_patch_pairs(val_pairs, val_per_pair, ycfg,
+                                           np.random.default_rng(cfg.seed + 1)))
     log(f"patch pairs: {len(train_data['g'])} train, {len(val_data['g'])} validation "
         f"({time.time() - t_start:.0f} s)")
-    arch = dict(DEFAULT_ARCH)
+    arch = {**DEFAULT_ARCH, **cfg.arch, "n_shells": patch.n_shells, "patch": asdict(patch)}
     model = YohoModel(arch)
     history = []
     epochs = (1, 1, 1) if cfg.quick else cfg.epochs
