@@ -13,11 +13,25 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from statistics import median
 
 from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
 from yoho.methods import make_method
 
 TARGETS = {"feature_s_per_fragment": 2.0, "registration_s_per_pair": 0.1, "peak_rss_mb": 4096}
+
+
+def _summarise(per_seed: list[dict]) -> dict:
+    """Mean over seeds of the scene-mean figures, and the median timings over all seeds' runs."""
+    def mean(values):
+        return sum(values) / len(values)
+
+    return {"RR": mean([r["mean"]["RR"] for r in per_seed]),
+            "RR_per_seed": [r["mean"]["RR"] for r in per_seed],
+            "FMR": mean([r["mean"]["FMR"] for r in per_seed]),
+            "IR": mean([r["mean"]["IR"] for r in per_seed]),
+            "feature_s_per_fragment": median([r["timing"]["feature_s_per_fragment_median"] for r in per_seed]),
+            "registration_s_per_pair": median([r["timing"]["registration_s_per_pair_median"] for r in per_seed])}
 
 
 def main(argv=None) -> int:
@@ -28,52 +42,45 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", nargs="*", default=["yoho-o", "yoho-c", "ransac"])
     ap.add_argument("--variants", nargs="*", default=["origin", "rotated"])
     ap.add_argument("--iters", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, nargs="*", default=[0])
     ap.add_argument("--baseline-iters", type=int, default=50_000)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--max-pairs", type=int, default=None)
     ap.add_argument("--out", default="benchmarks/results/compare.json")
     args = ap.parse_args(argv)
 
-    report: dict = {"runs": {}, "targets": TARGETS}
+    report: dict = {"runs": {}, "targets": TARGETS, "seeds": args.seeds}
     for variant in args.variants:
         for bench in args.benchmarks:
             key = f"{bench}/{variant}"
-            runs = {}
-            for name in ["fpfh-ransac"] + args.methods:
-                iters = args.baseline_iters if name == "fpfh-ransac" else args.iters
-                method = make_method(name, iters=iters, weights=args.weights)
-                res = run_benchmark(args.data, bench, method, rotated=variant == "rotated",
-                                    scenes=args.scenes, max_pairs=args.max_pairs,
-                                    cache_dir=DEFAULT_CACHE, progress=False)
-                print(format_table(res), flush=True)
-                res.pop("pairs")
-                runs[name] = res
-            base = runs["fpfh-ransac"]
-            summary = {}
+            runs: dict[str, list[dict]] = {}
+            for seed in args.seeds:  # seeds keypoints, rotations (rotated variant) and RANSAC
+                for name in ["fpfh-ransac"] + args.methods:
+                    iters = args.baseline_iters if name == "fpfh-ransac" else args.iters
+                    method = make_method(name, iters=iters, weights=args.weights)
+                    res = run_benchmark(args.data, bench, method, rotated=variant == "rotated",
+                                        scenes=args.scenes, max_pairs=args.max_pairs, seed=seed,
+                                        cache_dir=DEFAULT_CACHE, progress=False)
+                    print(f"seed {seed}\n{format_table(res)}", flush=True)
+                    res.pop("pairs")
+                    runs.setdefault(name, []).append(res)
+            summary = {name: _summarise(per_seed) for name, per_seed in runs.items()}
+            base = summary["fpfh-ransac"]
             for name in args.methods:
-                r = runs[name]
-                summary[name] = {
-                    "RR": r["mean"]["RR"], "RR_minus_fpfh": r["mean"]["RR"] - base["mean"]["RR"],
-                    "FMR": r["mean"]["FMR"], "IR": r["mean"]["IR"],
-                    "feature_s_per_fragment": r["timing"]["feature_s_per_fragment_median"],
-                    "registration_s_per_pair": r["timing"]["registration_s_per_pair_median"],
-                    "feature_time_ratio_vs_fpfh": r["timing"]["feature_s_per_fragment_median"]
-                    / base["timing"]["feature_s_per_fragment_median"],
-                    "registration_time_ratio_vs_fpfh": r["timing"]["registration_s_per_pair_median"]
-                    / base["timing"]["registration_s_per_pair_median"],
-                }
-            summary["fpfh-ransac"] = {"RR": base["mean"]["RR"], "FMR": base["mean"]["FMR"],
-                                      "IR": base["mean"]["IR"],
-                                      "feature_s_per_fragment": base["timing"]["feature_s_per_fragment_median"],
-                                      "registration_s_per_pair": base["timing"]["registration_s_per_pair_median"]}
+                s = summary[name]
+                s["RR_minus_fpfh"] = s["RR"] - base["RR"]
+                s["feature_time_ratio_vs_fpfh"] = s["feature_s_per_fragment"] / base["feature_s_per_fragment"]
+                s["registration_time_ratio_vs_fpfh"] = (s["registration_s_per_pair"]
+                                                        / base["registration_s_per_pair"])
             report["runs"][key] = {"summary": summary, "results": runs}
-            print(f"\n== {key}: RR (mean over scenes) and time ratios against fpfh-ransac "
-                  f"{args.baseline_iters} iterations, same run")
+            print(f"\n== {key}: RR (mean over scenes, then over seeds {args.seeds}) and time ratios "
+                  f"against fpfh-ransac {args.baseline_iters} iterations, same run")
             for name, s in summary.items():
                 extra = "" if name == "fpfh-ransac" else (
                     f"  dRR {s['RR_minus_fpfh']:+.3f}  feature x{s['feature_time_ratio_vs_fpfh']:.1f}"
                     f"  registration x{s['registration_time_ratio_vs_fpfh']:.2f}")
-                print(f"  {name:12s} RR {s['RR']:.3f}  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
+                per_seed = " ".join(f"{v:.3f}" for v in s["RR_per_seed"])
+                print(f"  {name:12s} RR {s['RR']:.3f} ({per_seed})  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
                       f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s{extra}",
                       flush=True)
     import resource

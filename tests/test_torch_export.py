@@ -41,3 +41,15 @@ def test_numpy_matches_torch(tmp_path, rng, projection):
     np.testing.assert_allclose(d_n, d_t.numpy(), atol=1e-5)
     q_t = q_t.numpy() * np.where(q_t.numpy()[:, :1] < 0, -1, 1)
     np.testing.assert_allclose(q_n, q_t, atol=1e-5)
+
+
+def test_torch_group_conv_equals_the_gather_definition(rng):
+    from yoho.nn import group_conv
+    from yoho.train.models import GroupConv
+
+    conv = GroupConv(6, 4, norm_act=False)
+    x = rng.normal(size=(3, 60, 6)).astype(np.float32)
+    with torch.no_grad():
+        got = conv(torch.as_tensor(x)).numpy()
+    w = conv.linear.weight.detach().numpy().T
+    np.testing.assert_allclose(got, group_conv(x, w, conv.linear.bias.detach().numpy()), atol=1e-5)

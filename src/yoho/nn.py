@@ -82,9 +82,7 @@ def spectral_group_conv_kernels(weight: NDArray) -> list[NDArray[np.float32]]:
     c_in = weight.shape[0] // 13
     w = weight.reshape(13, c_in, c_out).astype(np.float64)
     kernels = []
-    for start, size in G.FOURIER_BLOCKS:
-        u = G.FOURIER_BASIS[:, start:start + size]
-        blocks = np.stack([u.T @ G.left_translation(h) @ u for h in G.NEIGHBOURHOOD])  # (13, d, d)
+    for _, size, blocks in G.neighbourhood_fourier_blocks():  # blocks: (13, d, d)
         k = np.einsum("kab,kij->jaib", w, blocks).reshape(size * c_in, size * c_out)
         kernels.append(k.astype(np.float32))
     return kernels

@@ -16,21 +16,14 @@ from yoho import group as G
 from yoho.features import BIN_PERMUTATIONS
 from yoho.nn import CONJUGATION
 
-NEIGHBOURS_T = torch.as_tensor(G.NEIGHBOURS)
 MULTIPLICATION_T = torch.as_tensor(G.MULTIPLICATION)
 BIN_PERMUTATIONS_T = torch.as_tensor(BIN_PERMUTATIONS)
 CONJUGATION_T = torch.as_tensor(CONJUGATION, dtype=torch.float32)
 
 
-def _neighbour_selector() -> torch.Tensor:
-    """(13, 60, 60) one-hot A[k, h, g] = 1 where NEIGHBOURS[g, k] == h."""
-    sel = np.zeros((13, 60, 60), dtype=np.float32)
-    for k in range(13):
-        sel[k, G.NEIGHBOURS[:, k], np.arange(60)] = 1.0
-    return torch.as_tensor(sel)
-
-
-NEIGHBOUR_SELECTOR = _neighbour_selector()
+FOURIER_BASIS_T = torch.as_tensor(G.FOURIER_BASIS, dtype=torch.float32)
+FOURIER_BLOCKS_T = [(start, size, torch.as_tensor(blocks, dtype=torch.float32))
+                    for start, size, blocks in G.neighbourhood_fourier_blocks()]
 
 
 class GroupConv(nn.Module):
@@ -42,12 +35,19 @@ class GroupConv(nn.Module):
         self.bn = nn.BatchNorm1d(c_out) if norm_act else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 60, c_in)
-        # As one dense (60 c_in, 60 c_out) matrix built from the 13 kernels: gathering the
-        # neighbours of the input instead is equal but its backward pass is very slow on CPU.
+        # Computed in the Fourier basis of G, where the convolution is block diagonal (see
+        # yoho.nn.spectral_group_conv_kernels): about 15x fewer operations than the dense
+        # (60 c_in, 60 c_out) form, and equal to it up to rounding.
         b, _, c_in = x.shape
         w = self.linear.weight.T.reshape(13, c_in, -1)
-        dense = torch.einsum("khg,kio->higo", NEIGHBOUR_SELECTOR, w).reshape(60 * c_in, -1)
-        y = (x.reshape(b, -1) @ dense).reshape(b, 60, -1) + self.linear.bias
+        c_out = w.shape[2]
+        coeff = torch.einsum("gh,bgc->bhc", FOURIER_BASIS_T, x)
+        parts = []
+        for start, size, blocks in FOURIER_BLOCKS_T:
+            kernel = torch.einsum("kab,kij->jaib", w, blocks).reshape(size * c_in, size * c_out)
+            block = coeff[:, start:start + size, :].reshape(b, size * c_in)
+            parts.append((block @ kernel).reshape(b, size, c_out))
+        y = torch.einsum("gh,bhc->bgc", FOURIER_BASIS_T, torch.cat(parts, dim=1)) + self.linear.bias
         if self.bn is not None:
             y = torch.relu(self.bn(y.reshape(b * 60, -1)).reshape(b, 60, -1))
         return y
@@ -139,8 +139,8 @@ class YohoModel(nn.Module):
                                    arch.get("regressor_projection", 0))
 
 
-DEFAULT_ARCH = {"n_shells": 4, "n0": 32, "backbone": [128], "embedder_layers": 4,
-                "regressor_channels": 16, "regressor_mlp": [32, 16]}
+DEFAULT_ARCH = {"n_shells": 4, "n0": 64, "backbone": [128], "embedder_layers": 4,
+                "regressor_channels": 32, "regressor_projection": 32, "regressor_mlp": [64, 32]}
 
 
 def _fold(linear: nn.Linear, bn: nn.BatchNorm1d | None) -> tuple[np.ndarray, np.ndarray]:

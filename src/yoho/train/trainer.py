@@ -37,9 +37,9 @@ class TrainConfig:
     data_root: str
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
-    patches_per_pair: int = 48
+    patches_per_pair: int = 128
     val_patches_per_pair: int = 48
-    epochs: tuple[int, int, int] = (4, 4, 3)
+    epochs: tuple[int, int, int] = (3, 3, 3)
     batch_size: int = 128
     lr: tuple[float, float, float] = (2e-3, 2e-3, 2e-3)
     decay_every: float = 1.5  # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs)
