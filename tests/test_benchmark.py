@@ -70,6 +70,10 @@ def test_oracle_scores_perfectly_and_schema(tiny, tmp_path):
     again = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=tmp_path / "cache", progress=False)
     assert again["mean"] == res["mean"]
     assert any((tmp_path / "cache").rglob("*.npz"))
+    # Holding one fragment in memory at a time (the rest re-read from the cache) changes nothing.
+    lean = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=tmp_path / "cache2",
+                         progress=False, feature_memory_mb=0)
+    assert lean["mean"] == res["mean"] and lean["pooled"] == res["pooled"]
 
 
 def test_wrong_method_scores_zero(tiny):

@@ -12,6 +12,7 @@ import json
 import resource
 import time
 import zlib
+from collections import OrderedDict
 from pathlib import Path
 from statistics import median
 
@@ -74,26 +75,51 @@ class FeatureCache:
         tmp.replace(p)
 
 
-def _scene_features(bench: RegistrationBenchmark, scene: BenchmarkScene, ids: list[int],
-                    method: RegistrationMethod, cache: FeatureCache, seed: int,
-                    progress: bool) -> tuple[dict, list[float]]:
-    feats: dict[int, dict] = {}
-    seconds: list[float] = []
-    for k in tqdm(ids, desc=f"{scene.name[:28]:28s} features", unit=" fragments",
-                  disable=not progress, leave=False):
-        path = scene.fragment_path(k)
-        hit = cache.load(scene.name, k, path)
-        if hit is None:
-            points = bench.load_fragment(scene, k)
-            t0 = time.perf_counter()
-            arrays = method.extract(points, seed=_pair_seed(seed, scene.name, k, 1 << 30))
-            dt = time.perf_counter() - t0
-            cache.save(scene.name, k, path, arrays, dt)
-        else:
-            arrays, dt = hit
-        feats[k] = arrays
-        seconds.append(dt)
-    return feats, seconds
+class _SceneFeatures:
+    """Features of one scene's fragments, computed (or read from the cache) up front.
+
+    With a cache folder, at most ``memory_budget_bytes`` of them stay in memory (least recently
+    used first out) and the rest are re-read from the cache on demand: a large scene's group
+    features (N x 60 x n0 per fragment) would not all fit in a few GB. Without a cache all stay.
+    """
+
+    def __init__(self, bench: RegistrationBenchmark, scene: BenchmarkScene, ids: list[int],
+                 method: RegistrationMethod, cache: FeatureCache, seed: int, progress: bool,
+                 memory_budget_bytes: int):
+        self.scene, self.cache, self.budget = scene, cache, memory_budget_bytes
+        self.seconds: list[float] = []
+        self._held: OrderedDict[int, dict] = OrderedDict()
+        for k in tqdm(ids, desc=f"{scene.name[:28]:28s} features", unit=" fragments",
+                      disable=not progress, leave=False):
+            path = scene.fragment_path(k)
+            hit = cache.load(scene.name, k, path)
+            if hit is None:
+                points = bench.load_fragment(scene, k)
+                t0 = time.perf_counter()
+                arrays = method.extract(points, seed=_pair_seed(seed, scene.name, k, 1 << 30))
+                dt = time.perf_counter() - t0
+                cache.save(scene.name, k, path, arrays, dt)
+            else:
+                arrays, dt = hit
+            self._hold(k, arrays)
+            self.seconds.append(dt)
+
+    def _hold(self, k: int, arrays: dict) -> None:
+        self._held[k] = arrays
+        self._held.move_to_end(k)
+        if self.cache.folder is None:
+            return
+        while len(self._held) > 1 and sum(
+                a.nbytes for f in self._held.values() for a in f.values()) > self.budget:
+            self._held.popitem(last=False)
+
+    def __getitem__(self, k: int) -> dict:
+        if k in self._held:
+            self._held.move_to_end(k)
+            return self._held[k]
+        arrays, _ = self.cache.load(self.scene.name, k, self.scene.fragment_path(k))
+        self._hold(k, arrays)
+        return arrays
 
 
 def _mean(values) -> float:
@@ -118,7 +144,7 @@ def _summary(ir: list[float], success: list[bool], rre: list[float], rte: list[f
 def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMethod, *,
                   max_pairs: int | None = None, rotated: bool = False, seed: int = 0,
                   cache_dir: Path | None = DEFAULT_CACHE, scenes: list[str] | None = None,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, feature_memory_mb: float = 1500.0) -> dict:
     """Run ``method`` on every scene of ``benchmark`` found under ``data_root``.
 
     Args:
@@ -127,6 +153,8 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
         seed: seeds the rotations and every pair's RANSAC.
         cache_dir: feature cache folder, or None to disable caching.
         scenes: restrict to these scene names (default: every scene found).
+        feature_memory_mb: with a cache, hold at most this much of a scene's features in
+            memory and re-read the rest from the cache when a pair needs them.
     Returns:
         The results dictionary (see the README for its schema). Fractions lie in [0, 1].
     """
@@ -141,8 +169,9 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
     for scene in chosen:
         pairs = scene.pairs[:max_pairs] if max_pairs else scene.pairs
         ids = sorted({p.i for p in pairs} | {p.j for p in pairs})
-        feats, secs = _scene_features(bench, scene, ids, method, cache, seed, progress)
-        feature_seconds += secs
+        feats = _SceneFeatures(bench, scene, ids, method, cache, seed, progress,
+                               int(feature_memory_mb * 1e6))
+        feature_seconds += feats.seconds
         ir_list, succ, rre_list, rte_list = [], [], [], []
         for pair in tqdm(pairs, desc=f"{scene.name[:28]:28s} pairs", unit=" pairs",
                          disable=not progress, leave=False):
