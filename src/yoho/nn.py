@@ -7,13 +7,15 @@ Three networks, trained in this order by ``yoho train`` (see :mod:`yoho.train`):
   folded into the weights at export, ReLU between layers) plus a residual from f0 -> f_l;
   the invariant descriptor d is the mean of f_l over G, L2-normalised, and f_l is
   L2-normalised per group element;
-* rotation residual regressor eta: 3 group convolutions on [f0_q; fl_q; P_Rc f0_p; P_Rc fl_p],
-  then a per-element 3-layer MLP that outputs a quaternion Q_g for every element. Row g sees the
-  pair rotated by R_g, whose residual is R_g R_eps R_g^T, so each Q_g is mapped back,
-  R_g^T Q_g R_g, and the 60 estimates are averaged (an equivariant average pool).
+* rotation residual regressor eta: a per-element linear projection of
+  [f0_q; fl_q; P_Rc f0_p; P_Rc fl_p], 3 group convolutions, then a per-element 3-layer MLP
+  that outputs a quaternion Q_g for every element. Row g sees the pair rotated by R_g, whose
+  residual is R_g R_eps R_g^T, so each Q_g is mapped back, R_g^T Q_g R_g, and the 60
+  estimates are averaged (an equivariant average pool).
 
-Weights are stored in an .npz: arrays named ``<net>.<layer>.weight`` / ``.bias`` and a JSON
-string ``config``.
+Group convolutions run in the Fourier basis of G (:func:`spectral_group_conv`). Weights are
+stored in an .npz: arrays named ``<net>.<layer>.weight`` / ``.bias`` and a JSON string
+``config``.
 """
 
 from __future__ import annotations
