@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", default=None)
     ap.add_argument("--max-pairs", type=int, default=None)
     ap.add_argument("--out", default="benchmarks/results/compare.json")
+    ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE),
+                    help="feature cache (a fresh folder makes every feature time a fresh one)")
     args = ap.parse_args(argv)
 
     report: dict = {"runs": {}, "targets": TARGETS, "seeds": args.seeds}
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
                     method = make_method(name, iters=iters, weights=args.weights)
                     res = run_benchmark(args.data, bench, method, rotated=variant == "rotated",
                                         scenes=args.scenes, max_pairs=args.max_pairs, seed=seed,
-                                        cache_dir=DEFAULT_CACHE, progress=False)
+                                        cache_dir=Path(args.cache_dir), progress=False)
                     print(f"seed {seed}\n{format_table(res)}", flush=True)
                     res.pop("pairs")
                     runs.setdefault(name, []).append(res)

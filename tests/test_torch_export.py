@@ -53,3 +53,22 @@ def test_torch_group_conv_equals_the_gather_definition(rng):
         got = conv(torch.as_tensor(x)).numpy()
     w = conv.linear.weight.detach().numpy().T
     np.testing.assert_allclose(got, group_conv(x, w, conv.linear.bias.detach().numpy()), atol=1e-5)
+
+
+@pytest.mark.parametrize("projection", [0, 12])
+def test_regress_coarse_aligned_equals_regress_on_permuted_source(tmp_path, rng, projection):
+    from yoho import group as G
+
+    torch.manual_seed(1)
+    model = YohoModel({**DEFAULT_ARCH, "regressor_projection": projection}).eval()
+    _randomise_batchnorm(model, rng)
+    export_weights(model, tmp_path / "w.npz", {"tag": "test"})
+    nets = YohoNetworks.load(tmp_path / "w.npz")
+    n0 = DEFAULT_ARCH["n0"]
+    f0_q, fl_q, f0_p, fl_p = (rng.normal(size=(4, 60, n0)).astype(np.float32) for _ in range(4))
+    coarse = np.array([0, 7, 33, 59])
+    aligned = [np.stack([G.permute_group_feature(f[i], g) for i, g in enumerate(coarse)])
+               for f in (f0_p, fl_p)]
+    expected = nets.regress(f0_q, fl_q, *aligned)
+    np.testing.assert_allclose(nets.regress_coarse_aligned(f0_q, fl_q, f0_p, fl_p, coarse),
+                               expected, atol=1e-5)

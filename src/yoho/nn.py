@@ -205,18 +205,46 @@ class YohoNetworks:
                 fl_p_aligned: NDArray) -> NDArray[np.float64]:
         """Residual rotation quaternions (C, 4) (w, x, y, z), R = R_eps @ R_c.
 
-        Inputs are (C, 60, n) each; the source features must already be permuted by the
-        coarse rotation (P_Rc).
+        Inputs are (C, 60, n0) each; the source features must already be permuted by the
+        coarse rotation (P_Rc). See :meth:`regress_coarse_aligned` for unpermuted ones.
         """
-        x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1)
-        return self.regress_group_major(np.ascontiguousarray(x.transpose(1, 0, 2)))
+        x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1).astype(np.float32)
+        x = np.ascontiguousarray(x.transpose(1, 0, 2))  # group-major (60, C, 4 n0)
+        if "regressor_project.0.weight" in self.params:
+            w, b = self.params["regressor_project.0.weight"], self.params["regressor_project.0.bias"]
+            x = (x.reshape(-1, x.shape[-1]) @ w + b).reshape(60, x.shape[1], -1)
+        return self._regress_group_major(x)
 
-    def regress_group_major(self, x: NDArray) -> NDArray[np.float64]:
-        """:meth:`regress` on the concatenated input laid out group-major, (60, C, 4 n0)."""
+    def regress_coarse_aligned(self, f0_q: NDArray, fl_q: NDArray, f0_p: NDArray, fl_p: NDArray,
+                               coarse: NDArray) -> NDArray[np.float64]:
+        """:meth:`regress` with P_Rc applied here: source features (C, 60, n0) in their own
+        frame and the coarse rotation indices (C,).
+
+        The input projection is linear per element, so it commutes with P_Rc: both sides are
+        projected first and only the projected source (fewer channels) is permuted.
+        """
+        perm = G.PERMUTATIONS[np.asarray(coarse)].T  # (60, C): (P_Rc F)[h] = F[perm[h]]
+        cols = np.arange(perm.shape[1])[None, :]
+        if "regressor_project.0.weight" not in self.params:
+            x = np.concatenate([f0_q.transpose(1, 0, 2), fl_q.transpose(1, 0, 2),
+                                f0_p[cols, perm], fl_p[cols, perm]], axis=-1, dtype=np.float32)
+            return self._regress_group_major(x)
+        w = self.params["regressor_project.0.weight"]
+        c, _, n0 = f0_q.shape
+
+        def project(f0: NDArray, fl: NDArray, w0: NDArray, w1: NDArray) -> NDArray:
+            # 2-D products: a (C, 60, n0) @ (n0, p) product would run C small ones.
+            return (f0.reshape(-1, n0) @ w0 + fl.reshape(-1, n0) @ w1).reshape(c, 60, -1)
+
+        y_q = project(f0_q, fl_q, w[:n0], w[n0:2 * n0])
+        y_p = project(f0_p, fl_p, w[2 * n0:3 * n0], w[3 * n0:])
+        x = y_q.transpose(1, 0, 2) + y_p[cols, perm] + self.params["regressor_project.0.bias"]
+        return self._regress_group_major(x)
+
+    def _regress_group_major(self, x: NDArray) -> NDArray[np.float64]:
+        """Group convs, per-element MLP and equivariant average on projected (60, C, c) input."""
         x = np.asarray(x, dtype=np.float32)
         n = x.shape[1]
-        if "regressor_project.0.weight" in self.params:  # per-element linear projection
-            x = x @ self.params["regressor_project.0.weight"] + self.params["regressor_project.0.bias"]
         for k in range(len(self._layers("regressor_conv"))):
             x = relu(self._conv(x, "regressor_conv", k))
         x = x.transpose(1, 0, 2).reshape(n * 60, -1)

@@ -113,14 +113,33 @@ class YohoExtractor:
                 "timing": np.array([t1 - t0, t2 - t1, t3 - t2])}
 
 
+_CHUNK = 1024
+
+
+def _pair_group_features(source: Features, target: Features, corr: NDArray
+                         ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """float32 (f0_q, fl_q, f0_p, fl_p), each (C, 60, n0), of the correspondences' keypoints."""
+    src, tgt = corr[:, 0], corr[:, 1]
+    return (target["f0"][tgt].astype(np.float32), target["fl"][tgt].astype(np.float32),
+            source["f0"][src].astype(np.float32), source["fl"][src].astype(np.float32))
+
+
+def _coarse_index(fl_q: NDArray, fl_p: NDArray) -> NDArray[np.int64]:
+    return np.argmax(G.coarse_rotation_scores(fl_q, fl_p), axis=1)
+
+
+def _refined(networks: YohoNetworks, feats: tuple, coarse: NDArray) -> NDArray[np.float64]:
+    q = networks.regress_coarse_aligned(*feats, coarse)
+    return quaternion_to_matrix(q) @ G.ROTATIONS[coarse]
+
+
 def coarse_rotations(source: Features, target: Features, corr: NDArray) -> NDArray[np.int64]:
     """Coarse rotation index (argmax over the 60 permutations of f_l) of each correspondence."""
     out = np.empty(len(corr), dtype=np.int64)
-    for s in range(0, len(corr), 1024):
-        c = corr[s:s + 1024]
-        scores = G.coarse_rotation_scores(target["fl"][c[:, 1]].astype(np.float32),
+    for s in range(0, len(corr), _CHUNK):
+        c = corr[s:s + _CHUNK]
+        out[s:s + _CHUNK] = _coarse_index(target["fl"][c[:, 1]].astype(np.float32),
                                           source["fl"][c[:, 0]].astype(np.float32))
-        out[s:s + 1024] = np.argmax(scores, axis=1)
     return out
 
 
@@ -128,17 +147,19 @@ def refined_rotations(networks: YohoNetworks, source: Features, target: Features
                       coarse: NDArray) -> NDArray[np.float64]:
     """Refined rotations R_r = R_eps R_c (C, 3, 3) from the rotation residual regressor."""
     out = np.empty((len(corr), 3, 3))
-    for s in range(0, len(corr), 1024):
-        c, g = corr[s:s + 1024], coarse[s:s + 1024]
-        # Gather straight into the regressor's group-major layout (60, n, channels):
-        # element h of P_Rc f_p is f_p[PERMUTATIONS[Rc, h]].
-        src_rows = G.PERMUTATIONS[g].T  # (60, n)
-        tgt_rows = np.broadcast_to(np.arange(60)[:, None], src_rows.shape)
-        x = np.concatenate([target["f0"][c[:, 1], tgt_rows], target["fl"][c[:, 1], tgt_rows],
-                            source["f0"][c[:, 0], src_rows], source["fl"][c[:, 0], src_rows]],
-                           axis=-1, dtype=np.float32)
-        q = networks.regress_group_major(x)
-        out[s:s + 1024] = quaternion_to_matrix(q) @ G.ROTATIONS[g]
+    for s in range(0, len(corr), _CHUNK):
+        feats = _pair_group_features(source, target, corr[s:s + _CHUNK])
+        out[s:s + _CHUNK] = _refined(networks, feats, coarse[s:s + _CHUNK])
+    return out
+
+
+def one_shot_rotations(networks: YohoNetworks, source: Features, target: Features,
+                       corr: NDArray) -> NDArray[np.float64]:
+    """Coarse then refined rotation (C, 3, 3) of each correspondence, gathering features once."""
+    out = np.empty((len(corr), 3, 3))
+    for s in range(0, len(corr), _CHUNK):
+        feats = _pair_group_features(source, target, corr[s:s + _CHUNK])
+        out[s:s + _CHUNK] = _refined(networks, feats, _coarse_index(feats[1], feats[3]))
     return out
 
 
@@ -158,8 +179,7 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
         res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed)
     else:
         def rotations_of(pick: NDArray) -> NDArray:  # only the sampled correspondences
-            coarse = coarse_rotations(source, target, corr[pick])
-            return refined_rotations(networks, source, target, corr[pick], coarse)
+            return one_shot_rotations(networks, source, target, corr[pick])
 
         res = ransac_one_shot(src, tgt, rotations_of, threshold, iters, seed)
     info["estimate_s"] = time.perf_counter() - t0
@@ -189,7 +209,7 @@ class YohoMethod:
     def feature_config(self) -> dict:
         """What the features depend on (not the estimator): the cache key of the harness."""
         cfg = self.config()
-        for key in ("method", "iters", "inlier_threshold"):
+        for key in ("method", "iters", "inlier_threshold", "weights"):  # weights: by sha1, not path
             cfg.pop(key)
         return cfg
 

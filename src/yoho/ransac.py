@@ -62,18 +62,29 @@ def count_inliers(rotations: NDArray, translations: NDArray, source: NDArray, ta
 
 
 def refine_on_inliers(T: NDArray, source: NDArray, target: NDArray, threshold: float,
-                      rounds: int = 3) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Least-squares refit on the inliers of T, repeated ``rounds`` times."""
-    inliers = _inlier_mask(T, source, target, threshold)
-    for _ in range(rounds):
-        if inliers.sum() < 3:
+                      rounds: int = 3, widen: float = 1.0
+                      ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Least-squares refits on the inliers of T (a local optimisation of one hypothesis).
+
+    The refit thresholds shrink geometrically from ``widen * threshold`` to ``threshold`` over
+    ``rounds`` refits, then ``rounds`` more at ``threshold``: a wider first refit lets a roughly
+    right hypothesis (a one-shot rotation a few degrees off) gather the true inliers it just
+    misses. The refit with the most inliers at ``threshold`` is kept (the first on ties).
+
+    Returns:
+        T_target_source (4, 4) and its inlier mask at ``threshold``.
+    """
+    best_T, best_inliers = T, _inlier_mask(T, source, target, threshold)
+    current = T
+    for thr in np.concatenate([np.geomspace(widen, 1.0, rounds), np.ones(rounds)]) * threshold:
+        support = _inlier_mask(current, source, target, thr)
+        if support.sum() < 3:
             break
-        T_new = kabsch(source[inliers], target[inliers])
-        new_inliers = _inlier_mask(T_new, source, target, threshold)
-        if new_inliers.sum() < inliers.sum():
-            break
-        T, inliers = T_new, new_inliers
-    return T, inliers
+        current = kabsch(source[support], target[support])
+        inliers = _inlier_mask(current, source, target, threshold)
+        if inliers.sum() > best_inliers.sum():
+            best_T, best_inliers = current, inliers
+    return best_T, best_inliers
 
 
 def _inlier_mask(T: NDArray, source: NDArray, target: NDArray, threshold: float) -> NDArray[np.bool_]:
@@ -81,18 +92,24 @@ def _inlier_mask(T: NDArray, source: NDArray, target: NDArray, threshold: float)
     return d < threshold
 
 
+REFIT_WIDEN = 3.0
+"""First-refit threshold of the local optimisation, in multiples of the inlier threshold
+(chosen on the validation scene: 1, 2 and 3 were tried; 3 helped YOHO-O on 3DLoMatch most)."""
+
+
 def _best(rotations, translations, source, target, threshold, refine_top: int = 10) -> RansacResult:
     """Refit the ``refine_top`` best-scoring hypotheses on their inliers; keep the best refit.
 
-    Refitting a few runners-up as well as the winner costs little and rescues cases where a
-    slightly wrong hypothesis has the most inliers but a nearby one refits better.
+    Each refit is a local optimisation (:func:`refine_on_inliers`, first with a wider
+    threshold). Refitting a few runners-up as well as the winner costs little and rescues
+    cases where a slightly wrong hypothesis has the most inliers but a nearby one refits better.
     """
     counts = count_inliers(rotations, translations, source, target, threshold)
     order = np.argsort(-counts, kind="stable")[:refine_top]  # ties: first hypothesis first
     best: tuple | None = None
     for k in order:
         T, inliers = refine_on_inliers(make_transform(rotations[k], translations[k]),
-                                       source, target, threshold)
+                                       source, target, threshold, widen=REFIT_WIDEN)
         if best is None or inliers.sum() > best[1].sum():
             best = (T, inliers)
     return RansacResult(best[0], best[1], len(rotations))
