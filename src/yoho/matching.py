@@ -44,9 +44,11 @@ def mutual_nearest_neighbours(source_descriptors: NDArray, target_descriptors: N
                               chunk: int = 2048) -> NDArray[np.int64]:
     """Pairs (s, t) where t is s's nearest target descriptor and s is t's nearest source one.
 
-    One pass over the (N, M) distance matrix, in row chunks: each chunk gives its rows' nearest
-    targets and updates every target's nearest distance so far. A source s with nearest target
-    t is mutual when no source is closer to t; on exact ties the smallest source index wins.
+    One pass over the (N, M) matrix of half squared distances, in row chunks, each chunk one
+    matrix product of augmented rows [a, |a|^2 / 2, 1] . [-b, 1, |b|^2 / 2] (no further passes
+    to add the norms): each chunk gives its rows' nearest targets and updates every target's
+    nearest distance so far. A source s with nearest target t is mutual when no source is
+    closer to t; on exact ties the smallest source index wins.
 
     Args:
         source_descriptors: (N, D).
@@ -58,14 +60,15 @@ def mutual_nearest_neighbours(source_descriptors: NDArray, target_descriptors: N
         return np.zeros((0, 2), dtype=np.int64)
     src = np.asarray(source_descriptors, dtype=np.float32)
     tgt = np.asarray(target_descriptors, dtype=np.float32)
-    tgt_sq = np.einsum("md,md->m", tgt, tgt)
-    src_half_sq = 0.5 * np.einsum("nd,nd->n", src, src)
+    ones_s, ones_t = np.ones((len(src), 1), np.float32), np.ones((len(tgt), 1), np.float32)
+    src_aug = np.hstack([src, 0.5 * np.einsum("nd,nd->n", src, src)[:, None], ones_s])
+    tgt_aug_t = np.ascontiguousarray(
+        np.hstack([-tgt, ones_t, 0.5 * np.einsum("md,md->m", tgt, tgt)[:, None]]).T)
     s2t = np.empty(len(src), dtype=np.int64)
     row_best = np.empty(len(src), dtype=np.float32)  # half squared distance to s2t
     col_best = np.full(len(tgt), np.inf, dtype=np.float32)
     for start in range(0, len(src), chunk):
-        d = _half_sq_distances(src[start:start + chunk], tgt, tgt_sq)
-        d += src_half_sq[start:start + chunk, None]
+        d = src_aug[start:start + chunk] @ tgt_aug_t
         best = np.argmin(d, axis=1)
         s2t[start:start + chunk] = best
         row_best[start:start + chunk] = d[np.arange(len(d)), best]
