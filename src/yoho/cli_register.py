@@ -24,9 +24,18 @@ def _print_result(res, as_json: bool) -> None:
     print("time: " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in t.items()))
 
 
-def _cmd_register(args) -> int:
+def _save_aligned_pair(path: str, T_target_source, source, target) -> None:
+    """Write the source moved into the target frame (orange) and the target (blue) as one .ply."""
     from yoho.geometry import apply_transform
-    from yoho.io import read_point_cloud, write_ply, write_transform
+    from yoho.io import write_ply
+
+    moved = apply_transform(T_target_source, source)
+    colors = np.vstack([np.tile([230, 120, 30], (len(moved), 1)), np.tile([40, 120, 230], (len(target), 1))])
+    write_ply(path, np.vstack([moved, target]), colors=colors)
+
+
+def _cmd_register(args) -> int:
+    from yoho.io import read_point_cloud, write_transform
     from yoho.pipeline import register
 
     source = read_point_cloud(args.source)
@@ -40,9 +49,7 @@ def _cmd_register(args) -> int:
     if args.out:
         write_transform(args.out, res.T_target_source)
     if args.save_merged:
-        moved = apply_transform(res.T_target_source, source)
-        colors = np.vstack([np.tile([230, 120, 30], (len(moved), 1)), np.tile([40, 120, 230], (len(target), 1))])
-        write_ply(args.save_merged, np.vstack([moved, target]), colors=colors)
+        _save_aligned_pair(args.save_merged, res.T_target_source, source, target)
     return 0 if res.confident else 3
 
 
@@ -78,12 +85,7 @@ def _cmd_demo(args) -> int:
     print(f"error against the known ground truth: rotation {rre:.2f} deg, translation {rte * 100:.1f} cm"
           f" -> {'success' if ok else 'FAILED'}")
     if args.save_merged:
-        from yoho.geometry import apply_transform
-        from yoho.io import write_ply
-
-        moved = apply_transform(res.T_target_source, ex.source)
-        colors = np.vstack([np.tile([230, 120, 30], (len(moved), 1)), np.tile([40, 120, 230], (len(ex.target), 1))])
-        write_ply(args.save_merged, np.vstack([moved, ex.target]), colors=colors)
+        _save_aligned_pair(args.save_merged, res.T_target_source, ex.source, ex.target)
         print(f"wrote {args.save_merged}")
     return 0 if ok else 1
 

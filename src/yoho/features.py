@@ -114,6 +114,16 @@ def patch_planarity(offsets: NDArray, valid: NDArray) -> NDArray[np.float64]:
     return ev[:, 0] / np.maximum(ev.sum(axis=1), 1e-12)
 
 
+MIN_PATCH_POINTS = 8
+
+
+def usable_patches(offsets: NDArray, valid: NDArray, planarity_min: float) -> NDArray[np.bool_]:
+    """(N,) mask of patches fit for rotation estimation: at least ``MIN_PATCH_POINTS`` points
+    and a smallest PCA eigenvalue ratio of at least ``planarity_min`` (the appendix's planar
+    keypoint filter). Training and inference share this rule."""
+    return (patch_planarity(offsets, valid) >= planarity_min) & (valid.sum(axis=1) >= MIN_PATCH_POINTS)
+
+
 def select_keypoints(points: NDArray, n: int, seed: int) -> NDArray[np.int64]:
     """Seeded random choice of ``n`` point indices (all points, in order, if there are fewer)."""
     if len(points) <= n:

@@ -6,18 +6,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 
-def _half_sq_distances(block: NDArray, database: NDArray, db_sq: NDArray) -> NDArray:
-    """(n, M) values ||b||^2 / 2 - a.b for a (n, D) block of rows a and (M, D) rows b.
-
-    That is half the squared distance minus ||a||^2 / 2: the row argmins are those of the
-    distance, and adding ``||a||^2 / 2`` per row gives half the squared distance.
-    """
-    out = block @ database.T
-    out *= -1.0
-    out += 0.5 * db_sq[None, :]
-    return out
-
-
 def nearest_neighbours(queries: NDArray, database: NDArray, chunk: int = 2048
                        ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Exact L2 nearest neighbour in ``database`` (M, D) of every row of ``queries`` (N, D).
@@ -32,11 +20,12 @@ def nearest_neighbours(queries: NDArray, database: NDArray, chunk: int = 2048
     dist = np.empty(len(q), dtype=np.float64)
     for start in range(0, len(q), chunk):
         block = q[start:start + chunk]
-        d = _half_sq_distances(block, db, db_sq)
+        # ||a - b||^2 = ||a||^2 + ||b||^2 - 2 a.b ; the ||a||^2 term does not change the argmin.
+        d = db_sq[None, :] - 2.0 * (block @ db.T)
         best = np.argmin(d, axis=1)
         idx[start:start + chunk] = best
         dist[start:start + chunk] = np.maximum(
-            2.0 * d[np.arange(len(block)), best] + np.einsum("nd,nd->n", block, block), 0.0)
+            d[np.arange(len(block)), best] + np.einsum("nd,nd->n", block, block), 0.0)
     return idx, dist
 
 

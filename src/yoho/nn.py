@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from yoho import group as G
 from yoho.errors import YohoError
-from yoho.features import PatchConfig
+from yoho.features import BIN_PERMUTATIONS, PatchConfig
 from yoho.geometry import matrix_to_quaternion
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "yoho_pn.npz"
@@ -164,8 +164,6 @@ class YohoNetworks:
         with rows permuted by the inverse of that permutation; one product serves all copies.
         """
         if "backbone_w1" not in self._derived:
-            from yoho.features import BIN_PERMUTATIONS
-
             w1 = self.params["backbone.0.weight"]  # (60 S, h)
             s = w1.shape[0] // 60
             w1 = w1.reshape(60, s, -1)
@@ -208,12 +206,8 @@ class YohoNetworks:
         Inputs are (C, 60, n0) each; the source features must already be permuted by the
         coarse rotation (P_Rc). See :meth:`regress_coarse_aligned` for unpermuted ones.
         """
-        x = np.concatenate([f0_q, fl_q, f0_p_aligned, fl_p_aligned], axis=-1).astype(np.float32)
-        x = np.ascontiguousarray(x.transpose(1, 0, 2))  # group-major (60, C, 4 n0)
-        if "regressor_project.0.weight" in self.params:
-            w, b = self.params["regressor_project.0.weight"], self.params["regressor_project.0.bias"]
-            x = (x.reshape(-1, x.shape[-1]) @ w + b).reshape(60, x.shape[1], -1)
-        return self._regress_group_major(x)
+        identity = np.zeros(len(f0_q), dtype=np.int64)  # P_0 is the identity permutation
+        return self.regress_coarse_aligned(f0_q, fl_q, f0_p_aligned, fl_p_aligned, identity)
 
     def regress_coarse_aligned(self, f0_q: NDArray, fl_q: NDArray, f0_p: NDArray, fl_p: NDArray,
                                coarse: NDArray) -> NDArray[np.float64]:

@@ -18,8 +18,8 @@ from scipy.spatial import cKDTree
 
 from yoho import group as G
 from yoho.errors import InputError
-from yoho.features import (PatchConfig, bin_patches, patch_offsets, patch_planarity,
-                           select_keypoints)
+from yoho.features import (PatchConfig, bin_patches, patch_offsets, select_keypoints,
+                           usable_patches)
 from yoho.geometry import quaternion_to_matrix
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
@@ -96,7 +96,7 @@ class YohoExtractor:
         # Draw extra candidates so that planar ones can be dropped.
         candidates = down[select_keypoints(down, int(cfg.num_keypoints * 1.25), seed)]
         offsets, valid = patch_offsets(support, candidates, cfg.patch, cKDTree(support))
-        keep = (patch_planarity(offsets, valid) >= cfg.planarity_min) & (valid.sum(axis=1) >= 8)
+        keep = usable_patches(offsets, valid, cfg.planarity_min)
         keep_idx = np.flatnonzero(keep)[: cfg.num_keypoints]
         if len(keep_idx) < MIN_KEYPOINTS:
             raise InputError(

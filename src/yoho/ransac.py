@@ -6,7 +6,8 @@
 * ``ransac_one_shot`` (YOHO-O): one correspondence per hypothesis, R = R_r, t = q - R p.
 
 Every estimator scores hypotheses by the number of correspondences within
-``inlier_threshold`` (metres) and refits the best one by least squares on its inliers.
+``inlier_threshold`` (metres), refits its 10 best by iterated least squares on their inliers
+(:func:`refine_on_inliers`) and keeps the refit with the most inliers.
 """
 
 from __future__ import annotations

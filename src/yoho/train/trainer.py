@@ -22,7 +22,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from yoho import group as G
-from yoho.features import PatchConfig, bin_patches, patch_offsets, patch_planarity
+from yoho.features import PatchConfig, bin_patches, patch_offsets, usable_patches
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
@@ -80,9 +80,8 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
         p, q = cand[ok], t_down[idx[ok]]
         off_p, val_p = patch_offsets(s_sup, p, cfg.patch, s_tree)
         off_q, val_q = patch_offsets(t_sup, q, cfg.patch, t_tree)
-        keep = ((patch_planarity(off_p, val_p) >= cfg.planarity_min)
-                & (patch_planarity(off_q, val_q) >= cfg.planarity_min)
-                & (val_p.sum(1) >= 8) & (val_q.sum(1) >= 8))
+        keep = (usable_patches(off_p, val_p, cfg.planarity_min)
+                & usable_patches(off_q, val_q, cfg.planarity_min))
         keep = np.flatnonzero(keep)[:per_pair]
         if len(keep) == 0:
             continue
