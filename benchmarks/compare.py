@@ -18,7 +18,8 @@ from statistics import median
 from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
 from yoho.methods import make_method
 
-TARGETS = {"feature_s_per_fragment": 2.0, "registration_s_per_pair": 0.1, "peak_rss_mb": 4096}
+TARGETS = {"feature_s_per_fragment": 2.0, "registration_time_ratio_vs_fpfh": 0.35,
+           "icp_s_per_pair": 0.3, "peak_rss_mb": 4096}
 
 
 def _summarise(per_seed: list[dict]) -> dict:
@@ -31,7 +32,9 @@ def _summarise(per_seed: list[dict]) -> dict:
             "FMR": mean([r["mean"]["FMR"] for r in per_seed]),
             "IR": mean([r["mean"]["IR"] for r in per_seed]),
             "feature_s_per_fragment": median([r["timing"]["feature_s_per_fragment_median"] for r in per_seed]),
-            "registration_s_per_pair": median([r["timing"]["registration_s_per_pair_median"] for r in per_seed])}
+            "registration_s_per_pair": median([r["timing"]["registration_s_per_pair_median"] for r in per_seed]),
+            "icp_s_per_pair": (median([r["timing"]["icp_s_per_pair_median"] for r in per_seed])
+                               if per_seed[0]["timing"].get("icp_s_per_pair_median") is not None else None)}
 
 
 def main(argv=None) -> int:
@@ -41,6 +44,8 @@ def main(argv=None) -> int:
     ap.add_argument("--benchmarks", nargs="*", default=["3DMatch", "3DLoMatch"])
     ap.add_argument("--methods", nargs="*", default=["yoho-o", "yoho-c", "ransac"])
     ap.add_argument("--variants", nargs="*", default=["origin", "rotated"])
+    ap.add_argument("--refines", nargs="*", default=["none"], choices=["none", "icp"],
+                    help="final alignment(s) to score, for every method alike")
     ap.add_argument("--iters", type=int, default=1000)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0])
     ap.add_argument("--baseline-iters", type=int, default=50_000)
@@ -52,9 +57,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     report: dict = {"runs": {}, "targets": TARGETS, "seeds": args.seeds}
-    for variant in args.variants:
+    for variant, refine in [(v, r) for v in args.variants for r in args.refines]:
         for bench in args.benchmarks:
-            key = f"{bench}/{variant}"
+            key = f"{bench}/{variant}" + ("" if refine == "none" else f"/refine-{refine}")
             runs: dict[str, list[dict]] = {}
             for seed in args.seeds:  # seeds keypoints, rotations (rotated variant) and RANSAC
                 for name in ["fpfh-ransac"] + args.methods:
@@ -62,7 +67,8 @@ def main(argv=None) -> int:
                     method = make_method(name, iters=iters, weights=args.weights)
                     res = run_benchmark(args.data, bench, method, rotated=variant == "rotated",
                                         scenes=args.scenes, max_pairs=args.max_pairs, seed=seed,
-                                        cache_dir=Path(args.cache_dir), progress=False)
+                                        cache_dir=Path(args.cache_dir), progress=False,
+                                        refine=refine)
                     print(f"seed {seed}\n{format_table(res)}", flush=True)
                     res.pop("pairs")
                     runs.setdefault(name, []).append(res)
@@ -83,7 +89,9 @@ def main(argv=None) -> int:
                     f"  registration x{s['registration_time_ratio_vs_fpfh']:.2f}")
                 per_seed = " ".join(f"{v:.3f}" for v in s["RR_per_seed"])
                 print(f"  {name:12s} RR {s['RR']:.3f} ({per_seed})  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
-                      f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s{extra}",
+                      f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s"
+                      + (f"  icp {s['icp_s_per_pair']:.3f} s" if s["icp_s_per_pair"] is not None else "")
+                      + extra,
                       flush=True)
     import resource
 

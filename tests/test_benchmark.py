@@ -81,3 +81,50 @@ def test_wrong_method_scores_zero(tiny):
     res = run_benchmark(root, "3DMatch", OracleMethod(by_hash, wrong=True), cache_dir=None, progress=False)
     assert res["mean"]["RR"] == 0.0
     assert res["pooled"]["IR"] < 0.2
+
+
+class NearMissMethod(OracleMethod):
+    """The oracle's transform, then turned by 6 degrees about the aligned source's centre."""
+
+    name = "near-miss"
+
+    def extract(self, points, seed):
+        return {**super().extract(points, seed), "centre": np.asarray(points, float).mean(axis=0)}
+
+    def register(self, source, target, seed):
+        from scipy.spatial.transform import Rotation
+        from yoho.geometry import make_transform
+
+        out = super().register(source, target, seed)
+        c = apply_transform(out.T_target_source, source["centre"][None])[0]
+        R = Rotation.from_rotvec(np.deg2rad(6.0) * np.array([0.6, 0.0, 0.8])).as_matrix()
+        out.T_target_source = make_transform(R, c - R @ c + 0.05) @ out.T_target_source
+        return out
+
+
+def test_refine_icp_turns_near_misses_into_successes_and_is_recorded(tiny):
+    root, by_hash = tiny
+    raw = run_benchmark(root, "3DMatch", NearMissMethod(by_hash), cache_dir=None, progress=False)
+    fine = run_benchmark(root, "3DMatch", NearMissMethod(by_hash), cache_dir=None, progress=False,
+                         refine="icp")
+    assert raw["config"]["refine"] == "none" and raw["timing"]["icp_s_per_pair_median"] is None
+    assert fine["config"]["refine"] == "icp" and fine["timing"]["icp_s_per_pair_median"] > 0
+    # Every RR pair that overlaps (>= 20 % of the source within 5 cm at the GT) is a near
+    # miss before ICP and a success after; the tiny set's low-overlap pair is left out.
+    from yoho.datasets import load_benchmark
+    from yoho.icp import alignment_fitness, prepare_icp_cloud
+
+    bench = load_benchmark(root)
+    gt = {(p.i, p.j): p.T_target_source for p in bench.scenes[0].pairs}
+    cloud = {k: prepare_icp_cloud(bench.load_fragment(bench.scenes[0], k), 0.025) for k in range(4)}
+    overlapping = [(i, j) for (i, j) in gt if j - i > 1
+                   and alignment_fitness(cloud[j], cloud[i], gt[(i, j)])[0] >= 0.2]
+    assert len(overlapping) >= 2
+    before = {(p["i"], p["j"]): p for p in raw["pairs"]}
+    after = {(p["i"], p["j"]): p for p in fine["pairs"]}
+    for key in overlapping:
+        assert not before[key]["success"] and before[key]["RRE_deg"] > 5.5
+        assert after[key]["success"] and after[key]["RRE_deg"] < 1.0, after[key]
+    assert all("icp_fitness" in p for p in fine["pairs"])
+    assert "refine icp" in format_table(fine)
+    assert fine["mean"]["IR"] == raw["mean"]["IR"]  # the descriptors are scored before refinement

@@ -1,11 +1,13 @@
 """Exact equivariance of binning, backbone, embedder and regressor over all 60 rotations."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from yoho import group as G
-from yoho.features import (BIN_DIRECTIONS, BIN_PERMUTATIONS, PatchConfig, bin_patches, patch_offsets,
-                           patch_planarity)
+from yoho.features import (BIN_DIRECTIONS, BIN_PERMUTATIONS, CHANNELS, PatchConfig, bin_patches,
+                           extract_patches, patch_offsets, patch_planarity, support_cloud)
 from yoho.geometry import quaternion_to_matrix
 from yoho.nn import YohoNetworks
 
@@ -124,3 +126,50 @@ def test_planarity_separates_plane_from_corner(rng):
     p_plane = patch_planarity(*patch_offsets(plane, centre, CFG))
     p_corner = patch_planarity(*patch_offsets(corner, centre, CFG))
     assert p_plane[0] < 0.005 < p_corner[0]
+
+
+ALL_CHANNELS = PatchConfig(channels=CHANNELS)
+
+
+@pytest.fixture
+def normal_patches(rng):
+    """Random patches with normals, read from a support cloud as at inference."""
+    support = rng.uniform(-0.3, 0.3, size=(800, 3))
+    support, normals, tree = support_cloud(support, dataclasses.replace(ALL_CHANNELS, support_voxel=0.02))
+    keypoints = rng.uniform(-0.05, 0.05, size=(4, 3))
+    return extract_patches(support, normals, keypoints, ALL_CHANNELS, tree)
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_every_channel_rotating_patch_permutes_bins(normal_patches, m):
+    """Normals rotate with the patch; every channel's histogram is permuted exactly."""
+    R = np.broadcast_to(G.ROTATIONS[m], (len(normal_patches), 3, 3))
+    rotated = bin_patches(normal_patches.rotated(R), cfg=ALL_CHANNELS)
+    np.testing.assert_allclose(rotated, bin_patches(normal_patches, cfg=ALL_CHANNELS)[:, BIN_PERMUTATIONS[m]],
+                               atol=1e-6)
+
+
+def test_normal_channels_ignore_the_normals_sign(normal_patches):
+    flipped = dataclasses.replace(normal_patches, normals=-normal_patches.normals,
+                                  centre_normals=-normal_patches.centre_normals)
+    np.testing.assert_allclose(bin_patches(flipped, cfg=ALL_CHANNELS), bin_patches(normal_patches, cfg=ALL_CHANNELS),
+                               atol=1e-6)
+
+
+def test_channel_layout_follows_the_config(normal_patches):
+    full = bin_patches(normal_patches, cfg=ALL_CHANNELS)
+    s = ALL_CHANNELS.n_shells
+    assert full.shape[2] == ALL_CHANNELS.bin_features == s * len(CHANNELS)
+    for k, name in enumerate(CHANNELS):
+        one = bin_patches(normal_patches, cfg=PatchConfig(channels=(name,)))
+        np.testing.assert_allclose(full[..., k * s:(k + 1) * s], one, atol=1e-7)
+    # weighted channels never exceed the density; every channel sums to at most 1
+    assert np.all(full[..., s:3 * s] <= np.tile(full[..., :s], 2) + 1e-6)
+    np.testing.assert_allclose(full[..., 3 * s:].sum(axis=(1, 2)), 1.0, atol=1e-5)
+
+
+def test_unknown_channel_and_missing_normals_are_refused(normal_patches):
+    with pytest.raises(ValueError, match="channels"):
+        PatchConfig(channels=("curvature",))
+    with pytest.raises(ValueError, match="normals"):
+        bin_patches(normal_patches.offsets, normal_patches.valid, ALL_CHANNELS)

@@ -26,7 +26,7 @@ def test_numpy_matches_torch(tmp_path, rng, projection):
     path = tmp_path / "w.npz"
     export_weights(model, path, {"tag": "test"})
     nets = YohoNetworks.load(path)
-    hist = rng.random(size=(5, 60, DEFAULT_ARCH["n_shells"])).astype(np.float32)
+    hist = rng.random(size=(5, 60, DEFAULT_ARCH["bin_features"])).astype(np.float32)
     hist /= hist.sum(axis=(1, 2), keepdims=True)
     with torch.no_grad():
         f0_t = model.backbone(torch.as_tensor(hist))

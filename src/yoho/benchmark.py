@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from yoho import __version__
 from yoho.datasets import BenchmarkScene, RegistrationBenchmark, load_benchmark
+from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud, refine_icp
 from yoho.methods import RegistrationMethod
 from yoho.metrics import (
     counts_for_registration_recall,
@@ -144,7 +145,8 @@ def _summary(ir: list[float], success: list[bool], rre: list[float], rte: list[f
 def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMethod, *,
                   max_pairs: int | None = None, rotated: bool = False, seed: int = 0,
                   cache_dir: Path | None = DEFAULT_CACHE, scenes: list[str] | None = None,
-                  progress: bool = True, feature_memory_mb: float = 1500.0) -> dict:
+                  progress: bool = True, feature_memory_mb: float = 1500.0, refine: str = "none",
+                  icp_voxel: float = 0.025) -> dict:
     """Run ``method`` on every scene of ``benchmark`` found under ``data_root``.
 
     Args:
@@ -155,9 +157,13 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
         scenes: restrict to these scene names (default: every scene found).
         feature_memory_mb: with a cache, hold at most this much of a scene's features in
             memory and re-read the rest from the cache when a pair needs them.
+        refine: "none" (the paper's protocol) or "icp": refine every estimate with
+            :func:`yoho.icp.refine_icp` on the fragments voxelised at ``icp_voxel`` (the same
+            for every method, so comparisons stay fair). Its time is reported separately.
     Returns:
         The results dictionary (see the README for its schema). Fractions lie in [0, 1].
     """
+    check_refine(refine)
     bench = load_benchmark(data_root, benchmark, rotation_seed=seed if rotated else None)
     chosen = [s for s in bench.scenes if scenes is None or s.name in scenes]
     cache = FeatureCache(cache_dir, method, {"rotation_seed": bench.rotation_seed, "seed": seed})
@@ -165,6 +171,7 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
     pairs_out: list[dict] = []
     feature_seconds: list[float] = []
     pair_seconds: list[float] = []
+    icp_seconds: list[float] = []
     pooled = {"ir": [], "success": [], "rre": [], "rte": []}
     for scene in chosen:
         pairs = scene.pairs[:max_pairs] if max_pairs else scene.pairs
@@ -172,6 +179,7 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
         feats = _SceneFeatures(bench, scene, ids, method, cache, seed, progress,
                                int(feature_memory_mb * 1e6))
         feature_seconds += feats.seconds
+        icp_clouds: dict[int, IcpCloud] = {}
         ir_list, succ, rre_list, rte_list = [], [], [], []
         for pair in tqdm(pairs, desc=f"{scene.name[:28]:28s} pairs", unit=" pairs",
                          disable=not progress, leave=False):
@@ -180,15 +188,25 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
             t0 = time.perf_counter()
             outcome = method.register(src, tgt, seed=_pair_seed(seed, scene.name, pair.i, pair.j))
             pair_seconds.append(time.perf_counter() - t0)
+            T_est = outcome.T_target_source
+            record = {"scene": scene.name, "i": pair.i, "j": pair.j}
+            if refine == "icp":
+                for k in (pair.i, pair.j):  # prepared once per fragment, outside the timing
+                    if k not in icp_clouds:
+                        icp_clouds[k] = prepare_icp_cloud(bench.load_fragment(scene, k), icp_voxel)
+                t0 = time.perf_counter()
+                icp = refine_icp(icp_clouds[pair.j], icp_clouds[pair.i], T_est)
+                icp_seconds.append(time.perf_counter() - t0)
+                T_est = icp.T_target_source
+                record.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)
             corr = outcome.correspondences
             ir = inlier_ratio(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], T_gt)
             ir_list.append(ir)
-            record = {"scene": scene.name, "i": pair.i, "j": pair.j, "IR": ir,
-                      "n_correspondences": int(len(corr)), "n_inliers": outcome.num_inliers}
-            rre, rte = rre_rte(outcome.T_target_source, T_gt)
+            record.update(IR=ir, n_correspondences=int(len(corr)), n_inliers=outcome.num_inliers)
+            rre, rte = rre_rte(T_est, T_gt)
             record.update(RRE_deg=rre, RTE_m=rte)
             if counts_for_registration_recall(pair.i, pair.j) and info is not None:
-                rmse_sq = transformation_rmse_sq(outcome.T_target_source, T_gt, info)
+                rmse_sq = transformation_rmse_sq(T_est, T_gt, info)
                 ok = rmse_sq <= RMSE_THRESHOLD_M ** 2
                 succ.append(ok)
                 record.update(rmse=float(np.sqrt(max(rmse_sq, 0.0))), success=bool(ok))
@@ -213,11 +231,14 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
             "feature_s_per_fragment_median": median(feature_seconds) if feature_seconds else None,
             "registration_s_per_pair_median": median(pair_seconds) if pair_seconds else None,
             "registration_s_per_pair_mean": float(np.mean(pair_seconds)) if pair_seconds else None,
+            "icp_s_per_pair_median": median(icp_seconds) if icp_seconds else None,
+            "icp_s_per_pair_mean": float(np.mean(icp_seconds)) if icp_seconds else None,
             "n_fragments": len(feature_seconds),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         },
         "config": {**method.config(), "data_root": str(data_root), "rotated": rotated,
-                   "seed": seed, "max_pairs": max_pairs},
+                   "seed": seed, "max_pairs": max_pairs, "refine": refine,
+                   "icp_voxel": icp_voxel if refine == "icp" else None},
         "version": __version__,
         "pairs": pairs_out,
     }
@@ -227,7 +248,8 @@ def format_table(results: dict) -> str:
     """A plain-text table: one row per scene, then the mean and the pooled rows."""
     head = f"{'scene':52s} {'pairs':>5s} {'FMR':>6s} {'IR':>6s} {'RR':>6s} {'RRE°':>6s} {'RTE m':>6s}"
     lines = [f"{results['method']} on {results['benchmark']}"
-             + (" (rotated)" if results["config"].get("rotated") else ""), head, "-" * len(head)]
+             + (" (rotated)" if results["config"].get("rotated") else "")
+             + (" (refine icp)" if results["config"].get("refine") == "icp" else ""), head, "-" * len(head)]
 
     def row(name, s, n):
         return (f"{name:52s} {n:>5} {s['FMR']:6.3f} {s['IR']:6.3f} {s['RR']:6.3f} "
@@ -241,5 +263,7 @@ def format_table(results: dict) -> str:
     t = results["timing"]
     lines.append(f"features {t['feature_s_per_fragment_median']:.3f} s/fragment (median), "
                  f"registration {t['registration_s_per_pair_median']:.3f} s/pair (median), "
-                 f"peak RSS {t['peak_rss_mb']:.0f} MB")
+                 + (f"ICP {t['icp_s_per_pair_median']:.3f} s/pair (median), "
+                    if t.get("icp_s_per_pair_median") is not None else "")
+                 + f"peak RSS {t['peak_rss_mb']:.0f} MB")
     return "\n".join(lines)

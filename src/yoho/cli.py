@@ -42,6 +42,9 @@ def _add_benchmark(sub) -> None:
     p.add_argument("--no-cache", action="store_true", help="do not read or write the feature cache")
     p.add_argument("--out", default=None, help="write the results JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from yoho.cli_register import add_refine_option
+
+    add_refine_option(p, "none")  # the paper's protocol: no refinement
 
 
 def _cmd_benchmark(args) -> int:
@@ -53,7 +56,7 @@ def _cmd_benchmark(args) -> int:
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE
     results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
                             rotated=args.rotated, seed=args.seed, cache_dir=cache,
-                            scenes=args.scenes, progress=not args.quiet)
+                            scenes=args.scenes, progress=not args.quiet, refine=args.refine)
     print(format_table(results))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

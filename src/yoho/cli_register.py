@@ -20,6 +20,8 @@ def _print_result(res, as_json: bool) -> None:
     print("T_target_source (maps source points into the target frame):")
     for row in res.T_target_source:
         print("  " + " ".join(f"{v:12.6f}" for v in row))
+    if res.icp_fitness is not None:
+        print(f"ICP: fitness {res.icp_fitness:.3f}, point-to-plane RMSE {res.icp_rmse:.4g}")
     t = res.timings
     print("time: " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in t.items()))
 
@@ -42,7 +44,7 @@ def _cmd_register(args) -> int:
     target = read_point_cloud(args.target)
     res = register(source, target, method=args.method, voxel_size=args.voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
-                   weights=args.weights, icp=args.icp)
+                   weights=args.weights, refine=args.refine)
     _print_result(res, args.json)
     if not res.confident:
         print(f"warning: {res.message}", file=sys.stderr)
@@ -59,7 +61,7 @@ def _cmd_merge(args) -> int:
 
     clouds = [read_point_cloud(p) for p in args.scans]
     merged = merge_scans(clouds, method=args.method, voxel_size=args.voxel_size, iters=args.iters,
-                         seed=args.seed, weights=args.weights)
+                         seed=args.seed, weights=args.weights, refine=args.refine)
     for k, (path, T) in enumerate(zip(args.scans, merged.T_world_scan)):
         print(f"{path}: {'ok' if merged.connected[k] else 'NOT REGISTERED'}")
         if args.poses_dir:
@@ -114,6 +116,16 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def add_refine_option(p, default: str) -> None:
+    """The one ``--refine`` option of register, merge and benchmark."""
+    from yoho.icp import REFINE_CHOICES
+
+    p.add_argument("--refine", default=default, choices=REFINE_CHOICES,
+                   help="final alignment: icp = robust coarse-to-fine point-to-plane ICP on the "
+                        f"voxelised clouds, from the RANSAC estimate; none = the RANSAC estimate "
+                        f"(default {default})")
+
+
 def _common(p, iters_default=1000) -> None:
     p.add_argument("--method", default="yoho-o", choices=["yoho-o", "yoho-c", "ransac"],
                    help="yoho-o: one correspondence per hypothesis; yoho-c: triplets sharing a coarse "
@@ -134,7 +146,7 @@ def add_commands(sub) -> None:
     p.add_argument("--voxel-size", type=float, default=0.025,
                    help="keypoint grid in the data's units (default 0.025, i.e. 2.5 cm for metres)")
     p.add_argument("--keypoints", type=int, default=5000)
-    p.add_argument("--icp", action="store_true", help="refine with point-to-plane ICP")
+    add_refine_option(p, "icp")
     p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--save-merged", default=None, help="write SRC (moved, orange) + TGT (blue) as .ply")
@@ -148,6 +160,7 @@ def add_commands(sub) -> None:
     p.add_argument("--voxel-size", type=float, default=0.025)
     p.add_argument("--out", required=True, help="merged .ply")
     p.add_argument("--poses-dir", default=None, help="write each scan's T_world_scan here")
+    add_refine_option(p, "icp")
     p.set_defaults(handler=_cmd_merge)
 
     p = sub.add_parser("demo", help="register the built-in synthetic example pair")

@@ -14,6 +14,7 @@ is exactly equivariant: rotating the input by R_m gives f0'[g] = f0[index(R_g R_
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from yoho import group as G
+from yoho.pointops import local_pca, voxel_downsample
 
 ORBIT_SEED_DIRECTION = np.array([0.26, 0.41, 0.87])
 """A generic direction: its 60 images under G are distinct (tested)."""
@@ -33,6 +35,21 @@ BIN_PERMUTATIONS: NDArray[np.int64] = G.MULTIPLICATION[G.INVERSE]
 index(R_g^T R_k)."""
 
 
+CHANNELS = ("density", "normal_incidence", "normal_alignment", "normal_directions")
+"""Per-bin channels a histogram may carry (``PatchConfig.channels``), all exactly equivariant:
+
+* ``density``: how much of the patch lies in each (direction, shell) bin;
+* ``normal_incidence``: the same, each point weighted by |n · d|, its normal n against the
+  unit direction d from the keypoint (a rotation-invariant scalar per point);
+* ``normal_alignment``: weighted by |n · n_p|, against the keypoint's own normal n_p;
+* ``normal_directions``: a histogram of the normals themselves (each voting with +n and -n,
+  since a normal's sign is arbitrary) over the same 60 directions, per shell.
+
+The invariant scalars leave the binning by direction untouched, and the normals rotate with
+the patch, so for every channel rotating the patch by R_g permutes the direction bins.
+"""
+
+
 @dataclass(frozen=True)
 class PatchConfig:
     """Sizes of the local patch and its histogram (lengths in metres)."""
@@ -42,64 +59,160 @@ class PatchConfig:
     n_shells: int = 4  # radial shells
     kappa: float = 8.0  # angular concentration of the soft direction bins
     support_voxel: float = 0.05  # voxel of the support cloud the patch is read from
+    channels: tuple[str, ...] = ("density",)  # per-bin channels, from CHANNELS
+
+    def __post_init__(self):
+        object.__setattr__(self, "channels", tuple(self.channels))  # a list from JSON
+        unknown = set(self.channels) - set(CHANNELS)
+        if unknown or not self.channels:
+            raise ValueError(f"patch channels must be a non-empty subset of {CHANNELS}, got {self.channels}")
+
+    @property
+    def needs_normals(self) -> bool:
+        return self.channels != ("density",)
+
+    @property
+    def bin_features(self) -> int:
+        """Values per direction bin: shells x channels (the last axis of a histogram)."""
+        return self.n_shells * len(self.channels)
 
     def scaled(self, factor: float) -> "PatchConfig":
         """The same patch for data in other units or at another voxel size."""
-        return PatchConfig(self.radius * factor, self.max_neighbours, self.n_shells, self.kappa,
-                           self.support_voxel * factor)
+        return dataclasses.replace(self, radius=self.radius * factor,
+                                   support_voxel=self.support_voxel * factor)
 
 
-def patch_offsets(support: NDArray, keypoints: NDArray, cfg: PatchConfig,
-                  tree: cKDTree | None = None) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-    """Neighbour offsets x - p of every keypoint p.
+def support_cloud(points: NDArray, cfg: PatchConfig) -> tuple[NDArray, NDArray | None, cKDTree]:
+    """The cloud patches are read from: ``points`` voxelised at ``cfg.support_voxel``, its unit
+    normals (M, 3) (local PCA over 2.5 support voxels, sign arbitrary; None when the channels
+    need none) and its KD-tree. Training and inference share this."""
+    support = voxel_downsample(points, cfg.support_voxel)
+    tree = cKDTree(support)
+    normals = None
+    if cfg.needs_normals:
+        _, evecs = local_pca(support, support, 2.5 * cfg.support_voxel, 32, tree)
+        normals = evecs[:, :, 0].astype(np.float32)
+    return support, normals, tree
 
-    Returns:
-        offsets (N, K, 3) float32 metres and a validity mask (N, K) (within the radius).
+
+@dataclass
+class Patches:
+    """Local patches around N keypoints, K support points each.
+
+    Attributes:
+        offsets: (N, K, 3) float32 neighbour offsets x - p (metres); 0 where invalid.
+        valid: (N, K) bool, neighbour within the patch radius.
+        normals: (N, K, 3) float32 unit normals of the neighbours, or None.
+        centre_normals: (N, 3) float32 normal at each keypoint (its nearest support point), or None.
     """
+
+    offsets: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    normals: NDArray[np.float32] | None = None
+    centre_normals: NDArray[np.float32] | None = None
+
+    def __len__(self) -> int:
+        return len(self.offsets)
+
+    def take(self, idx: NDArray) -> "Patches":
+        """The patches at ``idx`` (an index array or a mask)."""
+        pick = (lambda a: None if a is None else a[idx])
+        return Patches(self.offsets[idx], self.valid[idx], pick(self.normals), pick(self.centre_normals))
+
+    def rotated(self, R: NDArray) -> "Patches":
+        """Every patch n rotated about its keypoint by R[n] (N, 3, 3)."""
+        def rot(a):
+            return None if a is None else np.einsum("nij,n...j->n...i", R, a).astype(np.float32)
+
+        return Patches(rot(self.offsets), self.valid, rot(self.normals), rot(self.centre_normals))
+
+
+def extract_patches(support: NDArray, normals: NDArray | None, keypoints: NDArray, cfg: PatchConfig,
+                    tree: cKDTree | None = None) -> Patches:
+    """The patch of every keypoint (N, 3): its K nearest support points within the radius."""
     tree = tree if tree is not None else cKDTree(support)
     k = min(cfg.max_neighbours, len(support))
     dist, idx = tree.query(keypoints, k=k, distance_upper_bound=cfg.radius)
     dist = dist.reshape(len(keypoints), k)
     idx = idx.reshape(len(keypoints), k)
     valid = np.isfinite(dist) & (dist > 1e-9)
+    nearest = np.where(np.isfinite(dist[:, 0]), idx[:, 0], 0)
     idx = np.where(valid, idx, 0)
     offsets = (support[idx] - keypoints[:, None, :]).astype(np.float32)
     offsets[~valid] = 0.0
-    return offsets, valid
+    if normals is None:
+        return Patches(offsets, valid)
+    return Patches(offsets, valid, normals[idx].astype(np.float32), normals[nearest].astype(np.float32))
 
 
-def bin_patches(offsets: NDArray, valid: NDArray, cfg: PatchConfig,
+def patch_offsets(support: NDArray, keypoints: NDArray, cfg: PatchConfig,
+                  tree: cKDTree | None = None) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Neighbour offsets (N, K, 3) float32 and validity mask (N, K) of every keypoint."""
+    p = extract_patches(support, None, keypoints, cfg, tree)
+    return p.offsets, p.valid
+
+
+def _direction_weights(unit: NDArray, kappa: float, dirs: NDArray) -> NDArray[np.float32]:
+    """Soft direction weights exp(kappa (cos - 1)) of unit vectors (n, K, 3), normalised over
+    the 60 bins: (n, K, 60)."""
+    ang = unit @ (kappa * dirs.T)
+    ang -= np.float32(kappa)
+    np.exp(ang, out=ang)
+    ang /= np.maximum(ang.sum(axis=-1, keepdims=True), 1e-30)
+    return ang
+
+
+def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: PatchConfig = PatchConfig(),
                 chunk: int = 1024) -> NDArray[np.float32]:
-    """Soft spherical histograms of patches over the 60 orbit directions and radial shells.
+    """Soft spherical histograms of patches over the 60 orbit directions, radial shells and
+    the channels of ``cfg`` (see :data:`CHANNELS`).
 
     Args:
-        offsets: (N, K, 3) neighbour offsets (metres).
-        valid: (N, K) mask.
+        patches: a :class:`Patches` (normals needed for any channel but density), or the
+            (N, K, 3) offsets alone with ``valid`` (N, K).
     Returns:
-        (N, 60, n_shells) float32 histograms, each summing to 1 (0 for an empty patch).
-        Rotating a patch by R_g permutes axis 1 by BIN_PERMUTATIONS[g].
+        (N, 60, n_shells * n_channels) float32, channel-major on the last axis; the density
+        channel of each patch sums to 1 (0 for an empty patch). Rotating a patch by R_g permutes
+        axis 1 by BIN_PERMUTATIONS[g].
     """
-    n = len(offsets)
-    out = np.zeros((n, 60, cfg.n_shells), dtype=np.float32)
+    if not isinstance(patches, Patches):
+        patches = Patches(patches, valid)
+    if cfg.needs_normals and patches.normals is None:
+        raise ValueError(f"channels {cfg.channels} need the patches' normals")
+    n = len(patches)
+    s_count = cfg.n_shells
+    out = np.zeros((n, 60, cfg.bin_features), dtype=np.float32)
     dirs = BIN_DIRECTIONS.astype(np.float32)
-    centres = (np.arange(cfg.n_shells, dtype=np.float32) + 0.5) / cfg.n_shells
-    width = 1.0 / cfg.n_shells
+    centres = (np.arange(s_count, dtype=np.float32) + 0.5) / s_count
+    width = 1.0 / s_count
     for s in range(0, n, chunk):
-        off = offsets[s:s + chunk]
-        w = valid[s:s + chunk].astype(np.float32)
+        sl = slice(s, s + chunk)
+        off = patches.offsets[sl]
+        w = patches.valid[sl].astype(np.float32)
         r = np.linalg.norm(off, axis=-1)
         unit = off / np.maximum(r, 1e-9)[..., None]
-        # Soft direction weights exp(kappa (cos - 1)), normalised over the 60 bins: (n, K, 60).
-        ang = unit @ (cfg.kappa * dirs.T)
-        ang -= np.float32(cfg.kappa)
-        np.exp(ang, out=ang)
-        norm = ang.sum(axis=-1, keepdims=True)
+        ang = _direction_weights(unit, cfg.kappa, dirs)  # (n, K, 60)
         rho = r / cfg.radius
         shell = np.clip(1.0 - np.abs(rho[..., None] - centres) / width, 0.0, None)  # (n, K, S)
-        shell *= (w / np.maximum(norm[..., 0], 1e-30) / np.maximum(shell.sum(axis=-1), 1e-9))[..., None]
-        hist = np.matmul(ang.transpose(0, 2, 1), shell)  # (n, 60, S)
         total = np.maximum(w.sum(axis=1), 1.0)
-        out[s:s + chunk] = hist / total[:, None, None]
+        shell *= (w / np.maximum(shell.sum(axis=-1), 1e-9) / total[:, None])[..., None]
+        ang_t = ang.transpose(0, 2, 1)
+        blocks = []  # (n, 60, S) per channel, in the order of cfg.channels
+        for name in cfg.channels:
+            if name == "normal_directions":  # its own direction weights, voting with +n and -n
+                nrm = patches.normals[sl]
+                both = _direction_weights(nrm, cfg.kappa, dirs) + _direction_weights(-nrm, cfg.kappa, dirs)
+                blocks.append(np.matmul(0.5 * both.transpose(0, 2, 1), shell))
+                continue
+            if name == "density":
+                weight = shell
+            elif name == "normal_incidence":
+                weight = shell * np.abs(np.einsum("nki,nki->nk", patches.normals[sl], unit))[..., None]
+            else:  # normal_alignment
+                cos = np.einsum("nki,ni->nk", patches.normals[sl], patches.centre_normals[sl])
+                weight = shell * np.abs(cos)[..., None]
+            blocks.append(np.matmul(ang_t, weight))
+        out[sl] = np.concatenate(blocks, axis=-1)
     return out
 
 

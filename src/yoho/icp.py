@@ -1,46 +1,158 @@
-"""Point-to-plane ICP refinement (numpy + scipy), for the optional ``--icp`` step."""
+"""Robust, coarse-to-fine point-to-plane ICP: the final alignment after RANSAC (``--refine icp``).
+
+Schedule (lengths in multiples of the voxel size v, 2.5 cm for the 3DMatch grid):
+
+* level 0 on a 4v grid: correspondence distance shrinking 12v -> 4v;
+* level 1 on a 2v grid: 4v -> 2v;
+* level 2 on the v grid: 2v -> 1v.
+
+Each step minimises the linearised point-to-plane residual n·(T p - q) with Geman-McClure
+weights (scale a third of the current correspondence distance), so far-off pairs that pass the
+distance gate pull little. The wide first gate pulls in estimates several degrees off; the
+robust kernel and the fine level keep the good ones where they are.
+
+A cloud is prepared once (:func:`prepare_icp_cloud`: grids, normals, KD-trees) and reused for
+every pair it takes part in.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from yoho.errors import InputError
 from yoho.geometry import make_transform, quaternion_to_matrix
 from yoho.pointops import estimate_normals, voxel_downsample
 
+REFINE_CHOICES = ("none", "icp")
+"""The values of ``--refine`` / ``refine=``."""
 
-def icp_point_to_plane(source: NDArray, target: NDArray, T_init: NDArray, max_distance: float,
-                       voxel_size: float, iterations: int = 30, tol: float = 1e-6) -> NDArray[np.float64]:
-    """Refine T_target_source by minimising point-to-plane distances to the target.
+LEVELS = ((4.0, 12.0, 4.0), (2.0, 4.0, 2.0), (1.0, 2.0, 1.0))
+"""(grid, first distance, last distance) per level, in voxels."""
+ITERATIONS_PER_LEVEL = 12
+MAX_SOURCE_POINTS = 6000  # per level; a seeded subset keeps a step's cost bounded
+MIN_CORRESPONDENCES = 12
 
-    Args:
-        source, target: (N, 3) / (M, 3) clouds (same units).
-        T_init: (4, 4) initial T_target_source.
-        max_distance: correspondences farther than this are ignored.
-        voxel_size: both clouds are downsampled to this grid first.
-    Returns:
-        The refined (4, 4) T_target_source (T_init if too few correspondences).
+
+def check_refine(refine: str) -> str:
+    """``refine`` itself, or an InputError naming the choices."""
+    if refine not in REFINE_CHOICES:
+        raise InputError(f"unknown refine '{refine}'; choose from {', '.join(REFINE_CHOICES)}")
+    return refine
+
+
+@dataclass
+class IcpCloud:
+    """One cloud prepared for ICP at every level of the schedule.
+
+    Attributes:
+        voxel_size: v (data units).
+        points: per level, (M_l, 3) float64 grid centroids.
+        normals: per level, (M_l, 3) unit normals.
+        trees: per level, a KD-tree of ``points``.
     """
-    src = voxel_downsample(source, voxel_size)
-    tgt = voxel_downsample(target, voxel_size)
-    normals = estimate_normals(tgt, radius=2.5 * voxel_size)
-    tree = cKDTree(tgt)
+
+    voxel_size: float
+    points: list[NDArray[np.float64]]
+    normals: list[NDArray[np.float64]]
+    trees: list[cKDTree]
+
+
+def prepare_icp_cloud(points: NDArray, voxel_size: float) -> IcpCloud:
+    """Voxelise ``points`` (N, 3) at each level's grid and estimate normals (radius 2.5 grids)."""
+    pts, nrm, trees = [], [], []
+    for grid, _, _ in LEVELS:
+        g = grid * voxel_size
+        down = voxel_downsample(points, g)
+        pts.append(down)
+        nrm.append(estimate_normals(down, radius=2.5 * g))
+        trees.append(cKDTree(down))
+    return IcpCloud(float(voxel_size), pts, nrm, trees)
+
+
+@dataclass
+class IcpResult:
+    """Outcome of :func:`refine_icp`.
+
+    Attributes:
+        T_target_source: (4, 4) refined transform.
+        fitness: fraction of the (fine-level) source points with a target point within 2v.
+        rmse: RMS point-to-plane residual of those points (data units).
+        iterations: steps taken over all levels.
+    """
+
+    T_target_source: NDArray[np.float64]
+    fitness: float
+    rmse: float
+    iterations: int
+
+
+def _subset(n: int, cap: int) -> NDArray[np.int64]:
+    if n <= cap:
+        return np.arange(n)
+    return np.random.default_rng(n).choice(n, size=cap, replace=False)  # seeded by the size
+
+
+def _step(src: NDArray, tgt_pts: NDArray, tgt_nrm: NDArray, tree: cKDTree, T: NDArray,
+          max_distance: float) -> tuple[NDArray | None, int]:
+    """One Gauss-Newton step; returns the increment dT (None: too few matches) and the count."""
+    moved = src @ T[:3, :3].T + T[:3, 3]
+    dist, idx = tree.query(moved, distance_upper_bound=max_distance)
+    ok = np.isfinite(dist)
+    if ok.sum() < MIN_CORRESPONDENCES:
+        return None, int(ok.sum())
+    p, q, n = moved[ok], tgt_pts[idx[ok]], tgt_nrm[idx[ok]]
+    r = np.einsum("ij,ij->i", n, p - q)
+    c2 = (max_distance / 3.0) ** 2
+    w = c2 / (c2 + r * r) ** 2  # Geman-McClure IRLS weights
+    a = np.hstack([np.cross(p, n), n])
+    aw = a * w[:, None]
+    h = aw.T @ a
+    x = np.linalg.solve(h + 1e-9 * np.trace(h) * np.eye(6), -aw.T @ r)
+    dT = make_transform(quaternion_to_matrix(np.concatenate([[1.0], 0.5 * x[:3]])), x[3:])
+    return dT, int(ok.sum())
+
+
+def refine_icp(source: IcpCloud, target: IcpCloud, T_init: NDArray,
+               iterations_per_level: int = ITERATIONS_PER_LEVEL) -> IcpResult:
+    """Refine T_target_source from ``T_init`` (4, 4) with the coarse-to-fine robust schedule.
+
+    Both clouds must be prepared with the same voxel size. A level with too few matches
+    leaves the transform as it is (the caller's confidence sees the low fitness).
+    """
+    if not np.isclose(source.voxel_size, target.voxel_size):
+        raise ValueError("source and target were prepared with different voxel sizes")
+    v = source.voxel_size
     T = np.asarray(T_init, dtype=np.float64).copy()
-    for _ in range(iterations):
-        moved = src @ T[:3, :3].T + T[:3, 3]
-        dist, idx = tree.query(moved, distance_upper_bound=max_distance)
-        ok = np.isfinite(dist)
-        if ok.sum() < 6:
-            break
-        p, q, n = moved[ok], tgt[idx[ok]], normals[idx[ok]]
-        # Linearised: r = n.(p + w x p + t - q); unknowns x = [w, t].
-        a = np.hstack([np.cross(p, n), n])
-        b = -np.einsum("ij,ij->i", n, p - q)
-        x, *_ = np.linalg.lstsq(a.T @ a + 1e-9 * np.eye(6), a.T @ b, rcond=None)
-        half = 0.5 * x[:3]
-        dT = make_transform(quaternion_to_matrix(np.concatenate([[1.0], half])), x[3:])
-        T = dT @ T
-        if np.linalg.norm(x) < tol:
-            break
-    return T
+    steps = 0
+    for level, (_, first, last) in enumerate(LEVELS):
+        src = source.points[level][_subset(len(source.points[level]), MAX_SOURCE_POINTS)]
+        for k in range(iterations_per_level):
+            frac = k / max(1, iterations_per_level - 1)
+            max_distance = v * first * (last / first) ** frac  # geometric shrink
+            dT, _ = _step(src, target.points[level], target.normals[level], target.trees[level],
+                          T, max_distance)
+            if dT is None:
+                break
+            T = dT @ T
+            steps += 1
+    fitness, rmse = alignment_fitness(source, target, T)
+    return IcpResult(T, fitness, rmse, steps)
+
+
+def alignment_fitness(source: IcpCloud, target: IcpCloud, T: NDArray,
+                      distance_voxels: float = 2.0) -> tuple[float, float]:
+    """(fitness, rmse) of ``T`` on the fine level: the fraction of source points with a target
+    point within ``distance_voxels`` voxels, and their RMS point-to-plane residual."""
+    level = len(LEVELS) - 1
+    src = source.points[level]
+    moved = src @ T[:3, :3].T + T[:3, 3]
+    dist, idx = target.trees[level].query(moved, distance_upper_bound=distance_voxels * source.voxel_size)
+    ok = np.isfinite(dist)
+    if not ok.any():
+        return 0.0, float("nan")
+    r = np.einsum("ij,ij->i", target.normals[level][idx[ok]], moved[ok] - target.points[level][idx[ok]])
+    return float(ok.mean()), float(np.sqrt(np.mean(r * r)))

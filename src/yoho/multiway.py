@@ -10,7 +10,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 
 from yoho.geometry import apply_transform, invert_transform
-from yoho.icp import icp_point_to_plane
+from yoho.icp import prepare_icp_cloud, refine_icp
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate
@@ -36,9 +36,10 @@ class MergeResult:
 
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
-                min_inliers: int = 10, icp: bool = True) -> MergeResult:
+                min_inliers: int = 10, refine: str = "icp") -> MergeResult:
     """Register every pair of scans once, keep a maximum spanning tree of inlier counts, refine
-    its edges with point-to-plane ICP (``icp``), and chain the transforms from scan 0."""
+    its edges with robust point-to-plane ICP (``refine="icp"``), and chain the transforms from
+    scan 0."""
     cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
     extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
     feats = [extractor.extract(c, seed + k, f"scan {k}") for k, c in enumerate(clouds)]
@@ -62,9 +63,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     for node in order[1:]:
         parent = parents[node]
         T_parent_node = T_pair[(parent, node)] if parent < node else invert_transform(T_pair[(node, parent)])
-        if icp:  # refine each tree edge on the full clouds before chaining
-            T_parent_node = icp_point_to_plane(np.asarray(clouds[node], float), np.asarray(clouds[parent], float),
-                                               T_parent_node, max_distance=2 * voxel_size, voxel_size=voxel_size)
+        if refine == "icp":  # refine each tree edge on the voxelised clouds before chaining
+            T_parent_node = refine_icp(prepare_icp_cloud(clouds[node], voxel_size),
+                                       prepare_icp_cloud(clouds[parent], voxel_size),
+                                       T_parent_node).T_target_source
         poses[node] = poses[parent] @ T_parent_node
         connected[node] = True
     placed = [apply_transform(poses[k], c) for k, c in enumerate(clouds) if connected[k]]

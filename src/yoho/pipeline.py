@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from yoho import group as G
 from yoho.errors import InputError
-from yoho.features import (PatchConfig, bin_patches, patch_offsets, select_keypoints,
-                           usable_patches)
+from yoho.features import (PatchConfig, bin_patches, extract_patches, select_keypoints,
+                           support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix
+from yoho.icp import check_refine, prepare_icp_cloud, refine_icp
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome, register_method
@@ -92,18 +92,18 @@ class YohoExtractor:
         if len(down) < MIN_KEYPOINTS:
             raise InputError(f"{name}: only {len(down)} points remain after voxel downsampling at "
                              f"{cfg.voxel_size}; use a smaller --voxel-size or a denser cloud")
-        support = voxel_downsample(down, cfg.patch.support_voxel)
+        support, normals, tree = support_cloud(down, cfg.patch)
         # Draw extra candidates so that planar ones can be dropped.
         candidates = down[select_keypoints(down, int(cfg.num_keypoints * 1.25), seed)]
-        offsets, valid = patch_offsets(support, candidates, cfg.patch, cKDTree(support))
-        keep = usable_patches(offsets, valid, cfg.planarity_min)
+        patches = extract_patches(support, normals, candidates, cfg.patch, tree)
+        keep = usable_patches(patches.offsets, patches.valid, cfg.planarity_min)
         keep_idx = np.flatnonzero(keep)[: cfg.num_keypoints]
         if len(keep_idx) < MIN_KEYPOINTS:
             raise InputError(
                 f"{name}: only {len(keep_idx)} keypoints have non-planar neighbourhoods; the "
                 "geometry is degenerate (planar or too sparse) for rotation estimation")
         t1 = time.perf_counter()
-        hist = bin_patches(offsets[keep_idx], valid[keep_idx], cfg.patch)
+        hist = bin_patches(patches.take(keep_idx), cfg=cfg.patch)
         f0 = self.networks.backbone(hist)
         t2 = time.perf_counter()
         fl, d = self.networks.embed(f0)
@@ -233,11 +233,14 @@ class RegistrationResult:
 
     Attributes:
         T_target_source: (4, 4) maps source points into the target frame.
-        num_inliers: correspondences within the inlier threshold of the final transform.
+        num_inliers: correspondences within the inlier threshold of the RANSAC estimate.
         num_correspondences: putative (mutual nearest neighbour) correspondences.
         inlier_ratio: num_inliers / num_correspondences.
         confident: False when the evidence is too weak to trust T (see ``message``).
-        method, seed: what produced it. timings: seconds per step.
+        method, seed, refine: what produced it. timings: seconds per step.
+        icp_fitness, icp_rmse: with ``refine="icp"``, the fraction of source points (v grid)
+            within 2 voxels of the target after refinement and their RMS point-to-plane
+            residual (data units); None otherwise.
     """
 
     T_target_source: NDArray[np.float64]
@@ -249,17 +252,21 @@ class RegistrationResult:
     seed: int
     timings: dict = field(default_factory=dict)
     message: str = ""
+    refine: str = "none"
+    icp_fitness: float | None = None
+    icp_rmse: float | None = None
 
     def to_dict(self) -> dict:
         return {"T_target_source": self.T_target_source.tolist(), "num_inliers": self.num_inliers,
                 "num_correspondences": self.num_correspondences, "inlier_ratio": self.inlier_ratio,
                 "confident": self.confident, "method": self.method, "seed": self.seed,
+                "refine": self.refine, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
                 "timings": self.timings, "message": self.message}
 
 
 def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
              voxel_size: float = REFERENCE_VOXEL, iters: int = 1000, seed: int = 0,
-             num_keypoints: int = 5000, weights: str | None = None, icp: bool = False
+             num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp"
              ) -> RegistrationResult:
     """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
 
@@ -268,12 +275,14 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         voxel_size: grid of the keypoints; other lengths scale with it.
         iters: RANSAC hypotheses.
         seed: makes keypoint sampling and RANSAC reproducible.
-        icp: refine with point-to-plane ICP on the full clouds.
+        refine: "icp" (default): robust coarse-to-fine point-to-plane ICP (:mod:`yoho.icp`)
+            on the voxelised clouds, from the RANSAC estimate; "none": the RANSAC estimate.
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
     """
     if method not in METHODS:
         raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
+    check_refine(refine)
     extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
         voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
     cfg = extractor.config
@@ -288,17 +297,17 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     t3 = time.perf_counter()
     T = res.T_target_source
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
-    if icp and res.num_inliers >= cfg.min_inliers:
-        from yoho.icp import icp_point_to_plane
-
-        T = icp_point_to_plane(np.asarray(source, float), np.asarray(target, float), T,
-                               max_distance=2 * cfg.voxel_size, voxel_size=cfg.voxel_size)
+    confident = res.num_inliers >= cfg.min_inliers
+    fitness = rmse = None
+    if refine == "icp":
+        icp = refine_icp(prepare_icp_cloud(validate_points(source, "source"), cfg.voxel_size),
+                         prepare_icp_cloud(validate_points(target, "target"), cfg.voxel_size), T)
+        T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
         timings["icp_s"] = time.perf_counter() - t3
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    confident = res.num_inliers >= cfg.min_inliers
     message = "" if confident else (
         f"low confidence: only {res.num_inliers} of {n_corr} correspondences agree with the "
         "estimate; the clouds may not overlap, or the voxel size may not suit the data")
     return RegistrationResult(T, res.num_inliers, n_corr, ratio, confident, method, seed,
-                              timings, message)
+                              timings, message, refine, fitness, rmse)

@@ -133,13 +133,13 @@ class YohoModel(nn.Module):
         super().__init__()
         self.arch = arch
         n0 = arch["n0"]
-        self.backbone = Backbone(60 * arch["n_shells"], arch["backbone"] + [n0])
+        self.backbone = Backbone(60 * arch["bin_features"], arch["backbone"] + [n0])
         self.embedder = Embedder(n0, arch["embedder_layers"])
         self.regressor = Regressor(4 * n0, arch["regressor_channels"], arch["regressor_mlp"],
                                    arch.get("regressor_projection", 0))
 
 
-DEFAULT_ARCH = {"n_shells": 4, "n0": 64, "backbone": [128], "embedder_layers": 4,
+DEFAULT_ARCH = {"bin_features": 4, "n0": 64, "backbone": [128], "embedder_layers": 4,
                 "regressor_channels": 32, "regressor_projection": 32, "regressor_mlp": [64, 32]}
 
 

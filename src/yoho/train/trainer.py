@@ -22,7 +22,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from yoho import group as G
-from yoho.features import PatchConfig, bin_patches, patch_offsets, usable_patches
+from yoho.features import PatchConfig, bin_patches, extract_patches, support_cloud, usable_patches
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
@@ -38,6 +38,7 @@ class TrainConfig:
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
     patches_per_pair: int = 128
+    keypoint_jitter: float = 0.0  # metres: q is any target grid point this close to the aligned p
     val_patches_per_pair: int = 48
     epochs: tuple[int, int, int] = (3, 3, 3)
     batch_size: int = 128
@@ -53,15 +54,18 @@ class TrainConfig:
 
 def _prepare(points, cfg: YohoConfig):
     down = voxel_downsample(points, cfg.voxel_size)
-    support = voxel_downsample(down, cfg.patch.support_voxel)
-    return down, support, cKDTree(down), cKDTree(support)
+    return (down, cKDTree(down)) + support_cloud(down, cfg.patch)
 
 
 def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig,
-                       rng: np.random.Generator) -> dict[str, np.ndarray]:
+                       rng: np.random.Generator, jitter: float = 0.0) -> dict[str, np.ndarray]:
     """Corresponding patches (source p, target q) with random rotations and their GT rotation.
 
-    Returns arrays: hist_p, hist_q (P, 60, S) float32 and R_gt (P, 3, 3) with
+    p is a random point of the source grid; q is a target grid point within ``jitter`` (metres)
+    of the aligned p, drawn at random among those (the nearest one when ``jitter`` is 0), so
+    that, as at test time, the two keypoints need not be the same surface point.
+
+    Returns arrays: hist_p, hist_q (P, 60, F) float32 and R_gt (P, 3, 3) with
     q-patch = R_gt p-patch.
     """
     prepared: dict[int, tuple] = {}
@@ -70,28 +74,33 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
         for arr in (pair.source, pair.target):
             if id(arr) not in prepared:
                 prepared[id(arr)] = _prepare(arr, cfg)
-        s_down, s_sup, _, s_tree = prepared[id(pair.source)]
-        t_down, t_sup, t_down_tree, t_tree = prepared[id(pair.target)]
+        s_down, _, s_sup, s_nrm, s_tree = prepared[id(pair.source)]
+        t_down, t_down_tree, t_sup, t_nrm, t_tree = prepared[id(pair.target)]
         cand = s_down[rng.choice(len(s_down), size=min(len(s_down), per_pair * 6), replace=False)]
-        dist, idx = t_down_tree.query(apply_transform(pair.T_target_source, cand))
-        ok = dist < cfg.voxel_size
+        aligned = apply_transform(pair.T_target_source, cand)
+        if jitter > 0:
+            dist, idx = t_down_tree.query(aligned, k=8, distance_upper_bound=jitter)
+            near = np.isfinite(dist)
+            pick = np.argmax(rng.random(near.shape) * near, axis=1)  # a random valid neighbour
+            ok = near[np.arange(len(cand)), pick]
+            idx = idx[np.arange(len(cand)), pick]
+        else:
+            dist, idx = t_down_tree.query(aligned)
+            ok = dist < cfg.voxel_size
         if ok.sum() < 4:
             continue
-        p, q = cand[ok], t_down[idx[ok]]
-        off_p, val_p = patch_offsets(s_sup, p, cfg.patch, s_tree)
-        off_q, val_q = patch_offsets(t_sup, q, cfg.patch, t_tree)
-        keep = (usable_patches(off_p, val_p, cfg.planarity_min)
-                & usable_patches(off_q, val_q, cfg.planarity_min))
+        pat_p = extract_patches(s_sup, s_nrm, cand[ok], cfg.patch, s_tree)
+        pat_q = extract_patches(t_sup, t_nrm, t_down[idx[ok]], cfg.patch, t_tree)
+        keep = (usable_patches(pat_p.offsets, pat_p.valid, cfg.planarity_min)
+                & usable_patches(pat_q.offsets, pat_q.valid, cfg.planarity_min))
         keep = np.flatnonzero(keep)[:per_pair]
         if len(keep) == 0:
             continue
         n = len(keep)
         r_a = random_rotations(n, rng)
         r_b = random_rotations(n, rng)
-        off_p = np.einsum("nij,nkj->nki", r_a, off_p[keep]).astype(np.float32)
-        off_q = np.einsum("nij,nkj->nki", r_b, off_q[keep]).astype(np.float32)
-        hp.append(bin_patches(off_p, val_p[keep], cfg.patch))
-        hq.append(bin_patches(off_q, val_q[keep], cfg.patch))
+        hp.append(bin_patches(pat_p.take(keep).rotated(r_a), cfg=cfg.patch))
+        hq.append(bin_patches(pat_q.take(keep).rotated(r_b), cfg=cfg.patch))
         rots.append(r_b @ pair.T_target_source[:3, :3] @ np.transpose(r_a, (0, 2, 1)))
     return {"hist_p": np.concatenate(hp), "hist_q": np.concatenate(hq),
             "R_gt": np.concatenate(rots)}
@@ -229,12 +238,12 @@ def train(cfg: TrainConfig, log=print) -> dict:
     train_pairs, val_pairs = _collect_pairs(cfg, log)
     per_pair = 8 if cfg.quick else cfg.patches_per_pair
     val_per_pair = 8 if cfg.quick else cfg.val_patches_per_pair
-    train_data = _tensors(sample_patch_pairs(train_pairs, per_pair, ycfg, rng))
+    train_data = _tensors(sample_patch_pairs(train_pairs, per_pair, ycfg, rng, cfg.keypoint_jitter))
     val_data = _tensors(sample_patch_pairs(val_pairs, val_per_pair, ycfg,
-                                           np.random.default_rng(cfg.seed + 1)))
+                                           np.random.default_rng(cfg.seed + 1), cfg.keypoint_jitter))
     log(f"patch pairs: {len(train_data['g'])} train, {len(val_data['g'])} validation "
         f"({time.time() - t_start:.0f} s)")
-    arch = {**DEFAULT_ARCH, **cfg.arch, "n_shells": patch.n_shells, "patch": asdict(patch)}
+    arch = {**DEFAULT_ARCH, **cfg.arch, "bin_features": patch.bin_features, "patch": asdict(patch)}
     model = YohoModel(arch)
     history = []
     epochs = (1, 1, 1) if cfg.quick else cfg.epochs

@@ -1,0 +1,73 @@
+"""Robust coarse-to-fine point-to-plane ICP (``--refine icp``) on the synthetic room."""
+
+import numpy as np
+import pytest
+
+from yoho.errors import InputError
+from yoho.geometry import apply_transform, make_transform, transform_errors
+from yoho.icp import alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
+from yoho.synthetic import example_pair
+
+
+@pytest.fixture(scope="module")
+def pair():
+    ex = example_pair(seed=0)
+    return ex, prepare_icp_cloud(ex.source, 0.025), prepare_icp_cloud(ex.target, 0.025)
+
+
+def perturbed(T_gt, centre, deg, shift, seed):
+    """T_gt followed by a rotation of ``deg`` degrees about ``centre`` and a ``shift`` (m)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    R = Rotation.from_rotvec(np.deg2rad(deg) * axis / np.linalg.norm(axis)).as_matrix()
+    t = rng.normal(size=3)
+    return make_transform(R, centre - R @ centre + shift * t / np.linalg.norm(t)) @ T_gt
+
+
+@pytest.mark.parametrize("deg, shift, seed", [(3, 0.05, 0), (8, 0.1, 1), (12, 0.15, 2)])
+def test_pulls_a_near_miss_into_place(pair, deg, shift, seed):
+    ex, src, tgt = pair
+    centre = apply_transform(ex.T_target_source, ex.source).mean(axis=0)
+    T0 = perturbed(ex.T_target_source, centre, deg, shift, seed)
+    assert transform_errors(T0, ex.T_target_source)[0] > deg - 0.5
+    res = refine_icp(src, tgt, T0)
+    rre, rte = transform_errors(res.T_target_source, ex.T_target_source)
+    assert rre < 1.0 and rte < 0.03, (rre, rte)
+    fit0, _ = alignment_fitness(src, tgt, T0)
+    fit_gt, _ = alignment_fitness(src, tgt, ex.T_target_source)
+    assert res.fitness > fit0 and res.fitness > 0.95 * fit_gt
+    assert res.rmse < 0.02 and res.iterations > 0
+
+
+def test_keeps_a_correct_estimate(pair):
+    ex, src, tgt = pair
+    res = refine_icp(src, tgt, ex.T_target_source)
+    rre, rte = transform_errors(res.T_target_source, ex.T_target_source)
+    assert rre < 0.5 and rte < 0.01, (rre, rte)
+
+
+def test_deterministic_and_order_of_preparation_free(pair):
+    ex, src, tgt = pair
+    T0 = perturbed(ex.T_target_source, np.zeros(3), 4, 0.05, 7)
+    a = refine_icp(src, tgt, T0)
+    b = refine_icp(prepare_icp_cloud(ex.source, 0.025), prepare_icp_cloud(ex.target, 0.025), T0)
+    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+
+
+def test_no_overlap_leaves_the_estimate_and_reports_zero_fitness(pair):
+    ex, src, tgt = pair
+    far = make_transform(np.eye(3), [100.0, 0.0, 0.0])
+    res = refine_icp(src, tgt, far)
+    np.testing.assert_array_equal(res.T_target_source, far)
+    assert res.fitness == 0.0 and res.iterations == 0
+
+
+def test_mismatched_voxel_sizes_and_unknown_refine_are_refused(pair):
+    ex, src, _ = pair
+    with pytest.raises(ValueError, match="voxel"):
+        refine_icp(src, prepare_icp_cloud(ex.target, 0.05), np.eye(4))
+    assert check_refine("icp") == "icp"
+    with pytest.raises(InputError, match="none, icp"):
+        check_refine("gicp")
