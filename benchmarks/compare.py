@@ -37,6 +37,30 @@ def _summarise(per_seed: list[dict]) -> dict:
                                if per_seed[0]["timing"].get("icp_s_per_pair_median") is not None else None)}
 
 
+def _report(report: dict, key: str, runs: dict[str, list[dict]], args) -> None:
+    """Summarise one benchmark variant over seeds, against fpfh-ransac, and print it."""
+    summary = {name: _summarise(per_seed) for name, per_seed in runs.items()}
+    base = summary["fpfh-ransac"]
+    for name in args.methods:
+        s = summary[name]
+        s["RR_minus_fpfh"] = s["RR"] - base["RR"]
+        s["feature_time_ratio_vs_fpfh"] = s["feature_s_per_fragment"] / base["feature_s_per_fragment"]
+        s["registration_time_ratio_vs_fpfh"] = (s["registration_s_per_pair"]
+                                                / base["registration_s_per_pair"])
+    report["runs"][key] = {"summary": summary, "results": runs}
+    print(f"\n== {key}: RR (mean over scenes, then over seeds {args.seeds}) and time ratios "
+          f"against fpfh-ransac {args.baseline_iters} iterations, same run")
+    for name, s in summary.items():
+        extra = "" if name == "fpfh-ransac" else (
+            f"  dRR {s['RR_minus_fpfh']:+.3f}  feature x{s['feature_time_ratio_vs_fpfh']:.1f}"
+            f"  registration x{s['registration_time_ratio_vs_fpfh']:.2f}")
+        per_seed = " ".join(f"{v:.3f}" for v in s["RR_per_seed"])
+        print(f"  {name:12s} RR {s['RR']:.3f} ({per_seed})  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
+              f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s"
+              + (f"  icp {s['icp_s_per_pair']:.3f} s" if s["icp_s_per_pair"] is not None else "")
+              + extra, flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
@@ -57,10 +81,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     report: dict = {"runs": {}, "targets": TARGETS, "seeds": args.seeds}
-    for variant, refine in [(v, r) for v in args.variants for r in args.refines]:
+    # One run per (variant, benchmark, seed, method): with ICP asked for, the same run also
+    # scores the unrefined estimates, so "none" and "icp" compare the same RANSAC outcomes.
+    refine_run = "icp" if "icp" in args.refines else "none"
+    for variant in args.variants:
         for bench in args.benchmarks:
-            key = f"{bench}/{variant}" + ("" if refine == "none" else f"/refine-{refine}")
-            runs: dict[str, list[dict]] = {}
+            by_refine: dict[str, dict[str, list[dict]]] = {r: {} for r in args.refines}
             for seed in args.seeds:  # seeds keypoints, rotations (rotated variant) and RANSAC
                 for name in ["fpfh-ransac"] + args.methods:
                     iters = args.baseline_iters if name == "fpfh-ransac" else args.iters
@@ -68,31 +94,15 @@ def main(argv=None) -> int:
                     res = run_benchmark(args.data, bench, method, rotated=variant == "rotated",
                                         scenes=args.scenes, max_pairs=args.max_pairs, seed=seed,
                                         cache_dir=Path(args.cache_dir), progress=False,
-                                        refine=refine)
+                                        refine=refine_run)
                     print(f"seed {seed}\n{format_table(res)}", flush=True)
                     res.pop("pairs")
-                    runs.setdefault(name, []).append(res)
-            summary = {name: _summarise(per_seed) for name, per_seed in runs.items()}
-            base = summary["fpfh-ransac"]
-            for name in args.methods:
-                s = summary[name]
-                s["RR_minus_fpfh"] = s["RR"] - base["RR"]
-                s["feature_time_ratio_vs_fpfh"] = s["feature_s_per_fragment"] / base["feature_s_per_fragment"]
-                s["registration_time_ratio_vs_fpfh"] = (s["registration_s_per_pair"]
-                                                        / base["registration_s_per_pair"])
-            report["runs"][key] = {"summary": summary, "results": runs}
-            print(f"\n== {key}: RR (mean over scenes, then over seeds {args.seeds}) and time ratios "
-                  f"against fpfh-ransac {args.baseline_iters} iterations, same run")
-            for name, s in summary.items():
-                extra = "" if name == "fpfh-ransac" else (
-                    f"  dRR {s['RR_minus_fpfh']:+.3f}  feature x{s['feature_time_ratio_vs_fpfh']:.1f}"
-                    f"  registration x{s['registration_time_ratio_vs_fpfh']:.2f}")
-                per_seed = " ".join(f"{v:.3f}" for v in s["RR_per_seed"])
-                print(f"  {name:12s} RR {s['RR']:.3f} ({per_seed})  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
-                      f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s"
-                      + (f"  icp {s['icp_s_per_pair']:.3f} s" if s["icp_s_per_pair"] is not None else "")
-                      + extra,
-                      flush=True)
+                    for refine in args.refines:
+                        view = res if refine == refine_run else {**res, **res["unrefined"]}
+                        by_refine[refine].setdefault(name, []).append(view)
+            for refine, runs in by_refine.items():
+                key = f"{bench}/{variant}" + ("" if refine == "none" else f"/refine-{refine}")
+                _report(report, key, runs, args)
     import resource
 
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -173,3 +173,18 @@ def test_unknown_channel_and_missing_normals_are_refused(normal_patches):
         PatchConfig(channels=("curvature",))
     with pytest.raises(ValueError, match="normals"):
         bin_patches(normal_patches.offsets, normal_patches.valid, ALL_CHANNELS)
+
+
+def test_backbone_first_layer_in_fourier_basis_equals_the_60_dense_products(rng):
+    """f0[g] = MLP(hist[BIN_PERMUTATIONS[g]]) literally, for a histogram with several channels."""
+    hidden, n0, feats = 16, 8, 12
+    w0 = rng.normal(size=(60 * feats, hidden)).astype(np.float32) / 20
+    b0 = rng.normal(size=hidden).astype(np.float32)
+    w1 = rng.normal(size=(hidden, n0)).astype(np.float32)
+    b1 = rng.normal(size=n0).astype(np.float32)
+    nets = YohoNetworks({"backbone.0.weight": w0, "backbone.0.bias": b0,
+                         "backbone.1.weight": w1, "backbone.1.bias": b1}, {})
+    hist = rng.random(size=(5, 60, feats)).astype(np.float32)
+    literal = np.stack([np.maximum(hist[:, BIN_PERMUTATIONS[g]].reshape(5, -1) @ w0 + b0, 0) @ w1 + b1
+                        for g in range(60)], axis=1)
+    np.testing.assert_allclose(nets.backbone(hist), literal, rtol=1e-4, atol=1e-4)

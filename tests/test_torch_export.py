@@ -72,3 +72,16 @@ def test_regress_coarse_aligned_equals_regress_on_permuted_source(tmp_path, rng,
     expected = nets.regress(f0_q, fl_q, *aligned)
     np.testing.assert_allclose(nets.regress_coarse_aligned(f0_q, fl_q, f0_p, fl_p, coarse),
                                expected, atol=1e-5)
+
+
+def test_torch_backbone_is_the_mlp_of_every_permuted_histogram(rng):
+    """The Fourier-basis first layer equals the literal 60 copies hist[BIN_PERMUTATIONS[g]]."""
+    from yoho.features import BIN_PERMUTATIONS
+    from yoho.train.models import Backbone
+
+    torch.manual_seed(0)
+    net = Backbone(60 * 12, [16, 8])
+    hist = torch.as_tensor(rng.random(size=(3, 60, 12)).astype(np.float32))
+    with torch.no_grad():
+        literal = torch.stack([net.mlp(hist[:, BIN_PERMUTATIONS[g]].reshape(3, -1)) for g in range(60)], dim=1)
+        np.testing.assert_allclose(net(hist).numpy(), literal.numpy(), atol=1e-5)

@@ -142,6 +142,29 @@ def _summary(ir: list[float], success: list[bool], rre: list[float], rte: list[f
     }
 
 
+def _pose_scores(T_est: np.ndarray, T_gt: np.ndarray, info, pair) -> dict:
+    """RRE / RTE of an estimate and, for pairs that count for RR, its RMSE and success."""
+    rre, rte = rre_rte(T_est, T_gt)
+    out = {"RRE_deg": rre, "RTE_m": rte}
+    if counts_for_registration_recall(pair.i, pair.j) and info is not None:
+        rmse_sq = transformation_rmse_sq(T_est, T_gt, info)
+        out.update(rmse=float(np.sqrt(max(rmse_sq, 0.0))), success=bool(rmse_sq <= RMSE_THRESHOLD_M ** 2))
+    return out
+
+
+def _scores(records: list[dict], scene_names: list[str]) -> dict:
+    """{"mean", "pooled", "scenes"} from per-pair records (RRE/RTE over successful pairs)."""
+    def summary(rows):
+        ok = [r for r in rows if r.get("success")]
+        return _summary([r["IR"] for r in rows], [r["success"] for r in rows if "success" in r],
+                        [r["RRE_deg"] for r in ok], [r["RTE_m"] for r in ok])
+
+    per_scene = {name: summary([r for r in records if r["scene"] == name]) for name in scene_names}
+    keys = ("FMR", "IR", "RR", "RRE_deg", "RTE_m")
+    return {"mean": {k: _mean([s[k] for s in per_scene.values()]) for k in keys},
+            "pooled": summary(records), "scenes": per_scene}
+
+
 def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMethod, *,
                   max_pairs: int | None = None, rotated: bool = False, seed: int = 0,
                   cache_dir: Path | None = DEFAULT_CACHE, scenes: list[str] | None = None,
@@ -159,7 +182,8 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
             memory and re-read the rest from the cache when a pair needs them.
         refine: "none" (the paper's protocol) or "icp": refine every estimate with
             :func:`yoho.icp.refine_icp` on the fragments voxelised at ``icp_voxel`` (the same
-            for every method, so comparisons stay fair). Its time is reported separately.
+            for every method, so comparisons stay fair). Its time is reported separately, and
+            the scores of the unrefined estimates of the same run go under "unrefined".
     Returns:
         The results dictionary (see the README for its schema). Fractions lie in [0, 1].
     """
@@ -167,12 +191,10 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
     bench = load_benchmark(data_root, benchmark, rotation_seed=seed if rotated else None)
     chosen = [s for s in bench.scenes if scenes is None or s.name in scenes]
     cache = FeatureCache(cache_dir, method, {"rotation_seed": bench.rotation_seed, "seed": seed})
-    per_scene: dict[str, dict] = {}
     pairs_out: list[dict] = []
     feature_seconds: list[float] = []
     pair_seconds: list[float] = []
     icp_seconds: list[float] = []
-    pooled = {"ir": [], "success": [], "rre": [], "rte": []}
     for scene in chosen:
         pairs = scene.pairs[:max_pairs] if max_pairs else scene.pairs
         ids = sorted({p.i for p in pairs} | {p.j for p in pairs})
@@ -180,7 +202,6 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                                int(feature_memory_mb * 1e6))
         feature_seconds += feats.seconds
         icp_clouds: dict[int, IcpCloud] = {}
-        ir_list, succ, rre_list, rte_list = [], [], [], []
         for pair in tqdm(pairs, desc=f"{scene.name[:28]:28s} pairs", unit=" pairs",
                          disable=not progress, leave=False):
             T_gt, info = bench.pair_ground_truth(pair)
@@ -188,45 +209,31 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
             t0 = time.perf_counter()
             outcome = method.register(src, tgt, seed=_pair_seed(seed, scene.name, pair.i, pair.j))
             pair_seconds.append(time.perf_counter() - t0)
-            T_est = outcome.T_target_source
-            record = {"scene": scene.name, "i": pair.i, "j": pair.j}
+            corr = outcome.correspondences
+            ir = inlier_ratio(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], T_gt)
+            record = {"scene": scene.name, "i": pair.i, "j": pair.j, "IR": ir,
+                      "n_correspondences": int(len(corr)), "n_inliers": outcome.num_inliers,
+                      **_pose_scores(outcome.T_target_source, T_gt, info, pair)}
             if refine == "icp":
                 for k in (pair.i, pair.j):  # prepared once per fragment, outside the timing
                     if k not in icp_clouds:
                         icp_clouds[k] = prepare_icp_cloud(bench.load_fragment(scene, k), icp_voxel)
                 t0 = time.perf_counter()
-                icp = refine_icp(icp_clouds[pair.j], icp_clouds[pair.i], T_est)
+                icp = refine_icp(icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source)
                 icp_seconds.append(time.perf_counter() - t0)
-                T_est = icp.T_target_source
-                record.update(icp_fitness=icp.fitness, icp_rmse=icp.rmse)
-            corr = outcome.correspondences
-            ir = inlier_ratio(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], T_gt)
-            ir_list.append(ir)
-            record.update(IR=ir, n_correspondences=int(len(corr)), n_inliers=outcome.num_inliers)
-            rre, rte = rre_rte(T_est, T_gt)
-            record.update(RRE_deg=rre, RTE_m=rte)
-            if counts_for_registration_recall(pair.i, pair.j) and info is not None:
-                rmse_sq = transformation_rmse_sq(T_est, T_gt, info)
-                ok = rmse_sq <= RMSE_THRESHOLD_M ** 2
-                succ.append(ok)
-                record.update(rmse=float(np.sqrt(max(rmse_sq, 0.0))), success=bool(ok))
-                if ok:
-                    rre_list.append(rre)
-                    rte_list.append(rte)
+                # The record scores the refined estimate; the RANSAC one stays beside it.
+                record = {**record, "unrefined": _pose_scores(outcome.T_target_source, T_gt, info, pair),
+                          **_pose_scores(icp.T_target_source, T_gt, info, pair),
+                          "icp_fitness": icp.fitness, "icp_rmse": icp.rmse}
             pairs_out.append(record)
-        per_scene[scene.name] = _summary(ir_list, succ, rre_list, rte_list)
-        pooled["ir"] += ir_list
-        pooled["success"] += succ
-        pooled["rre"] += rre_list
-        pooled["rte"] += rte_list
-    keys = ("FMR", "IR", "RR", "RRE_deg", "RTE_m")
-    mean = {k: _mean([s[k] for s in per_scene.values()]) for k in keys}
+    scored = _scores(pairs_out, [s.name for s in chosen])
+    if refine == "icp":
+        unrefined = [{**p, **p["unrefined"]} for p in pairs_out]
+        scored["unrefined"] = _scores(unrefined, [s.name for s in chosen])
     return {
         "benchmark": bench.name,
         "method": method.name,
-        "mean": mean,
-        "pooled": _summary(pooled["ir"], pooled["success"], pooled["rre"], pooled["rte"]),
-        "scenes": per_scene,
+        **scored,
         "timing": {
             "feature_s_per_fragment_median": median(feature_seconds) if feature_seconds else None,
             "registration_s_per_pair_median": median(pair_seconds) if pair_seconds else None,

@@ -116,6 +116,24 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _voxel_size(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        import argparse
+
+        raise argparse.ArgumentTypeError(f"expected a length or 'auto', got '{text}'") from None
+
+
+def add_voxel_option(p) -> None:
+    p.add_argument("--voxel-size", type=_voxel_size, default=0.025,
+                   help="keypoint grid in the data's units (default 0.025, i.e. 2.5 cm for metres); "
+                        "'auto' derives it from the clouds' extent and point spacing (an explicit "
+                        "value always wins)")
+
+
 def add_refine_option(p, default: str) -> None:
     """The one ``--refine`` option of register, merge and benchmark."""
     from yoho.icp import REFINE_CHOICES
@@ -143,8 +161,7 @@ def add_commands(sub) -> None:
     p.add_argument("source", help="source point cloud (SRC)")
     p.add_argument("target", help="target point cloud (TGT)")
     _common(p)
-    p.add_argument("--voxel-size", type=float, default=0.025,
-                   help="keypoint grid in the data's units (default 0.025, i.e. 2.5 cm for metres)")
+    add_voxel_option(p)
     p.add_argument("--keypoints", type=int, default=5000)
     add_refine_option(p, "icp")
     p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
@@ -157,7 +174,7 @@ def add_commands(sub) -> None:
                                    "transforms along a maximum spanning tree, and write the merged cloud.")
     p.add_argument("scans", nargs="+")
     _common(p)
-    p.add_argument("--voxel-size", type=float, default=0.025)
+    add_voxel_option(p)
     p.add_argument("--out", required=True, help="merged .ply")
     p.add_argument("--poses-dir", default=None, help="write each scan's T_world_scan here")
     add_refine_option(p, "icp")

@@ -209,14 +209,15 @@ FOURIER_BASIS, FOURIER_BLOCKS = _fourier_basis()
 """(60, 60) orthogonal U and its (start, size) column blocks; U^T L_h U is block diagonal."""
 
 
-def neighbourhood_fourier_blocks() -> list[tuple[int, int, NDArray[np.float64]]]:
-    """(start, size, U_b^T L_{H_k} U_b stacked over the 13 k: (13, size, size)) per block b.
+def neighbourhood_fourier_blocks(elements: NDArray[np.int64] = NEIGHBOURHOOD
+                                  ) -> list[tuple[int, int, NDArray[np.float64]]]:
+    """(start, size, U_b^T L_h U_b stacked over the K elements h: (K, size, size)) per block b.
 
-    A group convolution sum_k L_{H_k} F W_k acts on block b of the Fourier coefficients
-    U^T F through these 13 small matrices only.
+    A group convolution sum_k L_{h_k} F W_k over ``elements`` (default the 13 of H) acts on
+    block b of the Fourier coefficients U^T F through these K small matrices only.
     """
     out = []
     for start, size in FOURIER_BLOCKS:
         u = FOURIER_BASIS[:, start:start + size]
-        out.append((start, size, np.stack([u.T @ left_translation(h) @ u for h in NEIGHBOURHOOD])))
+        out.append((start, size, np.stack([u.T @ left_translation(h) @ u for h in elements])))
     return out

@@ -13,7 +13,7 @@ from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
-from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate
+from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
 from yoho.pointops import voxel_downsample
 
 
@@ -34,12 +34,13 @@ class MergeResult:
     pair_inliers: NDArray[np.int64]
 
 
-def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float = REFERENCE_VOXEL,
+def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp") -> MergeResult:
     """Register every pair of scans once, keep a maximum spanning tree of inlier counts, refine
     its edges with robust point-to-plane ICP (``refine="icp"``), and chain the transforms from
     scan 0."""
+    voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
     extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
     feats = [extractor.extract(c, seed + k, f"scan {k}") for k, c in enumerate(clouds)]

@@ -69,7 +69,8 @@ def group_conv(feature: NDArray, weight: NDArray, bias: NDArray) -> NDArray:
     return (gathered @ weight + bias).reshape(n, 60, -1)
 
 
-def spectral_group_conv_kernels(weight: NDArray) -> list[NDArray[np.float32]]:
+def spectral_group_conv_kernels(weight: NDArray, elements: NDArray[np.int64] = G.NEIGHBOURHOOD
+                                ) -> list[NDArray[np.float32]]:
     """The group convolution in the Fourier basis of G: one small matrix per irreducible block.
 
     In the basis U = ``group.FOURIER_BASIS`` every left translation is block diagonal, so the
@@ -78,13 +79,14 @@ def spectral_group_conv_kernels(weight: NDArray) -> list[NDArray[np.float32]]:
     instead of the 3600 c_in c_out of the dense (60 c_in, 60 c_out) form.
 
     Args:
-        weight: (13 c_in, c_out), rows ordered (neighbour k, channel c), as in :func:`group_conv`.
+        weight: (K c_in, c_out), rows ordered (element k, channel c), as in :func:`group_conv`.
+        elements: the K group elements h_k of sum_k L_{h_k} F W_k (default the 13 of H).
     """
     c_out = weight.shape[1]
-    c_in = weight.shape[0] // 13
-    w = weight.reshape(13, c_in, c_out).astype(np.float64)
+    c_in = weight.shape[0] // len(elements)
+    w = weight.reshape(len(elements), c_in, c_out).astype(np.float64)
     kernels = []
-    for _, size, blocks in G.neighbourhood_fourier_blocks():  # blocks: (13, d, d)
+    for _, size, blocks in G.neighbourhood_fourier_blocks(elements):  # blocks: (K, d, d)
         k = np.einsum("kab,kij->jaib", w, blocks).reshape(size * c_in, size * c_out)
         kernels.append(k.astype(np.float32))
     return kernels
@@ -157,20 +159,22 @@ class YohoNetworks:
         kernels, bias = self._derived[key]
         return spectral_group_conv(x, kernels, bias)
 
-    def _first_layer_all_rotations(self) -> NDArray[np.float32]:
-        """Backbone layer 1 for all 60 rotated copies at once: (60 S, 60 h).
+    def _first_layer_kernels(self) -> tuple[list[NDArray[np.float32]], NDArray]:
+        """Backbone layer 1 on all 60 rotated copies as one group correlation, in the Fourier basis.
 
-        Copy g reads hist[BIN_PERMUTATIONS[g]], so its weights are the first-layer weights
-        with rows permuted by the inverse of that permutation; one product serves all copies.
+        Copy g reads hist[BIN_PERMUTATIONS[g, k]] = hist[index(R_g^T R_k)], so with
+        x~[a] = hist[index(R_a^T)] its pre-activation is sum_k W_k hist[index(R_g^T R_k)] =
+        (sum_h L_h x~ W_{h^-1})[g]: a group convolution over all 60 elements. In the Fourier
+        basis it costs 244 S h multiply-adds per patch instead of the 3600 S h of 60 dense
+        products (S values per bin, h hidden units).
         """
-        if "backbone_w1" not in self._derived:
-            w1 = self.params["backbone.0.weight"]  # (60 S, h)
+        if "backbone_spectral" not in self._derived:
+            w1 = self.params["backbone.0.weight"]  # (60 S, h), rows (bin k, value s)
             s = w1.shape[0] // 60
-            w1 = w1.reshape(60, s, -1)
-            inv = np.argsort(BIN_PERMUTATIONS, axis=1)  # inv[g][k'] = k with perm[g][k] = k'
-            stacked = np.stack([w1[inv[g]] for g in range(60)], axis=2)  # (60 bins, S, 60 g, h)
-            self._derived["backbone_w1"] = stacked.reshape(60 * s, -1).astype(np.float32)
-        return self._derived["backbone_w1"]
+            w_h = w1.reshape(60, s, -1)[G.INVERSE].reshape(60 * s, -1)  # rows (h, s): W_{h^-1}
+            kernels = spectral_group_conv_kernels(w_h, np.arange(60))
+            self._derived["backbone_spectral"] = (kernels, self.params["backbone.0.bias"])
+        return self._derived["backbone_spectral"]
 
     def backbone(self, hist: NDArray) -> NDArray[np.float32]:
         """(N, 60, S) histograms of the unrotated patches -> f0 (N, 60, n0).
@@ -179,8 +183,9 @@ class YohoNetworks:
         """
         n = len(hist)
         layers = self._layers("backbone")
-        x = hist.reshape(n, -1).astype(np.float32) @ self._first_layer_all_rotations()
-        x = x.reshape(n * 60, -1) + layers[0][1]
+        x_tilde = np.ascontiguousarray(np.asarray(hist, dtype=np.float32)[:, G.INVERSE].transpose(1, 0, 2))
+        x = spectral_group_conv(x_tilde, *self._first_layer_kernels())  # (60, N, h)
+        x = x.transpose(1, 0, 2).reshape(n * 60, -1)
         for w, b in layers[1:]:
             x = relu(x) @ w + b
         return x.reshape(n, 60, -1)

@@ -25,7 +25,7 @@ from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome, register_method
 from yoho.nn import YohoNetworks
-from yoho.pointops import bounding_extent, voxel_downsample
+from yoho.pointops import auto_voxel_size, bounding_extent, voxel_downsample
 from yoho.ransac import RansacResult, ransac_coarse_verified, ransac_one_shot, ransac_triplets
 
 REFERENCE_VOXEL = 0.025
@@ -53,6 +53,28 @@ class YohoConfig:
     @property
     def inlier_threshold(self) -> float:
         return self.inlier_voxels * self.voxel_size
+
+
+def resolve_voxel_size(voxel_size: float | str, clouds: list[NDArray]) -> float:
+    """``voxel_size`` itself, or for "auto" the one :func:`yoho.pointops.auto_voxel_size` derives
+    from the clouds, with a warning that names it (and the units it suggests)."""
+    if voxel_size != "auto":
+        v = float(voxel_size)
+        if not np.isfinite(v) or v <= 0:
+            raise InputError(f"voxel size must be a positive length or 'auto', got {voxel_size}")
+        return v
+    try:
+        v = auto_voxel_size([validate_points(c, f"cloud {k}") for k, c in enumerate(clouds)])
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    ratio = v / REFERENCE_VOXEL
+    units = ""
+    if v > 5:
+        units = "; the data looks like millimetres (a room scan in metres gets about 0.025)"
+    elif not 0.2 < ratio < 5:
+        units = f"; {ratio:.2g}x the trained scale (indoor scans in metres), results may suffer"
+    warnings.warn(f"--voxel-size auto: {v:g} in the data's units (patch radius {12 * v:g}){units}")
+    return v
 
 
 def check_scale(points: NDArray, voxel_size: float, name: str) -> None:
@@ -265,14 +287,15 @@ class RegistrationResult:
 
 
 def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
-             voxel_size: float = REFERENCE_VOXEL, iters: int = 1000, seed: int = 0,
+             voxel_size: float | str = REFERENCE_VOXEL, iters: int = 1000, seed: int = 0,
              num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp"
              ) -> RegistrationResult:
     """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
 
     Args:
         method: "yoho-o" (one-shot), "yoho-c" (coarse-rotation-verified) or "ransac".
-        voxel_size: grid of the keypoints; other lengths scale with it.
+        voxel_size: grid of the keypoints, in the data's units; other lengths scale with it.
+            "auto" derives it from the clouds (:func:`resolve_voxel_size`).
         iters: RANSAC hypotheses.
         seed: makes keypoint sampling and RANSAC reproducible.
         refine: "icp" (default): robust coarse-to-fine point-to-plane ICP (:mod:`yoho.icp`)
@@ -283,6 +306,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     if method not in METHODS:
         raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
     check_refine(refine)
+    voxel_size = resolve_voxel_size(voxel_size, [source, target])
     extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
         voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
     cfg = extractor.config

@@ -79,3 +79,30 @@ def bounding_extent(points: NDArray) -> float:
     """Largest side of the axis-aligned bounding box (input units)."""
     pts = np.asarray(points, dtype=np.float64)
     return float((pts.max(axis=0) - pts.min(axis=0)).max())
+
+
+AUTO_VOXEL_RADIUS_DIVISOR = 38.0
+"""The trained scale: the 195 development 3DMatch fragments have a median point-to-centre
+distance of 0.96 m (median over fragments) at the 0.025 m reference voxel."""
+
+
+def auto_voxel_size(clouds: list[NDArray]) -> float:
+    """A voxel size for data of unknown scale, in its own units: the clouds' median distance of
+    points to their median centre over ``AUTO_VOXEL_RADIUS_DIVISOR``, and never below the
+    median point spacing; rounded to two significant digits. 3DMatch fragments get 0.025
+    (metres) in the median, 0.017-0.032 for 90 % of them; the Stanford bunny scans 0.0013.
+
+    Raises:
+        ValueError: for clouds with fewer than 2 points or no extent.
+    """
+    radii, spacings = [], []
+    for c in clouds:
+        pts = np.asarray(c, dtype=np.float64)
+        if len(pts) < 2:
+            raise ValueError("auto voxel size needs clouds of at least 2 points")
+        radii.append(np.median(np.linalg.norm(pts - np.median(pts, axis=0), axis=1)))
+        spacings.append(median_spacing(pts))
+    voxel = max(float(np.mean(radii)) / AUTO_VOXEL_RADIUS_DIVISOR, float(np.mean(spacings)))
+    if not np.isfinite(voxel) or voxel <= 0:
+        raise ValueError("auto voxel size: the clouds have no extent")
+    return float(f"{voxel:.2g}")

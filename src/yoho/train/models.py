@@ -17,13 +17,34 @@ from yoho.features import BIN_PERMUTATIONS
 from yoho.nn import CONJUGATION
 
 MULTIPLICATION_T = torch.as_tensor(G.MULTIPLICATION)
-BIN_PERMUTATIONS_T = torch.as_tensor(BIN_PERMUTATIONS)
 CONJUGATION_T = torch.as_tensor(CONJUGATION, dtype=torch.float32)
 
 
 FOURIER_BASIS_T = torch.as_tensor(G.FOURIER_BASIS, dtype=torch.float32)
-FOURIER_BLOCKS_T = [(start, size, torch.as_tensor(blocks, dtype=torch.float32))
-                    for start, size, blocks in G.neighbourhood_fourier_blocks()]
+INVERSE_T = torch.as_tensor(G.INVERSE)
+
+
+def _fourier_blocks(elements) -> list[tuple[int, int, torch.Tensor]]:
+    return [(start, size, torch.as_tensor(blocks, dtype=torch.float32))
+            for start, size, blocks in G.neighbourhood_fourier_blocks(elements)]
+
+
+FOURIER_BLOCKS_T = _fourier_blocks(G.NEIGHBOURHOOD)
+FOURIER_BLOCKS_ALL_T = _fourier_blocks(np.arange(60))
+
+
+def fourier_group_conv(x: torch.Tensor, w: torch.Tensor, blocks) -> torch.Tensor:
+    """sum_k L_{h_k} x W_k over the elements of ``blocks``, computed in the Fourier basis of G
+    (see yoho.nn.spectral_group_conv_kernels): (B, 60, c_in), w (K, c_in, c_out) -> (B, 60, c_out)."""
+    b, _, c_in = x.shape
+    c_out = w.shape[2]
+    coeff = torch.einsum("gh,bgc->bhc", FOURIER_BASIS_T, x)
+    parts = []
+    for start, size, blk in blocks:
+        kernel = torch.einsum("kab,kij->jaib", w, blk).reshape(size * c_in, size * c_out)
+        block = coeff[:, start:start + size, :].reshape(b, size * c_in)
+        parts.append((block @ kernel).reshape(b, size, c_out))
+    return torch.einsum("gh,bhc->bgc", FOURIER_BASIS_T, torch.cat(parts, dim=1))
 
 
 class GroupConv(nn.Module):
@@ -35,19 +56,11 @@ class GroupConv(nn.Module):
         self.bn = nn.BatchNorm1d(c_out) if norm_act else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, 60, c_in)
-        # Computed in the Fourier basis of G, where the convolution is block diagonal (see
-        # yoho.nn.spectral_group_conv_kernels): about 15x fewer operations than the dense
-        # (60 c_in, 60 c_out) form, and equal to it up to rounding.
+        # Computed in the Fourier basis of G, where the convolution is block diagonal: about
+        # 15x fewer operations than the dense (60 c_in, 60 c_out) form, equal up to rounding.
         b, _, c_in = x.shape
         w = self.linear.weight.T.reshape(13, c_in, -1)
-        c_out = w.shape[2]
-        coeff = torch.einsum("gh,bgc->bhc", FOURIER_BASIS_T, x)
-        parts = []
-        for start, size, blocks in FOURIER_BLOCKS_T:
-            kernel = torch.einsum("kab,kij->jaib", w, blocks).reshape(size * c_in, size * c_out)
-            block = coeff[:, start:start + size, :].reshape(b, size * c_in)
-            parts.append((block @ kernel).reshape(b, size, c_out))
-        y = torch.einsum("gh,bhc->bgc", FOURIER_BASIS_T, torch.cat(parts, dim=1)) + self.linear.bias
+        y = fourier_group_conv(x, w, FOURIER_BLOCKS_T) + self.linear.bias
         if self.bn is not None:
             y = torch.relu(self.bn(y.reshape(b * 60, -1)).reshape(b, 60, -1))
         return y
@@ -70,16 +83,25 @@ class MLP(nn.Module):
 
 
 class Backbone(nn.Module):
-    """phi on the 60 rotated histograms: (B, 60, S) histograms -> f0 (B, 60, n0)."""
+    """phi on the 60 rotated histograms: (B, 60, S) histograms -> f0 (B, 60, n0).
+
+    Row g is the MLP of hist[BIN_PERMUTATIONS[g]]. The first layer over the 60 copies is a
+    group correlation and runs in the Fourier basis (as yoho.nn.YohoNetworks.backbone).
+    """
 
     def __init__(self, n_bins: int, dims: list[int]):
         super().__init__()
         self.mlp = MLP([n_bins] + dims, batch_norm=False)
 
     def forward(self, hist: torch.Tensor) -> torch.Tensor:
-        b = hist.shape[0]
-        rotated = hist[:, BIN_PERMUTATIONS_T, :].reshape(b * 60, -1)
-        return self.mlp(rotated).reshape(b, 60, -1)
+        b, _, s = hist.shape
+        first = self.mlp.linears[0]
+        w = first.weight.T.reshape(60, s, -1)[INVERSE_T]  # W_{h^-1}, see yoho.nn
+        x = fourier_group_conv(hist[:, INVERSE_T, :], w, FOURIER_BLOCKS_ALL_T) + first.bias
+        x = x.reshape(b * 60, -1)
+        for k, lin in enumerate(self.mlp.linears[1:]):
+            x = lin(torch.relu(x))
+        return x.reshape(b, 60, -1)
 
 
 class Embedder(nn.Module):
