@@ -97,25 +97,66 @@ def test_cli_demo(capsys):
     assert "success" in capsys.readouterr().out
 
 
-def test_merge_three_scans(tmp_path):
-    from yoho.multiway import merge_scans
-    from yoho.synthetic import look_at, make_room, render_depth_scan
+def _room_scans(n=3, step=0.5):
     from yoho.pointops import voxel_downsample
-    from yoho.geometry import invert_transform
+    from yoho.synthetic import look_at, make_room, render_depth_scan
 
     prims = make_room(0)
     poses, clouds = [], []
-    for k in range(3):
-        yaw = 0.5 + 0.5 * k
+    for k in range(n):
+        yaw = 0.5 + step * k
         eye = np.array([0.1 * k, 0.0, 1.5])
         pose = look_at(eye, eye + np.array([np.cos(yaw), np.sin(yaw), -0.45]))
         poses.append(pose)
         clouds.append(voxel_downsample(render_depth_scan(prims, pose, seed=k, width=240, height=180), 0.025))
-    res = merge_scans(clouds, seed=0)
-    assert all(res.connected)
+    return poses, clouds
+
+
+@pytest.mark.parametrize("solver", ["scipy", "open3d"])
+def test_merge_three_scans(solver):
+    pytest.importorskip("open3d") if solver == "open3d" else None
+    from yoho.geometry import invert_transform
+    from yoho.multiway import merge_scans
+
+    poses, clouds = _room_scans()
+    res = merge_scans(clouds, seed=0, solver=solver)
+    assert all(res.connected) and not res.unplaced
+    assert len(res.pairs) == 3 and len(res.edges_used) >= 2
     for k in (1, 2):
         rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
-        assert rre < 5.0 and rte < 0.1
+        assert rre < 2.0 and rte < 0.05
+
+
+def test_cli_merge_writes_poses_json_and_names_the_unplaced(tmp_path, capsys, rng):
+    from yoho.geometry import invert_transform
+
+    poses, clouds = _room_scans()
+    paths = []
+    for k, c in enumerate(clouds):
+        write_ply(tmp_path / f"scan{k}.ply", c)
+        paths.append(str(tmp_path / f"scan{k}.ply"))
+    write_ply(tmp_path / "noise.ply", rng.uniform(-2, 2, size=(4000, 3)))  # overlaps nothing
+    code = main(["merge", *paths, str(tmp_path / "noise.ply"), "--out", str(tmp_path / "m.ply"),
+                 "--poses", str(tmp_path / "poses.json"), "--solver", "scipy"])
+    out = json.loads((tmp_path / "poses.json").read_text())
+    assert code == 3  # one scan unplaced
+    assert set(out["T_world_scan"]) == {"scan0.ply", "scan1.ply", "scan2.ply"}
+    assert list(out["unplaced"]) == ["noise.ply"] and "no confident registration" in out["unplaced"]["noise.ply"]
+    np.testing.assert_allclose(out["T_world_scan"]["scan0.ply"], np.eye(4))
+    rre, rte = transform_errors(np.array(out["T_world_scan"]["scan2.ply"]), invert_transform(poses[0]) @ poses[2])
+    assert rre < 2.0 and rte < 0.05
+    assert "NOT PLACED" in capsys.readouterr().out and (tmp_path / "m.ply").exists()
+
+
+def test_candidate_pairs_grow_about_linearly_for_large_sets(rng):
+    from yoho.multiway import candidate_pairs
+
+    small = [rng.normal(size=(20, 8)) for _ in range(5)]
+    assert len(candidate_pairs(small)) == 10
+    large = [rng.normal(size=(20, 8)) + 3 * rng.normal(size=8) for _ in range(40)]
+    pairs = candidate_pairs(large, top_k=4)
+    assert len(pairs) <= 40 * 4 and all(a < b for a, b in pairs)
+    assert {k for p in pairs for k in p} == set(range(40))
 
 
 def test_refined_rotations_feed_the_regressor_the_coarsely_aligned_source(rng):

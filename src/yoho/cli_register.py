@@ -15,13 +15,14 @@ def _print_result(res, as_json: bool) -> None:
     if as_json:
         print(json.dumps(res.to_dict(), indent=2))
         return
-    print(f"method {res.method}, seed {res.seed}: {res.num_inliers} inliers of "
-          f"{res.num_correspondences} correspondences (ratio {res.inlier_ratio:.3f})")
+    print(f"method {res.method}, seed {res.seed}, refine {res.refine}: {res.num_inliers} inliers of "
+          f"{res.num_correspondences} correspondences (ratio {res.inlier_ratio:.3f}); "
+          f"confidence {res.confidence:.2f} ({'confident' if res.confident else 'LOW'})")
     print("T_target_source (maps source points into the target frame):")
     for row in res.T_target_source:
         print("  " + " ".join(f"{v:12.6f}" for v in row))
-    if res.icp_fitness is not None:
-        print(f"ICP: fitness {res.icp_fitness:.3f}, point-to-plane RMSE {res.icp_rmse:.4g}")
+    rmse = "n/a" if res.icp_rmse is None or res.icp_rmse != res.icp_rmse else f"{res.icp_rmse:.4g}"
+    print(f"alignment: fitness {res.icp_fitness:.3f}, point-to-plane RMSE {rmse}")
     t = res.timings
     print("time: " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in t.items()))
 
@@ -56,20 +57,29 @@ def _cmd_register(args) -> int:
 
 
 def _cmd_merge(args) -> int:
-    from yoho.io import read_point_cloud, write_ply, write_transform
+    from yoho.io import read_point_cloud, write_ply
     from yoho.multiway import merge_scans
 
     clouds = [read_point_cloud(p) for p in args.scans]
     merged = merge_scans(clouds, method=args.method, voxel_size=args.voxel_size, iters=args.iters,
-                         seed=args.seed, weights=args.weights, refine=args.refine)
-    for k, (path, T) in enumerate(zip(args.scans, merged.T_world_scan)):
-        print(f"{path}: {'ok' if merged.connected[k] else 'NOT REGISTERED'}")
-        if args.poses_dir:
-            Path(args.poses_dir).mkdir(parents=True, exist_ok=True)
-            write_transform(Path(args.poses_dir) / f"{Path(path).stem}.txt", T)
+                         seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver)
+    names = [Path(p).name for p in args.scans]
+    if len(set(names)) < len(names):
+        names = [str(p) for p in args.scans]  # base names collide: key by the path as given
+    poses = {"frame": f"{names[0]} (the first scan) is the world frame",
+             "T_world_scan": {names[k]: T.tolist() for k, T in enumerate(merged.T_world_scan) if T is not None},
+             "unplaced": {names[k]: why for k, why in merged.unplaced.items()},
+             "pairs_registered": len(merged.pairs), "edges_used": len(merged.edges_used),
+             "edges_rejected": len(merged.edges_rejected)}
+    for k, name in enumerate(names):
+        print(f"{name}: {'placed' if k not in merged.unplaced else 'NOT PLACED: ' + merged.unplaced[k]}")
+    if args.poses:
+        Path(args.poses).write_text(json.dumps(poses, indent=1) + "\n")
+        print(f"wrote {args.poses}")
     write_ply(args.out, merged.points)
-    print(f"wrote {args.out} ({len(merged.points)} points)")
-    return 0 if all(merged.connected) else 3
+    print(f"wrote {args.out} ({len(merged.points)} points; {len(merged.pairs)} pairs registered, "
+          f"{len(merged.edges_rejected)} edges rejected by the pose graph)")
+    return 0 if not merged.unplaced else 3
 
 
 def _cmd_demo(args) -> int:
@@ -170,13 +180,19 @@ def add_commands(sub) -> None:
     p.set_defaults(handler=_cmd_register)
 
     p = sub.add_parser("merge", help="register many scans into one cloud",
-                       description="Register every pair of scans, chain the confident pairwise "
-                                   "transforms along a maximum spanning tree, and write the merged cloud.")
+                       description="Extract descriptors once per scan, register candidate pairs "
+                                   "(all pairs for up to 12 scans, else the most similar ones), "
+                                   "optimise a robust pose graph that rejects wrong edges through "
+                                   "loops, and write the merged cloud. Exit code 3: some scans unplaced.")
     p.add_argument("scans", nargs="+")
     _common(p)
     add_voxel_option(p)
     p.add_argument("--out", required=True, help="merged .ply")
-    p.add_argument("--poses-dir", default=None, help="write each scan's T_world_scan here")
+    p.add_argument("--poses", default=None,
+                   help="write poses.json: each input's base name -> its 4x4 T_world_scan (the first "
+                        "scan is the world frame), and the unplaced scans with the reason")
+    p.add_argument("--solver", default="auto", choices=["auto", "scipy", "open3d"],
+                   help="pose-graph solver (auto: Open3D's when installed, else scipy)")
     add_refine_option(p, "icp")
     p.set_defaults(handler=_cmd_merge)
 

@@ -1,20 +1,61 @@
-"""Merge many scans: pairwise YOHO registration on a maximum spanning tree of inlier counts."""
+"""Merge many scans into one scene: descriptors once per scan, candidate pairs, pairwise YOHO
+registration with ICP, and a robust pose graph that rejects wrong edges through loops.
+
+Candidate pairs are all pairs for small sets; for larger ones each scan is paired with its
+``top_k`` most similar scans by a global descriptor (the mean of its local descriptors), so the
+number of registrations grows about linearly with the number of scans.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 
-from yoho.geometry import apply_transform, invert_transform
-from yoho.icp import prepare_icp_cloud, refine_icp
+from yoho.errors import InputError
+from yoho.geometry import apply_transform
+from yoho.confidence import assess
+from yoho.icp import alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
 from yoho.pointops import voxel_downsample
+from yoho.posegraph import Edge, optimise_open3d, optimise_scipy
+
+ALL_PAIRS_UP_TO = 12  # scans; beyond, top-k retrieval by global descriptor
+PRUNE_VOXELS = 8.0  # pose-graph residual beyond which an edge is wrong (0.2 m at 0.025)
+LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many voxels (1 m at 0.025)
+SOLVERS = ("auto", "scipy", "open3d")
+
+
+def _solver(name: str):
+    """The pose-graph solver: Open3D's when asked for or, for "auto", when installed."""
+    if name not in SOLVERS:
+        raise InputError(f"unknown pose-graph solver '{name}'; choose from {', '.join(SOLVERS)}")
+    if name == "scipy":
+        return optimise_scipy
+    try:
+        import open3d  # noqa: F401
+    except ImportError:
+        if name == "open3d":
+            raise InputError("the open3d solver needs Open3D: pip install 'yoho[baselines]'") from None
+        return optimise_scipy
+    return optimise_open3d
+
+
+@dataclass
+class PairRecord:
+    """One candidate registration: ``T_a_b`` maps scan b into scan a."""
+
+    a: int
+    b: int
+    T_a_b: NDArray[np.float64]
+    num_inliers: int
+    inlier_ratio: float
+    icp_fitness: float
+    confidence: float  # calibrated probability that T_a_b is right (yoho.confidence)
+    accepted: bool  # confident enough to enter the pose graph
 
 
 @dataclass
@@ -22,54 +63,97 @@ class MergeResult:
     """Per-scan poses in the frame of scan 0 (the world), and the merged cloud.
 
     Attributes:
-        T_world_scan: list of (4, 4); identity for scans not connected to scan 0.
-        connected: whether each scan was placed by confident registrations.
+        T_world_scan: per scan, (4, 4), or None when it could not be placed.
+        unplaced: scan index -> the reason it was not placed.
         points: (M, 3) union of the placed scans, voxel-downsampled.
-        pair_inliers: (S, S) inlier counts of every pairwise registration.
+        pairs: every candidate registration; ``edges_used`` / ``edges_rejected`` index it.
     """
 
-    T_world_scan: list[NDArray[np.float64]]
-    connected: list[bool]
+    T_world_scan: list[NDArray[np.float64] | None]
+    unplaced: dict[int, str]
     points: NDArray[np.float64]
-    pair_inliers: NDArray[np.int64]
+    pairs: list[PairRecord] = field(default_factory=list)
+    edges_used: list[int] = field(default_factory=list)
+    edges_rejected: list[int] = field(default_factory=list)
+
+    @property
+    def connected(self) -> list[bool]:
+        return [T is not None for T in self.T_world_scan]
+
+
+def candidate_pairs(descriptors: list[NDArray], top_k: int = 6,
+                    all_pairs_up_to: int = ALL_PAIRS_UP_TO) -> list[tuple[int, int]]:
+    """(a, b) pairs with a < b to register: all of them for up to ``all_pairs_up_to`` scans,
+    else each scan with its ``top_k`` nearest scans by cosine similarity of the global
+    descriptors (mean of the unit local descriptors, re-normalised)."""
+    n = len(descriptors)
+    if n <= all_pairs_up_to:
+        return [(a, b) for a in range(n) for b in range(a + 1, n)]
+    g = np.stack([d.mean(axis=0) for d in descriptors])
+    g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    sim = g @ g.T
+    np.fill_diagonal(sim, -np.inf)
+    out = set()
+    for a in range(n):
+        for b in np.argsort(-sim[a], kind="stable")[:top_k]:
+            out.add((min(a, int(b)), max(a, int(b))))
+    return sorted(out)
 
 
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
-                min_inliers: int = 10, refine: str = "icp") -> MergeResult:
-    """Register every pair of scans once, keep a maximum spanning tree of inlier counts, refine
-    its edges with robust point-to-plane ICP (``refine="icp"``), and chain the transforms from
-    scan 0."""
+                min_inliers: int = 10, refine: str = "icp", solver: str = "auto",
+                top_k: int = 6) -> MergeResult:
+    """Register scans into the frame of scan 0.
+
+    Args:
+        clouds: (N_k, 3) arrays in the same units.
+        refine: "icp" refines every pairwise estimate (:mod:`yoho.icp`).
+        solver: "scipy", "open3d" or "auto" (Open3D when installed).
+        top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
+    Returns:
+        A :class:`MergeResult`; scans that no consistent edge connects to scan 0 are left
+        unplaced, with the reason.
+    """
+    check_refine(refine)
     voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
     extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
     feats = [extractor.extract(c, seed + k, f"scan {k}") for k, c in enumerate(clouds)]
+    icp_clouds = [prepare_icp_cloud(c, voxel_size) for c in clouds]
+    pairs: list[PairRecord] = []
+    for a, b in candidate_pairs([f["descriptors"] for f in feats], top_k):
+        corr = mutual_nearest_neighbours(feats[b]["descriptors"], feats[a]["descriptors"])
+        res, _ = estimate(extractor.networks, feats[b], feats[a], corr, method,
+                          cfg.inlier_threshold, iters, seed)
+        T = res.T_target_source
+        if refine == "icp":
+            icp = refine_icp(icp_clouds[b], icp_clouds[a], T)
+            T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
+        else:
+            fitness, rmse = alignment_fitness(icp_clouds[b], icp_clouds[a], T)
+        verdict = assess(res.num_inliers, len(corr), fitness, rmse, voxel_size, min_inliers=min_inliers)
+        pairs.append(PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
+                                verdict.confidence, verdict.confident))
+    accepted = [k for k, p in enumerate(pairs) if p.accepted]
+    edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, pairs[k].confidence) for k in accepted]
     n = len(clouds)
-    inliers = np.zeros((n, n), dtype=np.int64)
-    T_pair: dict[tuple[int, int], NDArray] = {}
-    for a in range(n):
-        for b in range(a + 1, n):
-            corr = mutual_nearest_neighbours(feats[b]["descriptors"], feats[a]["descriptors"])
-            res, _ = estimate(extractor.networks, feats[b], feats[a], corr, method,
-                              cfg.inlier_threshold, iters, seed)
-            inliers[a, b] = inliers[b, a] = res.num_inliers
-            T_pair[(a, b)] = res.T_target_source  # maps scan b into scan a
-    graph = np.where(inliers >= min_inliers, -inliers.astype(float), 0.0)
-    tree = minimum_spanning_tree(csr_matrix(np.triu(graph))).toarray()
-    tree = ((tree + tree.T) != 0).astype(float)
-    order, parents = breadth_first_order(csr_matrix(tree), 0, directed=False)
-    poses = [np.eye(4) for _ in range(n)]
-    connected = [False] * n
-    connected[0] = True
-    for node in order[1:]:
-        parent = parents[node]
-        T_parent_node = T_pair[(parent, node)] if parent < node else invert_transform(T_pair[(node, parent)])
-        if refine == "icp":  # refine each tree edge on the voxelised clouds before chaining
-            T_parent_node = refine_icp(prepare_icp_cloud(clouds[node], voxel_size),
-                                       prepare_icp_cloud(clouds[parent], voxel_size),
-                                       T_parent_node).T_target_source
-        poses[node] = poses[parent] @ T_parent_node
-        connected[node] = True
-    placed = [apply_transform(poses[k], c) for k, c in enumerate(clouds) if connected[k]]
+    graph = _solver(solver)(n, edges, prune_threshold=PRUNE_VOXELS * voxel_size,
+                            length_scale=LENGTH_SCALE_VOXELS * voxel_size, seed=seed) if edges else None
+    poses = graph.T_world_scan if graph else [np.eye(4)] + [None] * (n - 1)
+    unplaced = {}
+    for k in range(1, n):
+        if poses[k] is not None:
+            continue
+        own = [p for p in pairs if k in (p.a, p.b)]
+        if not any(p.accepted for p in own):
+            best = max(own, key=lambda p: p.confidence, default=None)
+            unplaced[k] = ("no confident registration with any other scan" + (
+                f" (best: confidence {best.confidence:.2f}, {best.num_inliers} inliers)" if best else ""))
+        else:
+            unplaced[k] = "its registrations do not connect it to scan 0 consistently (rejected by the pose graph)"
+    placed = [apply_transform(poses[k], c) for k, c in enumerate(clouds) if poses[k] is not None]
     merged = voxel_downsample(np.concatenate(placed), voxel_size)
-    return MergeResult(poses, connected, merged, inliers)
+    used = [accepted[k] for k in graph.inlier_edges] if graph else []
+    rejected = [accepted[k] for k in graph.rejected_edges] if graph else []
+    return MergeResult(poses, unplaced, merged, pairs, used, rejected)

@@ -20,7 +20,8 @@ from yoho.errors import InputError
 from yoho.features import (PatchConfig, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix
-from yoho.icp import check_refine, prepare_icp_cloud, refine_icp
+from yoho.confidence import assess
+from yoho.icp import alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome, register_method
@@ -258,30 +259,32 @@ class RegistrationResult:
         num_inliers: correspondences within the inlier threshold of the RANSAC estimate.
         num_correspondences: putative (mutual nearest neighbour) correspondences.
         inlier_ratio: num_inliers / num_correspondences.
-        confident: False when the evidence is too weak to trust T (see ``message``).
+        confidence: estimated probability in [0, 1] that T is correct (:mod:`yoho.confidence`).
+        confident: confidence >= 0.5; when False, ``message`` says why.
         method, seed, refine: what produced it. timings: seconds per step.
-        icp_fitness, icp_rmse: with ``refine="icp"``, the fraction of source points (v grid)
-            within 2 voxels of the target after refinement and their RMS point-to-plane
-            residual (data units); None otherwise.
+        icp_fitness, icp_rmse: the fraction of source points (v grid) within 2 voxels of the
+            target under the final T and their RMS point-to-plane residual (data units); with
+            ``refine="none"`` they are measured for the RANSAC estimate.
     """
 
     T_target_source: NDArray[np.float64]
     num_inliers: int
     num_correspondences: int
     inlier_ratio: float
+    confidence: float
     confident: bool
     method: str
     seed: int
     timings: dict = field(default_factory=dict)
     message: str = ""
     refine: str = "none"
-    icp_fitness: float | None = None
+    icp_fitness: float = 0.0
     icp_rmse: float | None = None
 
     def to_dict(self) -> dict:
         return {"T_target_source": self.T_target_source.tolist(), "num_inliers": self.num_inliers,
                 "num_correspondences": self.num_correspondences, "inlier_ratio": self.inlier_ratio,
-                "confident": self.confident, "method": self.method, "seed": self.seed,
+                "confidence": self.confidence, "confident": self.confident, "method": self.method, "seed": self.seed,
                 "refine": self.refine, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
                 "timings": self.timings, "message": self.message}
 
@@ -321,17 +324,16 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     t3 = time.perf_counter()
     T = res.T_target_source
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
-    confident = res.num_inliers >= cfg.min_inliers
-    fitness = rmse = None
+    src_icp = prepare_icp_cloud(validate_points(source, "source"), cfg.voxel_size)
+    tgt_icp = prepare_icp_cloud(validate_points(target, "target"), cfg.voxel_size)
     if refine == "icp":
-        icp = refine_icp(prepare_icp_cloud(validate_points(source, "source"), cfg.voxel_size),
-                         prepare_icp_cloud(validate_points(target, "target"), cfg.voxel_size), T)
+        icp = refine_icp(src_icp, tgt_icp, T)
         T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
         timings["icp_s"] = time.perf_counter() - t3
+    else:
+        fitness, rmse = alignment_fitness(src_icp, tgt_icp, T)
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    message = "" if confident else (
-        f"low confidence: only {res.num_inliers} of {n_corr} correspondences agree with the "
-        "estimate; the clouds may not overlap, or the voxel size may not suit the data")
-    return RegistrationResult(T, res.num_inliers, n_corr, ratio, confident, method, seed,
-                              timings, message, refine, fitness, rmse)
+    verdict = assess(res.num_inliers, n_corr, fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    return RegistrationResult(T, res.num_inliers, n_corr, ratio, verdict.confidence, verdict.confident,
+                              method, seed, timings, verdict.message, refine, fitness, rmse)
