@@ -76,11 +76,15 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", default=None)
     ap.add_argument("--max-pairs", type=int, default=None)
     ap.add_argument("--out", default="benchmarks/results/compare.json")
+    ap.add_argument("--pairs-out", default=None,
+                    help="also write every pair's record (one JSON object a line, with method, "
+                         "benchmark, variant and seed) here, e.g. for benchmarks/fit_confidence.py")
     ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE),
                     help="feature cache (a fresh folder makes every feature time a fresh one)")
     args = ap.parse_args(argv)
 
     report: dict = {"runs": {}, "targets": TARGETS, "seeds": args.seeds}
+    pairs_file = open(args.pairs_out, "w") if args.pairs_out else None
     # One run per (variant, benchmark, seed, method): with ICP asked for, the same run also
     # scores the unrefined estimates, so "none" and "icp" compare the same RANSAC outcomes.
     refine_run = "icp" if "icp" in args.refines else "none"
@@ -96,7 +100,10 @@ def main(argv=None) -> int:
                                         cache_dir=Path(args.cache_dir), progress=False,
                                         refine=refine_run)
                     print(f"seed {seed}\n{format_table(res)}", flush=True)
-                    res.pop("pairs")
+                    for record in res.pop("pairs"):
+                        if pairs_file:
+                            pairs_file.write(json.dumps({"method": name, "benchmark": bench, "variant": variant,
+                                                         "seed": seed, **record}) + "\n")
                     for refine in args.refines:
                         view = res if refine == refine_run else {**res, **res["unrefined"]}
                         by_refine[refine].setdefault(name, []).append(view)
@@ -105,6 +112,8 @@ def main(argv=None) -> int:
                 _report(report, key, runs, args)
     import resource
 
+    if pairs_file:
+        pairs_file.close()
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1) + "\n")

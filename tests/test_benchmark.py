@@ -128,4 +128,5 @@ def test_refine_icp_turns_near_misses_into_successes_and_is_recorded(tiny):
     assert all("icp_fitness" in p for p in fine["pairs"])
     assert "refine icp" in format_table(fine)
     assert fine["mean"]["IR"] == raw["mean"]["IR"]  # the descriptors are scored before refinement
-    assert fine["unrefined"]["mean"] == raw["mean"] and fine["unrefined"]["pooled"] == raw["pooled"]
+    np.testing.assert_equal(fine["unrefined"]["mean"], raw["mean"])  # NaN == NaN here
+    np.testing.assert_equal(fine["unrefined"]["pooled"], raw["pooled"])

@@ -20,7 +20,7 @@ def test_quick_training_exports_working_weights(tmp_path):
     assert [h["stage"] for h in result["history"]] == ["backbone", "embedder", "regressor"]
     assert all(np.isfinite(h["loss"]) for h in result["history"])
     nets = YohoNetworks.load(out)
-    hist = np.random.default_rng(0).random((3, 60, 4)).astype(np.float32)
+    hist = np.random.default_rng(0).random((3, 60, nets.patch_config.bin_features)).astype(np.float32)
     fl, d = nets.embed(nets.backbone(hist))
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-5)
     assert nets.config["n_train_patch_pairs"] > 0

@@ -37,6 +37,27 @@ def _save_aligned_pair(path: str, T_target_source, source, target) -> None:
     write_ply(path, np.vstack([moved, target]), colors=colors)
 
 
+def _show(transforms, clouds) -> None:
+    """Open Open3D's viewer on the clouds moved by their transforms, one colour each."""
+    try:
+        import open3d as o3d
+    except ImportError as exc:
+        raise InputError(f"--show needs Open3D: pip install 'yoho[baselines]' ({exc})") from exc
+    palette = np.array([[0.9, 0.47, 0.12], [0.16, 0.47, 0.9], [0.2, 0.7, 0.3], [0.7, 0.2, 0.7]])
+    geoms = []
+    for k, (T, pts) in enumerate(zip(transforms, clouds)):
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(pts, np.float64)))
+        pcd.transform(T)
+        pcd.paint_uniform_color(palette[k % len(palette)])
+        geoms.append(pcd)
+    o3d.visualization.draw_geometries(geoms)
+
+
+def _add_picture_options(p) -> None:
+    p.add_argument("--plot", default=None, help="write a PNG of the result (needs matplotlib, the plot extra)")
+    p.add_argument("--show", action="store_true", help="open Open3D's interactive viewer (baselines extra)")
+
+
 def _cmd_register(args) -> int:
     from yoho.io import read_point_cloud, write_transform
     from yoho.pipeline import register
@@ -53,7 +74,25 @@ def _cmd_register(args) -> int:
         write_transform(args.out, res.T_target_source)
     if args.save_merged:
         _save_aligned_pair(args.save_merged, res.T_target_source, source, target)
+    if args.plot:
+        from yoho.plots import plot_registration
+
+        plot_registration(args.plot, source, target, res.T_target_source,
+                          f"{Path(args.source).name} onto {Path(args.target).name}: confidence "
+                          f"{res.confidence:.2f}")
+        print(f"wrote {args.plot}")
+    if args.show:
+        _show([res.T_target_source, np.eye(4)], [source, target])
     return 0 if res.confident else 3
+
+
+def _json_rows(obj) -> str:
+    """Indented JSON with every list of numbers (a matrix row) on one line."""
+    import re
+
+    text = json.dumps(obj, indent=1)
+    return re.sub(r"\[\s+([-0-9.eE+]+(?:,\s+[-0-9.eE+]+)*)\s+\]",
+                  lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
 
 
 def _cmd_merge(args) -> int:
@@ -74,9 +113,17 @@ def _cmd_merge(args) -> int:
     for k, name in enumerate(names):
         print(f"{name}: {'placed' if k not in merged.unplaced else 'NOT PLACED: ' + merged.unplaced[k]}")
     if args.poses:
-        Path(args.poses).write_text(json.dumps(poses, indent=1) + "\n")
+        Path(args.poses).write_text(_json_rows(poses) + "\n")
         print(f"wrote {args.poses}")
     write_ply(args.out, merged.points)
+    if args.plot:
+        from yoho.plots import plot_merge
+
+        plot_merge(args.plot, clouds, merged.T_world_scan, names)
+        print(f"wrote {args.plot}")
+    if args.show:
+        placed = [k for k, T in enumerate(merged.T_world_scan) if T is not None]
+        _show([merged.T_world_scan[k] for k in placed], [clouds[k] for k in placed])
     print(f"wrote {args.out} ({len(merged.points)} points; {len(merged.pairs)} pairs registered, "
           f"{len(merged.edges_rejected)} edges rejected by the pose graph)")
     return 0 if not merged.unplaced else 3
@@ -177,6 +224,7 @@ def add_commands(sub) -> None:
     p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--save-merged", default=None, help="write SRC (moved, orange) + TGT (blue) as .ply")
+    _add_picture_options(p)
     p.set_defaults(handler=_cmd_register)
 
     p = sub.add_parser("merge", help="register many scans into one cloud",
@@ -193,6 +241,7 @@ def add_commands(sub) -> None:
                         "scan is the world frame), and the unplaced scans with the reason")
     p.add_argument("--solver", default="auto", choices=["auto", "scipy", "open3d"],
                    help="pose-graph solver (auto: Open3D's when installed, else scipy)")
+    _add_picture_options(p)
     add_refine_option(p, "icp")
     p.set_defaults(handler=_cmd_merge)
 

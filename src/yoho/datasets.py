@@ -92,6 +92,19 @@ class RegistrationBenchmark:
         pts = read_point_cloud(scene.fragment_path(k))
         return pts @ self.fragment_rotation(scene.name, k).T
 
+    def fragment_pose(self, scene: BenchmarkScene, k: int) -> NDArray[np.float64] | None:
+        """(4, 4) pose of fragment k in the scene's world (``cloud_bin_K.info.txt``, lines 2-5),
+        or None where the layout has no such file. Not adjusted for the rotated variant."""
+        path = scene.fragment_path(k)
+        info = path.with_name(f"cloud_bin_{k}.info.txt")
+        if not info.exists():
+            return None
+        try:
+            rows = [[float(v) for v in line.split()] for line in info.read_text().splitlines()[1:5]]
+            return np.array(rows).reshape(4, 4)
+        except ValueError as exc:
+            raise InputError(f"{info}: expected a 4x4 pose on lines 2-5") from exc
+
     def pair_ground_truth(self, pair: BenchmarkPair) -> tuple[NDArray, NDArray | None]:
         """(T_target_source, information) adjusted for the fragment rotations."""
         if self.rotation_seed is None:

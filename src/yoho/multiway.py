@@ -100,6 +100,28 @@ def candidate_pairs(descriptors: list[NDArray], top_k: int = 6,
     return sorted(out)
 
 
+def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int]) -> dict[int, str]:
+    """Scans whose placement the graph cannot vouch for: more of their edges were rejected than
+    kept (a single kept edge against disagreeing ones is no loop check), and the scans that
+    only they connect to scan 0."""
+    out: dict[int, str] = {}
+    for k in range(1, n):
+        kept = sum(k in (edges[e].a, edges[e].b) for e in inliers)
+        lost = sum(k in (edges[e].a, edges[e].b) for e in rejected)
+        if kept and lost > kept:
+            out[k] = (f"its registrations disagree ({kept} consistent with the others, {lost} "
+                      "rejected by the pose graph): placement not verified")
+    if out:
+        from yoho.posegraph import component_of_zero
+
+        reach = component_of_zero(n, edges, [e for e in inliers
+                                             if edges[e].a not in out and edges[e].b not in out])
+        for k in range(1, n):
+            if k not in reach and k not in out and any(k in (edges[e].a, edges[e].b) for e in inliers):
+                out[k] = "connected to scan 0 only through scans whose placement is not verified"
+    return out
+
+
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "auto",
@@ -140,10 +162,13 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     n = len(clouds)
     graph = _solver(solver)(n, edges, prune_threshold=PRUNE_VOXELS * voxel_size,
                             length_scale=LENGTH_SCALE_VOXELS * voxel_size, seed=seed) if edges else None
-    poses = graph.T_world_scan if graph else [np.eye(4)] + [None] * (n - 1)
+    poses = list(graph.T_world_scan) if graph else [np.eye(4)] + [None] * (n - 1)
     unplaced = {}
+    if graph:
+        for k, why in _contested(n, edges, graph.inlier_edges, graph.rejected_edges).items():
+            poses[k], unplaced[k] = None, why
     for k in range(1, n):
-        if poses[k] is not None:
+        if poses[k] is not None or k in unplaced:
             continue
         own = [p for p in pairs if k in (p.a, p.b)]
         if not any(p.accepted for p in own):

@@ -183,6 +183,9 @@ class YohoNetworks:
         """
         n = len(hist)
         layers = self._layers("backbone")
+        if 60 * hist.shape[-1] != layers[0][0].shape[0]:
+            raise YohoError(f"histograms have {hist.shape[-1]} values per bin, the weights expect "
+                            f"{layers[0][0].shape[0] // 60}")
         x_tilde = np.ascontiguousarray(np.asarray(hist, dtype=np.float32)[:, G.INVERSE].transpose(1, 0, 2))
         x = spectral_group_conv(x_tilde, *self._first_layer_kernels())  # (60, N, h)
         x = x.transpose(1, 0, 2).reshape(n * 60, -1)

@@ -138,7 +138,8 @@ def edge_residuals(poses: list[NDArray | None], edges: list[Edge], length_scale:
     return out
 
 
-def _component_of_zero(n: int, edges: list[Edge], use: list[int]) -> set[int]:
+def component_of_zero(n: int, edges: list[Edge], use: list[int]) -> set[int]:
+    """The nodes that the edges ``use`` connect to node 0 (node 0 included)."""
     adj = np.zeros((n, n))
     for k in use:
         adj[edges[k].a, edges[k].b] = adj[edges[k].b, edges[k].a] = 1
@@ -166,7 +167,7 @@ def optimise_scipy(n: int, edges: list[Edge], prune_threshold: float, length_sca
     use = [k for k in every if res[k] <= prune_threshold]
     rejected = [k for k in every if k not in use]
     for _ in range(max_rounds):
-        keep = _component_of_zero(n, edges, use)
+        keep = component_of_zero(n, edges, use)
         use = [k for k in use if edges[k].a in keep and edges[k].b in keep]
         init = spanning_tree_poses(n, edges, use)
         free = [i for i in range(1, n) if init[i] is not None]
@@ -226,8 +227,9 @@ def optimise_open3d(n: int, edges: list[Edge], prune_threshold: float, length_sc
         poses[i] = np.asarray(graph.nodes[j].pose).copy()
     origin = invert_transform(poses[0])
     poses = [None if p is None else origin @ p for p in poses]
+    poses[0] = np.eye(4)  # exactly, not up to rounding
     res = edge_residuals(poses, edges, length_scale)
     inliers = [k for k in range(len(edges)) if res[k] <= prune_threshold]
-    placed = _component_of_zero(n, edges, inliers)
+    placed = component_of_zero(n, edges, inliers)
     poses = [p if i in placed else None for i, p in enumerate(poses)]
     return PoseGraphResult(poses, inliers, [k for k in range(len(edges)) if k not in inliers], res)

@@ -49,7 +49,8 @@ class TrainConfig:
     use_rgbd: bool = True
     use_bunny: bool = True
     arch: dict = field(default_factory=dict)  # overrides of models.DEFAULT_ARCH
-    patch: dict = field(default_factory=dict)  # overrides of features.PatchConfig
+    # overrides of features.PatchConfig; normal channels chosen by validation (TRAINING.md)
+    patch: dict = field(default_factory=lambda: {"channels": ["density", "normal_incidence", "normal_alignment"]})
 
 
 def _prepare(points, cfg: YohoConfig):

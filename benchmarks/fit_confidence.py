@@ -1,0 +1,178 @@
+"""Fit the calibrated confidence (yoho.confidence) and report how well it separates.
+
+One command refits it after the descriptor weights change:
+
+    python benchmarks/fit_confidence.py --data ../shared/data/3dmatch_test_predator \
+        --pairs fold_a.pairs.jsonl fold_b.pairs.jsonl --weights-for src/yoho/weights/yoho_pn.npz \
+        --out src/yoho/weights/confidence.json
+
+Examples:
+* every RR pair of the ``--pairs`` files (written by ``benchmarks/compare.py --pairs-out`` with
+  ``--refines icp``, on scenes the descriptor weights did not train on), labelled by the 3DMatch
+  RR test, with the given ``--method`` (default yoho-o);
+* negatives that a user meets: fragments of *different* scenes, and fragments of one scene that
+  do not overlap at all (by their world poses), registered here with the weights that scored
+  each file (recorded in the pairs' config, passed as ``--pair-weights`` in the same order).
+
+Held-out report: the model is fitted on all scenes but one and scored on that one, for every
+scene in turn (3DMatch and 3DLoMatch pairs together); then the shipped model is fitted on all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from yoho.confidence import feature_vector, fit, precision_recall, reliability
+from yoho.datasets import load_benchmark
+from yoho.geometry import apply_transform, invert_transform
+from yoho.icp import prepare_icp_cloud, refine_icp
+from yoho.matching import mutual_nearest_neighbours
+from yoho.methods import make_method
+
+VOXEL = 0.025
+
+
+def _rows_from_pairs(path: str, method: str) -> list[dict]:
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        r = json.loads(line)
+        if r["method"] != method or "success" not in r or r.get("icp_fitness") is None:
+            continue
+        rows.append({"scene": r["scene"], "kind": r["benchmark"], "label": int(r["success"]),
+                     "x": feature_vector(r["n_inliers"], r["n_inliers"] / max(1, r["n_correspondences"]),
+                                         r["icp_fitness"], r["icp_rmse"], VOXEL).tolist()})
+    return rows
+
+
+def _negatives(data: str, weights: str, scene_name: str, n: int, seed: int, method_name: str) -> list[dict]:
+    """``n`` non-overlapping same-scene pairs and ``n`` pairs with a fragment of another scene,
+    registered with ``weights``; all labelled 0 and attributed to ``scene_name``."""
+    bench = load_benchmark(data, "3DMatch")
+    scenes = {s.name: s for s in bench.scenes}
+    scene = scenes[scene_name]
+    others = [s for s in bench.scenes if s.name != scene_name]
+    rng = np.random.default_rng(seed)
+    method = make_method(method_name, weights=weights)
+    ids = sorted({p.i for p in scene.pairs} | {p.j for p in scene.pairs})
+    poses = {k: bench.fragment_pose(scene, k) for k in ids}
+    cloud_cache: dict = {}
+
+    def load(sc, k):
+        if (sc.name, k) not in cloud_cache:
+            pts = bench.load_fragment(sc, k)
+            cloud_cache[(sc.name, k)] = (method.extract(pts, seed=k), prepare_icp_cloud(pts, VOXEL), pts)
+        return cloud_cache[(sc.name, k)]
+
+    jobs = []
+    tries = 0
+    while sum(1 for j in jobs if j[0] == "no overlap") < n and tries < 50 * n:
+        tries += 1
+        i, j = rng.choice(ids, size=2, replace=False)
+        pi, pj = load(scene, i)[2], load(scene, j)[2]
+        moved = apply_transform(invert_transform(poses[i]) @ poses[j], pj[:: max(1, len(pj) // 1500)])
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(pi).query(moved)
+        if np.mean(d < 0.1) == 0.0:
+            jobs.append(("no overlap", (scene, i), (scene, j)))
+    for _ in range(n):
+        other = others[rng.integers(len(others))]
+        k_other = int(rng.choice(sorted({p.i for p in other.pairs})))
+        jobs.append(("other scene", (scene, int(rng.choice(ids))), (other, k_other)))
+    rows = []
+    for kind, (sa, ka), (sb, kb) in jobs:
+        fa, ca, _ = load(sa, ka)
+        fb, cb, _ = load(sb, kb)
+        out = method.register(fb, fa, seed=int(rng.integers(1 << 30)))
+        icp = refine_icp(cb, ca, out.T_target_source)
+        n_corr = len(out.correspondences)
+        rows.append({"scene": scene_name, "kind": kind, "label": 0,
+                     "x": feature_vector(out.num_inliers, out.num_inliers / max(1, n_corr), icp.fitness,
+                                         icp.rmse, VOXEL).tolist()})
+    return rows
+
+
+def _plot(path: Path, p: np.ndarray, y: np.ndarray) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bins = reliability(p, y)
+    fig, ax = plt.subplots(1, 2, figsize=(9, 4))
+    ax[0].plot([0, 1], [0, 1], "k--", lw=1)
+    ax[0].plot([b["predicted"] for b in bins], [b["observed"] for b in bins], "o-")
+    for b in bins:
+        ax[0].annotate(str(b["n"]), (b["predicted"], b["observed"]), fontsize=7)
+    ax[0].set(xlabel="predicted confidence", ylabel="observed success rate", title="reliability (held out)")
+    ax[1].hist([p[y == 1], p[y == 0]], bins=20, range=(0, 1), label=["RR success", "failure / no overlap"])
+    ax[1].axvline(0.5, color="k", lw=1)
+    ax[1].set(xlabel="confidence", ylabel="pairs", title="held-out pairs")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
+    ap.add_argument("--pairs", nargs="+", required=True, help="compare.py --pairs-out files")
+    ap.add_argument("--pair-weights", nargs="+", required=True,
+                    help="the weights that scored each --pairs file (for the negatives)")
+    ap.add_argument("--weights-for", required=True, help="the shipped weights this model goes with")
+    ap.add_argument("--method", default="yoho-o")
+    ap.add_argument("--negatives", type=int, default=30, help="of each kind, per pairs file")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="model JSON")
+    ap.add_argument("--report", default="benchmarks/results/confidence.json")
+    ap.add_argument("--plot", default="benchmarks/figures/confidence_reliability.png")
+    args = ap.parse_args(argv)
+    if len(args.pairs) != len(args.pair_weights):
+        ap.error("give one --pair-weights per --pairs file")
+
+    rows = []
+    for path, weights in zip(args.pairs, args.pair_weights):
+        own = _rows_from_pairs(path, args.method)
+        rows += own
+        for scene in sorted({r["scene"] for r in own}):
+            rows += _negatives(args.data, weights, scene, args.negatives, args.seed, args.method)
+    scenes = sorted({r["scene"] for r in rows})
+    x = np.array([r["x"] for r in rows])
+    y = np.array([r["label"] for r in rows])
+    scene_of = np.array([r["scene"] for r in rows])
+    held_p = np.full(len(rows), np.nan)
+    for s in scenes:  # leave one scene out
+        m = scene_of == s
+        held_p[m] = fit(x[~m], y[~m]).predict(x[m]) if len(np.unique(y[~m])) == 2 else np.nan
+    ok = np.isfinite(held_p)
+    precision, recall = precision_recall(held_p[ok], y[ok])
+    kinds = sorted({r["kind"] for r in rows})
+    by_kind = {k: {"n": int(sum(r["kind"] == k for r in rows)),
+                   "called_confident": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= 0.5))}
+               for k in kinds}
+    report = {"held_out_scenes": scenes, "n_pairs": int(ok.sum()), "n_positive": int(y[ok].sum()),
+              "precision_at_0.5": precision, "recall_at_0.5": recall, "by_kind": by_kind,
+              "reliability": reliability(held_p[ok], y[ok]), "target": "precision >= 0.95 at recall >= 0.8"}
+    from hashlib import sha1
+
+    model = fit(x, y, info={"weights_sha1": sha1(Path(args.weights_for).read_bytes()).hexdigest()[:12],
+                            "fitted_on_scenes": scenes, "n_pairs": len(rows),
+                            "held_out_precision": precision, "held_out_recall": recall,
+                            "command": " ".join(sys.argv)})
+    model.save(args.out)
+    for path in (args.report, args.plot):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
+    _plot(Path(args.plot), held_p[ok], y[ok])
+    print(json.dumps({k: v for k, v in report.items() if k != "reliability"}, indent=1))
+    print(f"wrote {args.out}, {args.report}, {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
