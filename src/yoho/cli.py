@@ -70,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="yoho", description="Point-cloud registration with rotation-equivariant descriptors.",
         epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"yoho {__version__}")
+    parser.add_argument("--config", default=None,
+                        help="TOML file of option defaults, one [section] per command (see yoho dump-config)")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_benchmark(sub)
     try:
@@ -78,16 +80,35 @@ def build_parser() -> argparse.ArgumentParser:
         cli_register.add_commands(sub)
     except ImportError:  # pragma: no cover
         pass
+    sub.add_parser("dump-config", help="print the effective configuration (defaults, --config file) as TOML")
     return parser
 
 
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {name: p for name, p in action.choices.items() if name != "dump-config"}
+
+
 def main(argv: list[str] | None = None) -> int:
+    from yoho import config
+
     parser = build_parser()
-    args = parser.parse_args(argv)
-    handler = {"benchmark": _cmd_benchmark}.get(args.command) or getattr(args, "handler", None)
+    commands = _subparsers(parser)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda msg, *a, **k: f"warning: {msg}\n"
     try:
+        pre, _ = parser.parse_known_args(argv)
+        if pre.config:  # the file sets defaults; the command line still overrides them
+            for section, values in config.load(pre.config, commands).items():
+                commands[section].set_defaults(**values)
+                for action in config.options(commands[section]).values():
+                    if action.dest in values:
+                        action.required = False  # given by the file
+        args = parser.parse_args(argv)
+        if args.command == "dump-config":
+            print(config.dump(commands), end="")
+            return 0
+        handler = {"benchmark": _cmd_benchmark}.get(args.command) or getattr(args, "handler", None)
         return int(handler(args) or 0)
     except YohoError as exc:
         print(f"yoho: error: {exc}", file=sys.stderr)

@@ -101,7 +101,8 @@ def _cmd_merge(args) -> int:
 
     clouds = [read_point_cloud(p) for p in args.scans]
     merged = merge_scans(clouds, method=args.method, voxel_size=args.voxel_size, iters=args.iters,
-                         seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver)
+                         seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver,
+                         progress=True)
     names = [Path(p).name for p in args.scans]
     if len(set(names)) < len(names):
         names = [str(p) for p in args.scans]  # base names collide: key by the path as given

@@ -8,10 +8,13 @@ number of registrations grows about linearly with the number of scans.
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
 from yoho.errors import InputError
 from yoho.geometry import apply_transform
@@ -125,7 +128,7 @@ def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "auto",
-                top_k: int = 6) -> MergeResult:
+                top_k: int = 6, progress: bool = False) -> MergeResult:
     """Register scans into the frame of scan 0.
 
     Args:
@@ -133,6 +136,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         refine: "icp" refines every pairwise estimate (:mod:`yoho.icp`).
         solver: "scipy", "open3d" or "auto" (Open3D when installed).
         top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
+        progress: show progress bars (features, pairs).
     Returns:
         A :class:`MergeResult`; scans that no consistent edge connects to scan 0 are left
         unplaced, with the reason.
@@ -141,10 +145,33 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
     extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
-    feats = [extractor.extract(c, seed + k, f"scan {k}") for k, c in enumerate(clouds)]
-    icp_clouds = [prepare_icp_cloud(c, voxel_size) for c in clouds]
+    with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill:
+        feats = []
+        for k, c in enumerate(tqdm(clouds, desc="features", unit=" scans", disable=not progress)):
+            feats.append(_spill(extractor.extract(c, seed + k, f"scan {k}"), Path(spill) / str(k)))
+        icp_clouds = [prepare_icp_cloud(c, voxel_size) for c in clouds]
+        return _merge(clouds, feats, icp_clouds, extractor, cfg, method, iters, seed, min_inliers,
+                      refine, solver, top_k, progress)
+
+
+def _spill(features: dict, stem: Path) -> dict:
+    """The features with the group features (f0, fl: most of the memory, ~77 MB a scan) moved
+    to memory-mapped files: a pair reads only its correspondences' rows, so merging a whole
+    scene stays within a few GB."""
+    out = dict(features)
+    for key in ("f0", "fl"):
+        path = stem.with_suffix(f".{key}.npy")
+        np.save(path, features[key])
+        out[key] = np.load(path, mmap_mode="r")
+    return out
+
+
+def _merge(clouds, feats, icp_clouds, extractor, cfg, method, iters, seed, min_inliers, refine,
+           solver, top_k, progress) -> MergeResult:
+    voxel_size = cfg.voxel_size
     pairs: list[PairRecord] = []
-    for a, b in candidate_pairs([f["descriptors"] for f in feats], top_k):
+    candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
+    for a, b in tqdm(candidates, desc="pairs", unit=" pairs", disable=not progress):
         corr = mutual_nearest_neighbours(feats[b]["descriptors"], feats[a]["descriptors"])
         res, _ = estimate(extractor.networks, feats[b], feats[a], corr, method,
                           cfg.inlier_threshold, iters, seed)
