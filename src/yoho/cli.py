@@ -42,6 +42,8 @@ def _add_benchmark(sub) -> None:
     p.add_argument("--no-cache", action="store_true", help="do not read or write the feature cache")
     p.add_argument("--out", default=None, help="write the results JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the results JSON (without per-pair records) "
+                                                       "instead of the table")
     from yoho.cli_register import add_refine_option
 
     add_refine_option(p, "none")  # the paper's protocol: no refinement
@@ -57,11 +59,14 @@ def _cmd_benchmark(args) -> int:
     results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
                             rotated=args.rotated, seed=args.seed, cache_dir=cache,
                             scenes=args.scenes, progress=not args.quiet, refine=args.refine)
-    print(format_table(results))
+    if args.json:
+        print(json.dumps({k: v for k, v in results.items() if k != "pairs"}, indent=1))
+    else:
+        print(format_table(results))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
-        print(f"wrote {args.out}")
+        print(f"wrote {args.out}", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 

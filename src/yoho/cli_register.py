@@ -111,21 +111,24 @@ def _cmd_merge(args) -> int:
              "unplaced": {names[k]: why for k, why in merged.unplaced.items()},
              "pairs_registered": len(merged.pairs), "edges_used": len(merged.edges_used),
              "edges_rejected": len(merged.edges_rejected)}
+    say = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     for k, name in enumerate(names):
-        print(f"{name}: {'placed' if k not in merged.unplaced else 'NOT PLACED: ' + merged.unplaced[k]}")
+        say(f"{name}: {'placed' if k not in merged.unplaced else 'NOT PLACED: ' + merged.unplaced[k]}")
+    if args.json:
+        print(_json_rows(poses))
     if args.poses:
         Path(args.poses).write_text(_json_rows(poses) + "\n")
-        print(f"wrote {args.poses}")
+        say(f"wrote {args.poses}")
     write_ply(args.out, merged.points)
     if args.plot:
         from yoho.plots import plot_merge
 
         plot_merge(args.plot, clouds, merged.T_world_scan, names)
-        print(f"wrote {args.plot}")
+        say(f"wrote {args.plot}")
     if args.show:
         placed = [k for k, T in enumerate(merged.T_world_scan) if T is not None]
         _show([merged.T_world_scan[k] for k in placed], [clouds[k] for k in placed])
-    print(f"wrote {args.out} ({len(merged.points)} points; {len(merged.pairs)} pairs registered, "
+    say(f"wrote {args.out} ({len(merged.points)} points; {len(merged.pairs)} pairs registered, "
           f"{len(merged.edges_rejected)} edges rejected by the pose graph)")
     return 0 if not merged.unplaced else 3
 
@@ -136,14 +139,18 @@ def _cmd_demo(args) -> int:
     from yoho.synthetic import example_pair
 
     ex = example_pair(seed=args.seed)
-    print(f"built-in example: a procedural room scanned from two poses "
-          f"({len(ex.source)} and {len(ex.target)} points, 2.5 cm grid, Kinect-like noise)")
+    if not args.json:
+        print(f"built-in example: a procedural room scanned from two poses "
+              f"({len(ex.source)} and {len(ex.target)} points, 2.5 cm grid, Kinect-like noise)")
     res = register(ex.source, ex.target, method=args.method, iters=args.iters, seed=args.seed)
-    _print_result(res, False)
     rre, rte = transform_errors(res.T_target_source, ex.T_target_source)
     ok = rre < 5.0 and rte < 0.1
-    print(f"error against the known ground truth: rotation {rre:.2f} deg, translation {rte * 100:.1f} cm"
-          f" -> {'success' if ok else 'FAILED'}")
+    if args.json:
+        print(json.dumps({**res.to_dict(), "RRE_deg": rre, "RTE_m": rte, "success": ok}, indent=2))
+    else:
+        _print_result(res, False)
+        print(f"error against the known ground truth: rotation {rre:.2f} deg, translation {rte * 100:.1f} cm"
+              f" -> {'success' if ok else 'FAILED'}")
     if args.save_merged:
         _save_aligned_pair(args.save_merged, res.T_target_source, ex.source, ex.target)
         print(f"wrote {args.save_merged}")
@@ -162,12 +169,14 @@ def _cmd_train(args) -> int:
     log_file = open(args.log, "w") if args.log else None
 
     def log(msg: str) -> None:
-        print(msg, flush=True)
+        print(msg, flush=True, file=sys.stderr if args.json else sys.stdout)
         if log_file:
             log_file.write(msg + "\n")
             log_file.flush()
 
     result = train(cfg, log)
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "history"}, indent=1))
     if args.log:
         log_file.close()
         Path(args.log).with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
@@ -240,6 +249,7 @@ def add_commands(sub) -> None:
     p.add_argument("--poses", default=None,
                    help="write poses.json: each input's base name -> its 4x4 T_world_scan (the first "
                         "scan is the world frame), and the unplaced scans with the reason")
+    p.add_argument("--json", action="store_true", help="print the poses JSON on stdout (messages go to stderr)")
     p.add_argument("--solver", default="auto", choices=["auto", "scipy", "open3d"],
                    help="pose-graph solver (auto: Open3D's when installed, else scipy)")
     _add_picture_options(p)
@@ -248,6 +258,7 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("demo", help="register the built-in synthetic example pair")
     _common(p)
+    p.add_argument("--json", action="store_true", help="print the result and its errors as JSON")
     p.add_argument("--save-merged", default=None, help="write the aligned pair as .ply")
     p.set_defaults(handler=_cmd_demo)
 
@@ -261,4 +272,5 @@ def add_commands(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
     p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")
+    p.add_argument("--json", action="store_true", help="print the final summary as JSON")
     p.set_defaults(handler=_cmd_train)

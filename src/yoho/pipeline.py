@@ -110,6 +110,10 @@ class YohoExtractor:
         cfg = self.config
         t0 = time.perf_counter()
         pts = validate_points(points, name)
+        reach = float(np.abs(pts).max())
+        if reach / cfg.voxel_size > 1e12:  # voxel keys would overflow or lose all precision
+            raise InputError(f"{name}: coordinates reach {reach:.3g}, too large for a {cfg.voxel_size:g} "
+                             "voxel grid; check the units, or set --voxel-size")
         check_scale(pts, cfg.voxel_size, name)
         down = voxel_downsample(pts, cfg.voxel_size)
         if len(down) < MIN_KEYPOINTS:
