@@ -102,7 +102,7 @@ def _cmd_merge(args) -> int:
     clouds = [read_point_cloud(p) for p in args.scans]
     merged = merge_scans(clouds, method=args.method, voxel_size=args.voxel_size, iters=args.iters,
                          seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver,
-                         progress=True)
+                         progress=True, workers=args.workers, scheduler=args.scheduler)
     names = [Path(p).name for p in args.scans]
     if len(set(names)) < len(names):
         names = [str(p) for p in args.scans]  # base names collide: key by the path as given
@@ -201,6 +201,15 @@ def add_voxel_option(p) -> None:
                         "value always wins)")
 
 
+def add_parallel_options(p) -> None:
+    p.add_argument("--workers", type=int, default=1,
+                   help="local worker processes for features and registrations (default 1); the "
+                        "result equals the sequential one")
+    p.add_argument("--scheduler", default=None,
+                   help="address of a Dask distributed scheduler (tcp://host:8786) to run on instead "
+                        "(the distributed extra)")
+
+
 def add_refine_option(p, default: str) -> None:
     """The one ``--refine`` option of register, merge and benchmark."""
     from yoho.icp import REFINE_CHOICES
@@ -250,6 +259,7 @@ def add_commands(sub) -> None:
                    help="write poses.json: each input's base name -> its 4x4 T_world_scan (the first "
                         "scan is the world frame), and the unplaced scans with the reason")
     p.add_argument("--json", action="store_true", help="print the poses JSON on stdout (messages go to stderr)")
+    add_parallel_options(p)
     p.add_argument("--solver", default="auto", choices=["auto", "scipy", "open3d"],
                    help="pose-graph solver (auto: Open3D's when installed, else scipy)")
     _add_picture_options(p)

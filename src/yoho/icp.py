@@ -109,9 +109,10 @@ def _step(src: NDArray, tgt_pts: NDArray, tgt_nrm: NDArray, tree: cKDTree, T: ND
     c2 = (max_distance / 3.0) ** 2
     w = c2 / (c2 + r * r) ** 2  # Geman-McClure IRLS weights
     a = np.hstack([np.cross(p, n), n])
-    aw = a * w[:, None]
-    h = aw.T @ a
-    x = np.linalg.solve(h + 1e-9 * np.trace(h) * np.eye(6), -aw.T @ r)
+    # einsum, not BLAS: these reductions over thousands of points then do not depend on the
+    # number of BLAS threads, so parallel and sequential runs agree bit for bit.
+    h = np.einsum("n,ni,nj->ij", w, a, a)
+    x = np.linalg.solve(h + 1e-9 * np.trace(h) * np.eye(6), -np.einsum("n,ni->i", w * r, a))
     dT = make_transform(quaternion_to_matrix(np.concatenate([[1.0], 0.5 * x[:3]])), x[3:])
     return dT, int(ok.sum())
 

@@ -8,6 +8,7 @@ number of registrations grows about linearly with the number of scans.
 
 from __future__ import annotations
 
+import functools
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,10 +20,11 @@ from tqdm import tqdm
 from yoho.errors import InputError
 from yoho.geometry import apply_transform
 from yoho.confidence import assess
-from yoho.icp import alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
+from yoho.icp import IcpCloud, alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
+from yoho.parallel import runner
 from yoho.pointops import voxel_downsample
 from yoho.posegraph import Edge, optimise_open3d, optimise_scipy
 
@@ -128,7 +130,8 @@ def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "auto",
-                top_k: int = 6, progress: bool = False) -> MergeResult:
+                top_k: int = 6, progress: bool = False, workers: int = 1,
+                scheduler: str | None = None) -> MergeResult:
     """Register scans into the frame of scan 0.
 
     Args:
@@ -137,6 +140,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         solver: "scipy", "open3d" or "auto" (Open3D when installed).
         top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
         progress: show progress bars (features, pairs).
+        workers, scheduler: run feature extraction and the pairwise registrations on local
+            processes or on a Dask cluster (:mod:`yoho.parallel`); the result is the same.
     Returns:
         A :class:`MergeResult`; scans that no consistent edge connects to scan 0 are left
         unplaced, with the reason.
@@ -144,46 +149,84 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     check_refine(refine)
     voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
-    extractor = YohoExtractor(YohoNetworks.load(weights), cfg)
-    with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill:
-        feats = []
-        for k, c in enumerate(tqdm(clouds, desc="features", unit=" scans", disable=not progress)):
-            feats.append(_spill(extractor.extract(c, seed + k, f"scan {k}"), Path(spill) / str(k)))
-        icp_clouds = [prepare_icp_cloud(c, voxel_size) for c in clouds]
-        return _merge(clouds, feats, icp_clouds, extractor, cfg, method, iters, seed, min_inliers,
-                      refine, solver, top_k, progress)
+    YohoNetworks.load(weights)  # a missing weights file fails here, before any work
+    bar = functools.partial(tqdm, disable=not progress)
+    with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill, runner(workers, scheduler) as run:
+        jobs = [(weights, cfg, c, seed + k, f"scan {k}", str(Path(spill) / str(k)), run.parallel)
+                for k, c in enumerate(clouds)]
+        prepared = run.map(_extract_task, bar(jobs, desc="features", unit=" scans"))
+        feats = [f for f, _ in prepared]
+        icp_clouds = [c for _, c in prepared]
+        candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
+        refs = [run.share(_loaded(f) if scheduler else f) for f in feats]
+        icp_refs = [run.share(c) for c in icp_clouds]
+        pair_jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed)
+                     for a, b in candidates]
+        pairs = run.map(_pair_task, bar(pair_jobs, desc="pairs", unit=" pairs"))
+        return _place(clouds, pairs, cfg, solver, seed)
 
 
-def _spill(features: dict, stem: Path) -> dict:
+_NETWORKS: dict = {}
+
+
+def _networks(weights: str | None) -> YohoNetworks:
+    """The networks of ``weights``, loaded once per process (per file version)."""
+    key = (weights, Path(weights).stat().st_mtime_ns if weights else None)
+    if key not in _NETWORKS:
+        _NETWORKS[key] = YohoNetworks.load(weights)
+    return _NETWORKS[key]
+
+
+def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str, spill_stem: str,
+                  by_path: bool) -> tuple[dict, IcpCloud]:
+    """Features of one scan, its group features spilled to ``spill_stem`` (referenced by path
+    when ``by_path``, for other processes), and the scan prepared for ICP."""
+    feats = YohoExtractor(_networks(weights), cfg).extract(cloud, seed, name)
+    return _spill(feats, Path(spill_stem), by_path), prepare_icp_cloud(cloud, cfg.voxel_size)
+
+
+def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,
+               a: int, b: int, seed: int) -> PairRecord:
+    """Register scan b onto scan a (``T_a_b``) and assess it."""
+    fa, fb = _opened(fa), _opened(fb)
+    corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
+    res, _ = estimate(_networks(weights), fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed)
+    T = res.T_target_source
+    if refine == "icp":
+        icp = refine_icp(cb, ca, T)
+        T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
+    else:
+        fitness, rmse = alignment_fitness(cb, ca, T)
+    verdict = assess(res.num_inliers, len(corr), fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
+                      verdict.confidence, verdict.confident)
+
+
+def _spill(features: dict, stem: Path, by_path: bool = False) -> dict:
     """The features with the group features (f0, fl: most of the memory, ~77 MB a scan) moved
     to memory-mapped files: a pair reads only its correspondences' rows, so merging a whole
-    scene stays within a few GB."""
+    scene stays within a few GB. With ``by_path`` the files are referenced by name (a cheap
+    handle for another process)."""
     out = dict(features)
     for key in ("f0", "fl"):
         path = stem.with_suffix(f".{key}.npy")
         np.save(path, features[key])
-        out[key] = np.load(path, mmap_mode="r")
+        out[key] = str(path) if by_path else np.load(path, mmap_mode="r")
     return out
 
 
-def _merge(clouds, feats, icp_clouds, extractor, cfg, method, iters, seed, min_inliers, refine,
-           solver, top_k, progress) -> MergeResult:
+def _opened(features: dict) -> dict:
+    """Memory-map the group features a handle names by path."""
+    return {k: np.load(v, mmap_mode="r") if isinstance(v, str) else v for k, v in features.items()}
+
+
+def _loaded(features: dict) -> dict:
+    """The features with every array in memory (to ship to a Dask cluster)."""
+    return {k: np.load(v) if isinstance(v, str) else np.asarray(v) for k, v in features.items()}
+
+
+def _place(clouds, pairs: list[PairRecord], cfg: YohoConfig, solver: str, seed: int) -> MergeResult:
     voxel_size = cfg.voxel_size
-    pairs: list[PairRecord] = []
-    candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
-    for a, b in tqdm(candidates, desc="pairs", unit=" pairs", disable=not progress):
-        corr = mutual_nearest_neighbours(feats[b]["descriptors"], feats[a]["descriptors"])
-        res, _ = estimate(extractor.networks, feats[b], feats[a], corr, method,
-                          cfg.inlier_threshold, iters, seed)
-        T = res.T_target_source
-        if refine == "icp":
-            icp = refine_icp(icp_clouds[b], icp_clouds[a], T)
-            T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
-        else:
-            fitness, rmse = alignment_fitness(icp_clouds[b], icp_clouds[a], T)
-        verdict = assess(res.num_inliers, len(corr), fitness, rmse, voxel_size, min_inliers=min_inliers)
-        pairs.append(PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
-                                verdict.confidence, verdict.confident))
     accepted = [k for k, p in enumerate(pairs) if p.accepted]
     edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, pairs[k].confidence) for k in accepted]
     n = len(clouds)
