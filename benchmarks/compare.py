@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from statistics import median
 
+from common import write_report
 from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
 from yoho.methods import make_method
 
@@ -110,14 +111,9 @@ def main(argv=None) -> int:
             for refine, runs in by_refine.items():
                 key = f"{bench}/{variant}" + ("" if refine == "none" else f"/refine-{refine}")
                 _report(report, key, runs, args)
-    import resource
-
     if pairs_file:
         pairs_file.close()
-    report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
-    print(f"peak RSS {report['peak_rss_mb']:.0f} MB; wrote {args.out}")
+    write_report(args.out, report)
     return 0
 
 

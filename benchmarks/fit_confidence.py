@@ -31,7 +31,6 @@ from yoho.confidence import feature_vector, fit, precision_recall, reliability
 from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
-from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import make_method
 
 VOXEL = 0.025

@@ -12,14 +12,12 @@ error (RMS of the translation errors over placed fragments) and the time.
 from __future__ import annotations
 
 import argparse
-import json
-import resource
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
+from common import write_report
 from yoho.datasets import load_benchmark
 from yoho.geometry import invert_transform, transform_errors
 from yoho.multiway import merge_scans
@@ -76,10 +74,7 @@ def main(argv=None) -> int:
               f"{r['correct_fraction']:.2f} within 0.2 m / 5 deg, {r['wrongly_placed']} wrong, "
               f"ATE {r['ATE_m']:.3f} m, {r['seconds']:.0f} s ({r['n_pairs_registered']} pairs, "
               f"{r['edges_rejected']} edges rejected)", flush=True)
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
-    print(f"peak RSS {out['peak_rss_mb']:.0f} MB; wrote {args.out}")
+    write_report(args.out, out)
     return 0
 
 

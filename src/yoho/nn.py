@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from yoho import group as G
 from yoho.errors import YohoError
-from yoho.features import BIN_PERMUTATIONS, PatchConfig
+from yoho.features import PatchConfig
 from yoho.geometry import matrix_to_quaternion
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "yoho_pn.npz"

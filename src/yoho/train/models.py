@@ -13,7 +13,6 @@ import torch
 from torch import nn
 
 from yoho import group as G
-from yoho.features import BIN_PERMUTATIONS
 from yoho.nn import CONJUGATION
 
 MULTIPLICATION_T = torch.as_tensor(G.MULTIPLICATION)
