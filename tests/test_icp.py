@@ -71,3 +71,18 @@ def test_mismatched_voxel_sizes_and_unknown_refine_are_refused(pair):
     assert check_refine("icp") == "icp"
     with pytest.raises(InputError, match="none, icp"):
         check_refine("gicp")
+
+
+def test_conditioning_flags_planar_and_sliding_overlaps(pair, rng):
+    from yoho.icp import DEGENERATE_CONDITIONING, overlap_conditioning
+
+    ex, src, tgt = pair
+    assert overlap_conditioning(src, tgt, ex.T_target_source) > 5 * DEGENERATE_CONDITIONING  # a room
+    xy = rng.uniform(-2, 2, size=(20000, 2))
+    plane = np.column_stack([xy, 0.002 * rng.normal(size=len(xy))])
+    wedge = np.vstack([plane, np.column_stack([xy[:, 0], np.zeros(len(xy)), np.abs(xy[:, 1])])])
+    for cloud in (plane, wedge):  # a plane; two planes slide along their intersection
+        c = prepare_icp_cloud(cloud, 0.025)
+        assert overlap_conditioning(c, c, np.eye(4)) < DEGENERATE_CONDITIONING
+    far = prepare_icp_cloud(plane + 100.0, 0.025)
+    assert overlap_conditioning(far, prepare_icp_cloud(plane, 0.025), np.eye(4)) == 0.0

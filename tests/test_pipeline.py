@@ -28,6 +28,7 @@ def test_registers_the_builtin_example(example, method):
     assert res.confident
     assert rre < 5.0 and rte < 0.1, (rre, rte)
     assert res.num_inliers >= 10 and 0 < res.inlier_ratio <= 1
+    assert 0.5 <= res.confidence <= 1 and not res.degenerate and 0 < res.overlap_conditioning <= 1
 
 
 def test_same_seed_same_result(example):

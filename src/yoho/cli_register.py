@@ -22,7 +22,8 @@ def _print_result(res, as_json: bool) -> None:
     for row in res.T_target_source:
         print("  " + " ".join(f"{v:12.6f}" for v in row))
     rmse = "n/a" if res.icp_rmse is None or res.icp_rmse != res.icp_rmse else f"{res.icp_rmse:.4g}"
-    print(f"alignment: fitness {res.icp_fitness:.3f}, point-to-plane RMSE {rmse}")
+    print(f"alignment: fitness {res.icp_fitness:.3f}, point-to-plane RMSE {rmse}, overlap conditioning "
+          f"{res.overlap_conditioning:.3g}" + (" (DEGENERATE)" if res.degenerate else ""))
     t = res.timings
     print("time: " + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in t.items()))
 
@@ -68,7 +69,7 @@ def _cmd_register(args) -> int:
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
                    weights=args.weights, refine=args.refine)
     _print_result(res, args.json)
-    if not res.confident:
+    if res.message:
         print(f"warning: {res.message}", file=sys.stderr)
     if args.out:
         write_transform(args.out, res.T_target_source)

@@ -157,3 +157,28 @@ def alignment_fitness(source: IcpCloud, target: IcpCloud, T: NDArray,
         return 0.0, float("nan")
     r = np.einsum("ij,ij->i", target.normals[level][idx[ok]], moved[ok] - target.points[level][idx[ok]])
     return float(ok.mean()), float(np.sqrt(np.mean(r * r)))
+
+
+DEGENERATE_CONDITIONING = 0.01
+"""Below this, :func:`overlap_conditioning` calls the overlap degenerate."""
+
+
+def overlap_conditioning(source: IcpCloud, target: IcpCloud, T: NDArray,
+                         distance_voxels: float = 2.0) -> float:
+    """How well the overlap pins the transform down, in [0, 1]: the smallest over the largest
+    eigenvalue of the point-to-plane information matrix sum J^T J, J = [(p - c) x n / rho, n],
+    over the source points within ``distance_voxels`` of the target (c their centre, rho their
+    RMS distance to it, so rotations count as displacements). Near 0 the overlap is planar or
+    otherwise sliding (a plane, a corridor, a cylinder): some motion leaves it unchanged."""
+    level = len(LEVELS) - 1
+    moved = source.points[level] @ T[:3, :3].T + T[:3, 3]
+    dist, idx = target.trees[level].query(moved, distance_upper_bound=distance_voxels * source.voxel_size)
+    ok = np.isfinite(dist)
+    if ok.sum() < MIN_CORRESPONDENCES:
+        return 0.0
+    p, n = moved[ok], target.normals[level][idx[ok]]
+    centred = p - p.mean(axis=0)
+    rho = max(float(np.sqrt(np.mean(np.einsum("ij,ij->i", centred, centred)))), 1e-12)
+    j = np.hstack([np.cross(centred, n) / rho, n])
+    ev = np.linalg.eigvalsh(np.einsum("ni,nj->ij", j, j))
+    return float(max(ev[0], 0.0) / max(ev[-1], 1e-300))

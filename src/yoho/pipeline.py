@@ -21,7 +21,8 @@ from yoho.features import (PatchConfig, bin_patches, extract_patches, select_key
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix
 from yoho.confidence import assess
-from yoho.icp import alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
+from yoho.icp import (DEGENERATE_CONDITIONING, alignment_fitness, check_refine, overlap_conditioning,
+                      prepare_icp_cloud, refine_icp)
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome, register_method
@@ -269,6 +270,9 @@ class RegistrationResult:
         icp_fitness, icp_rmse: the fraction of source points (v grid) within 2 voxels of the
             target under the final T and their RMS point-to-plane residual (data units); with
             ``refine="none"`` they are measured for the RANSAC estimate.
+        overlap_conditioning, degenerate: how well the overlap constrains T
+            (:func:`yoho.icp.overlap_conditioning`, in [0, 1]) and whether it is below
+            ``DEGENERATE_CONDITIONING`` (planar or sliding overlap; ``message`` says so).
     """
 
     T_target_source: NDArray[np.float64]
@@ -284,12 +288,15 @@ class RegistrationResult:
     refine: str = "none"
     icp_fitness: float = 0.0
     icp_rmse: float | None = None
+    overlap_conditioning: float = 1.0
+    degenerate: bool = False
 
     def to_dict(self) -> dict:
         return {"T_target_source": self.T_target_source.tolist(), "num_inliers": self.num_inliers,
                 "num_correspondences": self.num_correspondences, "inlier_ratio": self.inlier_ratio,
                 "confidence": self.confidence, "confident": self.confident, "method": self.method, "seed": self.seed,
                 "refine": self.refine, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
+                "overlap_conditioning": self.overlap_conditioning, "degenerate": self.degenerate,
                 "timings": self.timings, "message": self.message}
 
 
@@ -339,5 +346,12 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
     verdict = assess(res.num_inliers, n_corr, fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    conditioning = overlap_conditioning(src_icp, tgt_icp, T)
+    degenerate = conditioning < DEGENERATE_CONDITIONING
+    message = verdict.message
+    if degenerate:
+        message = "; ".join(m for m in (message, (
+            f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): planar "
+            "or sliding geometry leaves the transform loosely constrained along some direction")) if m)
     return RegistrationResult(T, res.num_inliers, n_corr, ratio, verdict.confidence, verdict.confident,
-                              method, seed, timings, verdict.message, refine, fitness, rmse)
+                              method, seed, timings, message, refine, fitness, rmse, conditioning, degenerate)
