@@ -16,11 +16,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
+from yoho.confidence import assess
 from yoho.errors import InputError
 from yoho.features import (PatchConfig, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix
-from yoho.confidence import assess
 from yoho.icp import (DEGENERATE_CONDITIONING, alignment_fitness, check_refine, overlap_conditioning,
                       prepare_icp_cloud, refine_icp)
 from yoho.io import validate_points
@@ -75,7 +75,8 @@ def resolve_voxel_size(voxel_size: float | str, clouds: list[NDArray]) -> float:
         units = "; the data looks like millimetres (a room scan in metres gets about 0.025)"
     elif not 0.2 < ratio < 5:
         units = f"; {ratio:.2g}x the trained scale (indoor scans in metres), results may suffer"
-    warnings.warn(f"--voxel-size auto: {v:g} in the data's units (patch radius {12 * v:g}){units}")
+    radius = PatchConfig().radius / REFERENCE_VOXEL * v
+    warnings.warn(f"--voxel-size auto: {v:g} in the data's units (patch radius {radius:g}){units}")
     return v
 
 
