@@ -36,10 +36,18 @@ from yoho.methods import make_method
 VOXEL = 0.025
 
 
+def _records(path: str) -> list[dict]:
+    """Per-pair records of a ``compare.py --pairs-out`` file (.jsonl) or a ``yoho benchmark
+    --out`` file (.json, its "pairs")."""
+    if path.endswith(".jsonl"):
+        return [json.loads(line) for line in Path(path).read_text().splitlines()]
+    res = json.loads(Path(path).read_text())
+    return [{"method": res["method"], "benchmark": res["benchmark"], **r} for r in res["pairs"]]
+
+
 def _rows_from_pairs(path: str, method: str) -> list[dict]:
     rows = []
-    for line in Path(path).read_text().splitlines():
-        r = json.loads(line)
+    for r in _records(path):
         if r["method"] != method or "success" not in r or r.get("icp_fitness") is None:
             continue
         rows.append({"scene": r["scene"], "kind": r["benchmark"], "label": int(r["success"]),
@@ -120,7 +128,8 @@ def _plot(path: Path, p: np.ndarray, y: np.ndarray) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
-    ap.add_argument("--pairs", nargs="+", required=True, help="compare.py --pairs-out files")
+    ap.add_argument("--pairs", nargs="+", required=True,
+                    help="compare.py --pairs-out (.jsonl) or yoho benchmark --refine icp --out (.json) files")
     ap.add_argument("--pair-weights", nargs="+", required=True,
                     help="the weights that scored each --pairs file (for the negatives)")
     ap.add_argument("--weights-for", required=True, help="the shipped weights this model goes with")
@@ -154,7 +163,12 @@ def main(argv=None) -> int:
     by_kind = {k: {"n": int(sum(r["kind"] == k for r in rows)),
                    "called_confident": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= 0.5))}
                for k in kinds}
-    report = {"held_out_scenes": scenes, "n_pairs": int(ok.sum()), "n_positive": int(y[ok].sum()),
+    by_scene = {}
+    for sc in scenes:
+        m = (scene_of == sc) & ok
+        pr, rc = precision_recall(held_p[m], y[m])
+        by_scene[sc] = {"n": int(m.sum()), "n_positive": int(y[m].sum()), "precision": pr, "recall": rc}
+    report = {"held_out_scenes": scenes, "by_scene": by_scene, "n_pairs": int(ok.sum()), "n_positive": int(y[ok].sum()),
               "precision_at_0.5": precision, "recall_at_0.5": recall, "by_kind": by_kind,
               "reliability": reliability(held_p[ok], y[ok]), "target": "precision >= 0.95 at recall >= 0.8"}
     from hashlib import sha1
