@@ -39,7 +39,8 @@ def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, sol
             rows.append({"fragment": k, "placed": False, "reason": res.unplaced.get(n, "")})
             continue
         rre, rte = transform_errors(T, T_gt)
-        errs.append(rte)
+        if n:  # the first fragment is the world frame, exact by definition
+            errs.append(rte)
         rows.append({"fragment": k, "placed": True, "RRE_deg": rre, "RTE_m": rte,
                      "correct": bool(rre <= 5.0 and rte <= 0.2)})
     others = rows[1:]  # the first fragment is the world frame, exact by definition

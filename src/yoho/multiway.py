@@ -106,16 +106,16 @@ def candidate_pairs(descriptors: list[NDArray], top_k: int = 6,
 
 
 def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int]) -> dict[int, str]:
-    """Scans whose placement the graph cannot vouch for: more of their edges were rejected than
-    kept (a single kept edge against disagreeing ones is no loop check), and the scans that
-    only they connect to scan 0."""
+    """Scans whose placement the graph cannot vouch for: exactly one kept edge while others
+    were rejected (one edge against disagreeing ones is no loop check; two or more kept edges
+    close a loop through the scan), and the scans that only they connect to scan 0."""
     out: dict[int, str] = {}
     for k in range(1, n):
         kept = sum(k in (edges[e].a, edges[e].b) for e in inliers)
         lost = sum(k in (edges[e].a, edges[e].b) for e in rejected)
-        if kept and lost > kept:
-            out[k] = (f"its registrations disagree ({kept} consistent with the others, {lost} "
-                      "rejected by the pose graph): placement not verified")
+        if kept == 1 and lost > 0:
+            out[k] = (f"its registrations disagree (1 consistent with the others, {lost} rejected "
+                      "by the pose graph): placement not verified")
     if out:
         from yoho.posegraph import component_of_zero
 
