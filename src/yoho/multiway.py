@@ -127,6 +127,32 @@ def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int
     return out
 
 
+BRIDGE_CONFIDENCE = 0.9
+"""An edge that no loop checks (a bridge of the kept graph) must be at least this confident."""
+
+
+def _weak_bridges(n: int, edges: list[Edge], inliers: list[int], unplaced: dict[int, str]) -> dict[int, str]:
+    """Scans joined to scan 0 only through a bridge edge (one that no loop checks) whose
+    confidence is below ``BRIDGE_CONFIDENCE``: loop consistency cannot vouch for it."""
+    from yoho.posegraph import component_of_zero
+
+    keep = [e for e in inliers if edges[e].a not in unplaced and edges[e].b not in unplaced]
+    out: dict[int, str] = {}
+    for e in sorted(keep, key=lambda e: edges[e].weight):
+        if edges[e].weight >= BRIDGE_CONFIDENCE:
+            break
+        reach = component_of_zero(n, edges, keep)
+        without = [f for f in keep if f != e]
+        cut = reach - component_of_zero(n, edges, without)
+        if cut:  # a bridge: drop it and everything behind it
+            keep = without
+            for k in cut:
+                out[k] = (f"joined to the others only by one registration that no loop checks "
+                          f"(scans {edges[e].a}-{edges[e].b}, confidence {edges[e].weight:.2f} < "
+                          f"{BRIDGE_CONFIDENCE})")
+    return out
+
+
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "auto",
@@ -236,6 +262,8 @@ def _place(clouds, pairs: list[PairRecord], cfg: YohoConfig, solver: str, seed: 
     unplaced = {}
     if graph:
         for k, why in _contested(n, edges, graph.inlier_edges, graph.rejected_edges).items():
+            poses[k], unplaced[k] = None, why
+        for k, why in _weak_bridges(n, edges, graph.inlier_edges, unplaced).items():
             poses[k], unplaced[k] = None, why
     for k in range(1, n):
         if poses[k] is not None or k in unplaced:
