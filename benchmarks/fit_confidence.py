@@ -56,23 +56,32 @@ def _rows_from_pairs(path: str, method: str) -> list[dict]:
     return rows
 
 
-def _negatives(data: str, weights: str, scene_name: str, n: int, seed: int, method_name: str) -> list[dict]:
+def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int]], n: int, seed: int,
+               method_name: str, cache_dir: str | None) -> list[dict]:
     """``n`` non-overlapping same-scene pairs and ``n`` pairs with a fragment of another scene,
-    registered with ``weights``; all labelled 0 and attributed to ``scene_name``."""
+    registered with ``weights``; all labelled 0 and attributed to ``scene_name``. Fragments
+    are drawn from those the pairs files used (``used``: scene -> ids), whose features the
+    benchmark cache holds (same key and seeds as ``yoho benchmark``)."""
+    from yoho.benchmark import FeatureCache, _pair_seed
+
     bench = load_benchmark(data, "3DMatch")
     scenes = {s.name: s for s in bench.scenes}
     scene = scenes[scene_name]
-    others = [s for s in bench.scenes if s.name != scene_name]
+    others = [scenes[s] for s in sorted(used) if s != scene_name and s in scenes] or \
+        [s for s in bench.scenes if s.name != scene_name]
     rng = np.random.default_rng(seed)
     method = make_method(method_name, weights=weights)
-    ids = sorted({p.i for p in scene.pairs} | {p.j for p in scene.pairs})
+    cache = FeatureCache(Path(cache_dir) if cache_dir else None, method, {"rotation_seed": None, "seed": 0})
+    ids = sorted(used[scene_name])
     poses = {k: bench.fragment_pose(scene, k) for k in ids}
     cloud_cache: dict = {}
 
     def load(sc, k):
         if (sc.name, k) not in cloud_cache:
             pts = bench.load_fragment(sc, k)
-            cloud_cache[(sc.name, k)] = (method.extract(pts, seed=k), prepare_icp_cloud(pts, VOXEL), pts)
+            hit = cache.load(sc.name, k, sc.fragment_path(k))
+            feats = hit[0] if hit else method.extract(pts, seed=_pair_seed(0, sc.name, k, 1 << 30))
+            cloud_cache[(sc.name, k)] = (feats, prepare_icp_cloud(pts, VOXEL), pts)
         return cloud_cache[(sc.name, k)]
 
     jobs = []
@@ -89,7 +98,8 @@ def _negatives(data: str, weights: str, scene_name: str, n: int, seed: int, meth
             jobs.append(("no overlap", (scene, i), (scene, j)))
     for _ in range(n):
         other = others[rng.integers(len(others))]
-        k_other = int(rng.choice(sorted({p.i for p in other.pairs})))
+        pool = sorted(used.get(other.name, set())) or sorted({p.i for p in other.pairs})
+        k_other = int(rng.choice(pool))
         jobs.append(("other scene", (scene, int(rng.choice(ids))), (other, k_other)))
     rows = []
     for kind, (sa, ka), (sb, kb) in jobs:
@@ -136,6 +146,7 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="yoho-o")
     ap.add_argument("--negatives", type=int, default=30, help="of each kind, per pairs file")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cache-dir", default=None, help="the benchmark feature cache the pairs files used")
     ap.add_argument("--out", required=True, help="model JSON")
     ap.add_argument("--report", default="benchmarks/results/confidence.json")
     ap.add_argument("--plot", default="benchmarks/figures/confidence_reliability.png")
@@ -143,12 +154,16 @@ def main(argv=None) -> int:
     if len(args.pairs) != len(args.pair_weights):
         ap.error("give one --pair-weights per --pairs file")
 
-    rows = []
+    rows, used = [], {}
+    for path in args.pairs:
+        for r in _records(path):
+            used.setdefault(r["scene"], set()).update((r["i"], r["j"]))
     for path, weights in zip(args.pairs, args.pair_weights):
         own = _rows_from_pairs(path, args.method)
         rows += own
         for scene in sorted({r["scene"] for r in own}):
-            rows += _negatives(args.data, weights, scene, args.negatives, args.seed, args.method)
+            rows += _negatives(args.data, weights, scene, used, args.negatives, args.seed, args.method,
+                               args.cache_dir)
     scenes = sorted({r["scene"] for r in rows})
     x = np.array([r["x"] for r in rows])
     y = np.array([r["label"] for r in rows])
