@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from yoho.geometry import invert_transform, make_transform, random_rotations, transform_errors
 from yoho.posegraph import Edge, optimise_open3d, optimise_scipy
@@ -26,9 +27,6 @@ def ring_graph(n=8, noise_deg=0.5, noise_m=0.01, wrong=(), seed=0):
         for step in (1, 2):
             b = (a + step) % n
             T = invert_transform(truth[a]) @ truth[b]
-            noise = make_transform(random_rotations(1, rng)[0] if False else np.eye(3), np.zeros(3))
-            from scipy.spatial.transform import Rotation
-
             rv = rng.normal(size=3)
             noise = make_transform(Rotation.from_rotvec(np.deg2rad(noise_deg) * rv / np.linalg.norm(rv)).as_matrix(),
                                    rng.normal(size=3) * noise_m)

@@ -17,16 +17,16 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from yoho.confidence import assess
 from yoho.errors import InputError
 from yoho.geometry import apply_transform
-from yoho.confidence import assess
 from yoho.icp import IcpCloud, alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
-from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
 from yoho.parallel import runner
+from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
 from yoho.pointops import voxel_downsample
-from yoho.posegraph import Edge, optimise_open3d, optimise_scipy
+from yoho.posegraph import Edge, component_of_zero, optimise_open3d, optimise_scipy
 
 ALL_PAIRS_UP_TO = 12  # scans; beyond, top-k retrieval by global descriptor
 PRUNE_VOXELS = 8.0  # pose-graph residual beyond which an edge is wrong (0.2 m at 0.025)
@@ -117,8 +117,6 @@ def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int
             out[k] = (f"its registrations disagree (1 consistent with the others, {lost} rejected "
                       "by the pose graph): placement not verified")
     if out:
-        from yoho.posegraph import component_of_zero
-
         reach = component_of_zero(n, edges, [e for e in inliers
                                              if edges[e].a not in out and edges[e].b not in out])
         for k in range(1, n):
@@ -134,8 +132,6 @@ BRIDGE_CONFIDENCE = 0.9
 def _weak_bridges(n: int, edges: list[Edge], inliers: list[int], unplaced: dict[int, str]) -> dict[int, str]:
     """Scans joined to scan 0 only through a bridge edge (one that no loop checks) whose
     confidence is below ``BRIDGE_CONFIDENCE``: loop consistency cannot vouch for it."""
-    from yoho.posegraph import component_of_zero
-
     keep = [e for e in inliers if edges[e].a not in unplaced and edges[e].b not in unplaced]
     out: dict[int, str] = {}
     for e in sorted(keep, key=lambda e: edges[e].weight):
