@@ -17,6 +17,7 @@ from statistics import median
 
 from common import write_report
 from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
+from yoho.icp import REFINE_CHOICES
 from yoho.methods import make_method
 
 TARGETS = {"feature_s_per_fragment": 2.0, "registration_time_ratio_vs_fpfh": 0.35,
@@ -69,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--benchmarks", nargs="*", default=["3DMatch", "3DLoMatch"])
     ap.add_argument("--methods", nargs="*", default=["yoho-o", "yoho-c", "ransac"])
     ap.add_argument("--variants", nargs="*", default=["origin", "rotated"])
-    ap.add_argument("--refines", nargs="*", default=["none"], choices=["none", "icp"],
+    ap.add_argument("--refines", nargs="*", default=["none"], choices=REFINE_CHOICES,
                     help="final alignment(s) to score, for every method alike")
     ap.add_argument("--iters", type=int, default=1000)
     ap.add_argument("--seeds", type=int, nargs="*", default=[0])

@@ -261,7 +261,9 @@ def add_commands(sub) -> None:
                         "scan is the world frame), and the unplaced scans with the reason")
     p.add_argument("--json", action="store_true", help="print the poses JSON on stdout (messages go to stderr)")
     add_parallel_options(p)
-    p.add_argument("--solver", default="auto", choices=["auto", "scipy", "open3d"],
+    from yoho.posegraph import SOLVERS
+
+    p.add_argument("--solver", default="auto", choices=SOLVERS,
                    help="pose-graph solver (auto: Open3D's when installed, else scipy)")
     _add_picture_options(p)
     add_refine_option(p, "icp")

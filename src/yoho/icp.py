@@ -144,6 +144,16 @@ def refine_icp(source: IcpCloud, target: IcpCloud, T_init: NDArray,
     return IcpResult(T, fitness, rmse, steps)
 
 
+def final_alignment(source: IcpCloud, target: IcpCloud, T: NDArray, refine: str
+                    ) -> tuple[NDArray[np.float64], float, float]:
+    """(T, fitness, rmse) of the final estimate: refined from ``T`` for ``refine="icp"``, ``T``
+    itself for "none"; fitness and rmse as in :func:`alignment_fitness`."""
+    if check_refine(refine) == "icp":
+        icp = refine_icp(source, target, T)
+        return icp.T_target_source, icp.fitness, icp.rmse
+    return (np.asarray(T, dtype=np.float64), *alignment_fitness(source, target, T))
+
+
 def alignment_fitness(source: IcpCloud, target: IcpCloud, T: NDArray,
                       distance_voxels: float = 2.0) -> tuple[float, float]:
     """(fitness, rmse) of ``T`` on the fine level: the fraction of source points with a target

@@ -20,18 +20,17 @@ from tqdm import tqdm
 from yoho.confidence import assess
 from yoho.errors import InputError
 from yoho.geometry import apply_transform
-from yoho.icp import IcpCloud, alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
+from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.parallel import runner
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
 from yoho.pointops import voxel_downsample
-from yoho.posegraph import Edge, component_of_zero, optimise_open3d, optimise_scipy
+from yoho.posegraph import SOLVERS, Edge, component_of_zero, optimise_open3d, optimise_scipy
 
 ALL_PAIRS_UP_TO = 12  # scans; beyond, top-k retrieval by global descriptor
 PRUNE_VOXELS = 8.0  # pose-graph residual beyond which an edge is wrong (0.2 m at 0.025)
 LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many voxels (1 m at 0.025)
-SOLVERS = ("auto", "scipy", "open3d")
 
 
 def _solver(name: str):
@@ -213,12 +212,7 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     fa, fb = _opened(fa), _opened(fb)
     corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
     res, _ = estimate(_networks(weights), fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed)
-    T = res.T_target_source
-    if refine == "icp":
-        icp = refine_icp(cb, ca, T)
-        T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
-    else:
-        fitness, rmse = alignment_fitness(cb, ca, T)
+    T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
     verdict = assess(res.num_inliers, len(corr), fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
                       verdict.confidence, verdict.confident)

@@ -21,8 +21,8 @@ from yoho.errors import InputError
 from yoho.features import (PatchConfig, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix
-from yoho.icp import (DEGENERATE_CONDITIONING, alignment_fitness, check_refine, overlap_conditioning,
-                      prepare_icp_cloud, refine_icp)
+from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
+                      prepare_icp_cloud)
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome, register_method
@@ -338,12 +338,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
     src_icp = prepare_icp_cloud(validate_points(source, "source"), cfg.voxel_size)
     tgt_icp = prepare_icp_cloud(validate_points(target, "target"), cfg.voxel_size)
+    T, fitness, rmse = final_alignment(src_icp, tgt_icp, T, refine)
     if refine == "icp":
-        icp = refine_icp(src_icp, tgt_icp, T)
-        T, fitness, rmse = icp.T_target_source, icp.fitness, icp.rmse
         timings["icp_s"] = time.perf_counter() - t3
-    else:
-        fitness, rmse = alignment_fitness(src_icp, tgt_icp, T)
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
     verdict = assess(res.num_inliers, n_corr, fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)

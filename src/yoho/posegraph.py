@@ -25,6 +25,10 @@ from scipy.spatial.transform import Rotation
 from yoho.geometry import invert_transform, make_transform
 
 
+SOLVERS = ("auto", "scipy", "open3d")
+"""Pose-graph solvers by name (``--solver``); "auto" takes Open3D's when it is installed."""
+
+
 @dataclass
 class Edge:
     """A pairwise registration: ``T_a_b`` maps scan b into scan a's frame; ``weight`` > 0
