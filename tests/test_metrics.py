@@ -63,3 +63,15 @@ def test_rre_rte():
     rre, rte = rre_rte(est, np.eye(4))
     assert rre == pytest.approx(30.0)
     assert rte == pytest.approx(0.25)
+
+
+def test_first_correct_hypothesis_counts_from_one():
+    from yoho.metrics import first_correct_hypothesis
+
+    T = make_transform(quaternion_to_matrix(np.array([0.9, 0.1, 0.2, 0.3])), [1.0, 2.0, 3.0])
+    wrong_r = quaternion_to_matrix(np.array([0.2, 0.9, 0.1, 0.0]))
+    rots = np.stack([wrong_r, T[:3, :3], T[:3, :3]])
+    trans = np.stack([T[:3, 3], T[:3, 3] + 0.5, T[:3, 3] + 0.1])  # wrong R; 0.87 m off; 0.17 m off
+    assert first_correct_hypothesis(rots, trans, T) == 3
+    assert first_correct_hypothesis(rots[:2], trans[:2], T) is None
+    assert first_correct_hypothesis(rots, trans, T, max_rte=1.0) == 2

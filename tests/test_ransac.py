@@ -113,3 +113,31 @@ def test_one_shot_callable_gets_only_the_sampled_correspondences(problem):
     same = ransac_one_shot(src, tgt, rots, 0.05, iters=150, seed=0)
     np.testing.assert_array_equal(res.T_target_source, same.T_target_source)
     _check(res, T, inlier)
+
+
+def test_first_correct_hypothesis_of_each_sampler(problem, rng):
+    """The hypotheses as drawn: the first correct one is the first all-inlier sample."""
+    from yoho.metrics import first_correct_hypothesis
+    from yoho.ransac import coarse_verified_hypotheses, one_shot_hypotheses, triplet_hypotheses
+
+    src, tgt, T, inlier = problem
+    rot, trans = triplet_hypotheses(src, tgt, 2000, seed=4)
+    triplets = _distinct_triplets(np.random.default_rng(4), len(src), 2000)
+    all_in = np.flatnonzero(inlier[triplets].all(axis=1))
+    n = first_correct_hypothesis(rot, trans, T)
+    # The first all-inlier triplet is correct (1 cm noise); no mixed triplet is within 15 deg
+    # and 0.3 m before it (checked, not assumed: any earlier hit would be an outlier fit).
+    assert n is not None and n <= all_in[0] + 1
+    assert first_correct_hypothesis(rot[: n - 1], trans[: n - 1], T) is None
+    # YOHO-C: with the coarse rotation right for the inliers only, far fewer draws are needed.
+    coarse = rng.integers(0, 60, size=400)
+    coarse[inlier] = G.nearest_element(T[:3, :3])
+    coarse[~inlier & (coarse == coarse[inlier][0])] = (coarse[inlier][0] + 1) % 60
+    rc, tc = coarse_verified_hypotheses(src, tgt, coarse, 2000, seed=4)
+    assert first_correct_hypothesis(rc, tc, T) < n
+    # YOHO-O: every inlier with its true rotation is correct at once.
+    rots = random_rotations(400, seed=3)
+    rots[inlier] = T[:3, :3]
+    ro, to = one_shot_hypotheses(src, tgt, rots, 1000, seed=0)
+    assert first_correct_hypothesis(ro, to, T) == np.flatnonzero(inlier)[0] + 1
+    assert first_correct_hypothesis(ro[~inlier], to[~inlier], T) is None

@@ -16,11 +16,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from yoho.geometry import apply_transform, invert_transform, matrix_to_quaternion, transform_errors
+from yoho.geometry import (apply_transform, invert_transform, matrix_to_quaternion, rotation_error_deg,
+                           transform_errors, translation_error)
 
 INLIER_DISTANCE_M = 0.1  # tau1
 FMR_INLIER_RATIO = 0.05  # tau2
 RMSE_THRESHOLD_M = 0.2  # tau_r; the test is on its square
+HYPOTHESIS_RRE_DEG = 15.0  # a "correct" RANSAC hypothesis (paper Fig. 9)
+HYPOTHESIS_RTE_M = 0.3
 
 
 def inlier_ratio(
@@ -68,3 +71,22 @@ def counts_for_registration_recall(i: int, j: int) -> bool:
 def rre_rte(T_est: NDArray, T_gt: NDArray) -> tuple[float, float]:
     """Relative rotation error (degrees) and translation error (metres) of one pair."""
     return transform_errors(T_est, T_gt)
+
+
+def first_correct_hypothesis(rotations: NDArray, translations: NDArray, T_gt: NDArray,
+                             max_rre_deg: float = HYPOTHESIS_RRE_DEG,
+                             max_rte: float = HYPOTHESIS_RTE_M) -> int | None:
+    """How many hypotheses (in draw order) it takes to reach the first correct one.
+
+    Args:
+        rotations, translations: (H, 3, 3) and (H, 3) hypotheses T_target_source, as drawn.
+        T_gt: (4, 4) ground truth. A hypothesis is correct within ``max_rre_deg`` degrees and
+            ``max_rte`` (metres) of it.
+    Returns:
+        The 1-based count of the first correct hypothesis, or None when none is correct.
+    """
+    T_gt = np.asarray(T_gt, np.float64)
+    ok = ((rotation_error_deg(rotations, T_gt[:3, :3]) < max_rre_deg)
+          & (translation_error(translations, T_gt[:3, 3]) < max_rte))
+    hits = np.flatnonzero(ok)
+    return int(hits[0]) + 1 if len(hits) else None

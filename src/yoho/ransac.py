@@ -125,6 +125,17 @@ def _triplets_kabsch(source, target, triplets):
     return T[:, :3, :3], T[:, :3, 3]
 
 
+def triplet_hypotheses(source: NDArray, target: NDArray, iters: int, seed: int = 0
+                       ) -> tuple[NDArray, NDArray]:
+    """The hypotheses of classic RANSAC, in draw order: rotations (H, 3, 3) and translations
+    (H, 3) of ``iters`` uniform 3-correspondence Kabsch fits (H = 0 for fewer than 3)."""
+    c = len(source)
+    if c < 3:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    triplets = _distinct_triplets(np.random.default_rng(seed), c, iters)
+    return _triplets_kabsch(source, target, triplets)
+
+
 def ransac_triplets(source: NDArray, target: NDArray, threshold: float, iters: int = 1000,
                     seed: int = 0) -> RansacResult:
     """Classic RANSAC: ``iters`` random 3-correspondence hypotheses.
@@ -133,13 +144,9 @@ def ransac_triplets(source: NDArray, target: NDArray, threshold: float, iters: i
         source, target: (C, 3) corresponding points (metres).
         threshold: inlier distance (metres).
     """
-    c = len(source)
-    if c < 3:
-        return _empty(c)
-    rng = np.random.default_rng(seed)
-    triplets = _distinct_triplets(rng, c, iters)
-    rot, trans = _triplets_kabsch(source, target, triplets)
-    return _best(rot, trans, source, target, threshold)
+    if len(source) < 3:
+        return _empty(len(source))
+    return _best(*triplet_hypotheses(source, target, iters, seed), source, target, threshold)
 
 
 def _distinct_triplets(rng: np.random.Generator, n: int, count: int) -> NDArray[np.int64]:
@@ -154,19 +161,16 @@ def _distinct_triplets(rng: np.random.Generator, n: int, count: int) -> NDArray[
     return np.stack([a, b, c], axis=1)
 
 
-def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArray,
-                           threshold: float, iters: int = 1000, seed: int = 0) -> RansacResult:
-    """YOHO-C: triplets whose three correspondences share one coarse rotation.
-
-    Args:
-        coarse_index: (C,) group index of each correspondence's coarse rotation.
-    """
-    c = len(source)
+def coarse_verified_hypotheses(source: NDArray, target: NDArray, coarse_index: NDArray, iters: int,
+                               seed: int = 0) -> tuple[NDArray, NDArray]:
+    """The hypotheses of YOHO-C, in draw order: Kabsch fits (H, 3, 3), (H, 3) of triplets whose
+    three correspondences share one coarse rotation ((C,) group indices ``coarse_index``);
+    uniform triplets when no rotation has 3 correspondences."""
     rng = np.random.default_rng(seed)
     groups = [np.flatnonzero(coarse_index == g) for g in np.unique(coarse_index)]
     groups = [m for m in groups if len(m) >= 3]
     if not groups:
-        return ransac_triplets(source, target, threshold, iters, seed) if c >= 3 else _empty(c)
+        return triplet_hypotheses(source, target, iters, seed)
     sizes = np.array([len(m) for m in groups], dtype=np.float64)
     # Pick a group with probability proportional to its size (as drawing a first member would).
     choice = rng.choice(len(groups), size=iters, p=sizes / sizes.sum())
@@ -176,26 +180,47 @@ def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArr
         members = groups[gi]
         local = _distinct_triplets(rng, len(members), len(rows))
         triplets[rows] = members[local]
-    rot, trans = _triplets_kabsch(source, target, triplets)
-    return _best(rot, trans, source, target, threshold)
+    return _triplets_kabsch(source, target, triplets)
 
 
-def ransac_one_shot(source: NDArray, target: NDArray,
-                    rotations: NDArray | Callable[[NDArray], NDArray], threshold: float,
-                    iters: int = 1000, seed: int = 0) -> RansacResult:
-    """YOHO-O: each hypothesis is one correspondence with its refined rotation.
+def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArray,
+                           threshold: float, iters: int = 1000, seed: int = 0) -> RansacResult:
+    """YOHO-C: triplets whose three correspondences share one coarse rotation.
+
+    Args:
+        coarse_index: (C,) group index of each correspondence's coarse rotation.
+    """
+    if len(source) < 3:
+        return _empty(len(source))
+    return _best(*coarse_verified_hypotheses(source, target, coarse_index, iters, seed),
+                 source, target, threshold)
+
+
+def one_shot_hypotheses(source: NDArray, target: NDArray,
+                        rotations: NDArray | Callable[[NDArray], NDArray], iters: int,
+                        seed: int = 0) -> tuple[NDArray, NDArray]:
+    """The hypotheses of YOHO-O, in draw order: for at most ``iters`` correspondences (all of
+    them, in order, if there are no more), R = R_r and t = q - R p; (H, 3, 3), (H, 3).
 
     Args:
         rotations: (C, 3, 3) refined rotation R_r of each correspondence (source -> target), or
             a function from (H,) correspondence indices to their (H, 3, 3) rotations, so that
             only the sampled correspondences pay for the rotation regressor.
-        iters: at most this many correspondences are tried (all of them if there are fewer).
     """
     c = len(source)
     if c == 0:
-        return _empty(c)
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
     rng = np.random.default_rng(seed)
     pick = np.arange(c) if c <= iters else np.sort(rng.choice(c, size=iters, replace=False))
     rot = rotations(pick) if callable(rotations) else rotations[pick]
-    trans = target[pick] - np.einsum("hij,hj->hi", rot, source[pick])
-    return _best(rot, trans, source, target, threshold)
+    return rot, target[pick] - np.einsum("hij,hj->hi", rot, source[pick])
+
+
+def ransac_one_shot(source: NDArray, target: NDArray,
+                    rotations: NDArray | Callable[[NDArray], NDArray], threshold: float,
+                    iters: int = 1000, seed: int = 0) -> RansacResult:
+    """YOHO-O: each hypothesis is one correspondence with its refined rotation
+    (:func:`one_shot_hypotheses`); at most ``iters`` correspondences are tried."""
+    if len(source) == 0:
+        return _empty(0)
+    return _best(*one_shot_hypotheses(source, target, rotations, iters, seed), source, target, threshold)
