@@ -130,3 +130,34 @@ def test_refine_icp_turns_near_misses_into_successes_and_is_recorded(tiny):
     assert fine["mean"]["IR"] == raw["mean"]["IR"]  # the descriptors are scored before refinement
     np.testing.assert_equal(fine["unrefined"]["mean"], raw["mean"])  # NaN == NaN here
     np.testing.assert_equal(fine["unrefined"]["pooled"], raw["pooled"])
+
+
+def test_sampled_keypoints_and_pair_hook(tiny):
+    root, by_hash = tiny
+    seen = []
+
+    def hook(src, tgt, outcome, T_gt):
+        seen.append((len(src["keypoints"]), len(tgt["keypoints"])))
+        return {"hooked": int(len(outcome.correspondences))}
+
+    full = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=None, progress=False)
+    few = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=None, progress=False,
+                        sample_keypoints=50, pair_hook=hook)
+    assert few["config"]["sample_keypoints"] == 50 and len(seen) == 6
+    assert all(n == (50, 50) for n in seen)  # every fragment has more than 50 keypoints
+    assert all(p["hooked"] == p["n_correspondences"] <= 50 for p in few["pairs"])
+    assert max(p["n_correspondences"] for p in full["pairs"]) > 50
+    # The subset is seeded: the same seed draws the same keypoints, another seed others.
+    again = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=None, progress=False,
+                          sample_keypoints=50)
+    other = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=None, progress=False,
+                          sample_keypoints=50, seed=1)
+    assert [p["IR"] for p in again["pairs"]] == [p["IR"] for p in few["pairs"]]
+    assert [p["IR"] for p in other["pairs"]] != [p["IR"] for p in few["pairs"]]
+    # Every record carries its estimate: here the exact ground truth.
+    bench_gt = {(p["i"], p["j"]): np.array(p["T_target_source"]) for p in full["pairs"]}
+    from yoho.datasets import load_benchmark
+
+    for pair in load_benchmark(root).scenes[0].pairs:
+        assert np.allclose(bench_gt[(pair.i, pair.j)], pair.T_target_source, atol=1e-6)
+    assert full["timing"]["registration_s_total"] > 0 and full["timing"]["feature_s_total"] > 0

@@ -45,3 +45,34 @@ def test_unreachable_scheduler_is_a_clear_error(scans):
 
     with pytest.raises(InputError, match="Dask scheduler"):
         merge_scans(scans[:2], scheduler="tcp://127.0.0.1:9")
+
+
+@pytest.fixture(scope="module")
+def tiny_bench(tmp_path_factory):
+    from conftest import make_tiny_benchmark
+
+    root = tmp_path_factory.mktemp("bench")
+    make_tiny_benchmark(root, n_fragments=4)
+    return root
+
+
+def _bench(root, **kw):
+    from yoho.benchmark import run_benchmark
+    from yoho.methods import make_method
+
+    res = run_benchmark(root, "3DMatch", make_method("yoho-o", num_keypoints=300), cache_dir=None,
+                        progress=False, sample_keypoints=250, **kw)
+    return [{k: v for k, v in p.items()} for p in res["pairs"]], res
+
+
+def test_benchmark_on_processes_and_dask_equals_sequential(tiny_bench):
+    distributed = pytest.importorskip("distributed")
+    one, res = _bench(tiny_bench)
+    assert res["config"]["workers"] == 1 and res["timing"]["wall_s"] > 0
+    two, res2 = _bench(tiny_bench, workers=2)
+    assert two == one and res2["config"]["workers"] == 2
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None, processes=True) as cluster:
+        on_dask, _ = _bench(tiny_bench, scheduler=cluster.scheduler_address)
+    assert on_dask == one
+    assert any(p["n_inliers"] > 0 for p in one)  # real registrations, not empty outcomes

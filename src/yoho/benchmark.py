@@ -10,19 +10,23 @@ from __future__ import annotations
 import hashlib
 import json
 import resource
+import tempfile
 import time
 import zlib
 from collections import OrderedDict
 from pathlib import Path
 from statistics import median
+from typing import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 from tqdm import tqdm
 
 from yoho import __version__
 from yoho.datasets import BenchmarkScene, RegistrationBenchmark, load_benchmark
 from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud, refine_icp
-from yoho.methods import RegistrationMethod
+from yoho.methods import PairOutcome, RegistrationMethod
+from yoho.parallel import Runner, one_thread, open_spilled, runner, spill_arrays
 from yoho.metrics import (
     counts_for_registration_recall,
     feature_match_recall,
@@ -86,24 +90,32 @@ class _SceneFeatures:
 
     def __init__(self, bench: RegistrationBenchmark, scene: BenchmarkScene, ids: list[int],
                  method: RegistrationMethod, cache: FeatureCache, seed: int, progress: bool,
-                 memory_budget_bytes: int):
+                 memory_budget_bytes: int, run: Runner):
         self.scene, self.cache, self.budget = scene, cache, memory_budget_bytes
-        self.seconds: list[float] = []
         self._held: OrderedDict[int, dict] = OrderedDict()
-        for k in tqdm(ids, desc=f"{scene.name[:28]:28s} features", unit=" fragments",
-                      disable=not progress, leave=False):
-            path = scene.fragment_path(k)
-            hit = cache.load(scene.name, k, path)
+        seconds: dict[int, float] = {}
+        misses = []
+        for k in ids:
+            hit = cache.load(scene.name, k, scene.fragment_path(k))
             if hit is None:
-                points = bench.load_fragment(scene, k)
-                t0 = time.perf_counter()
-                arrays = method.extract(points, seed=_pair_seed(seed, scene.name, k, 1 << 30))
-                dt = time.perf_counter() - t0
-                cache.save(scene.name, k, path, arrays, dt)
+                misses.append(k)
             else:
-                arrays, dt = hit
-            self._hold(k, arrays)
-            self.seconds.append(dt)
+                self._hold(k, hit[0])
+                seconds[k] = hit[1]
+        bar = tqdm(total=len(ids), initial=len(ids) - len(misses), desc=f"{scene.name[:28]:28s} features",
+                   unit=" fragments", disable=not progress, leave=False)
+        step = max(2, 2 * run.workers) if run.parallel else 1  # bounds what is in flight at once
+        for s in range(0, len(misses), step):
+            chunk = misses[s:s + step]
+            jobs = [(method, bench.load_fragment(scene, k), _pair_seed(seed, scene.name, k, 1 << 30))
+                    for k in chunk]
+            for k, (arrays, dt) in zip(chunk, run.map(_extract_task, jobs)):
+                cache.save(scene.name, k, scene.fragment_path(k), arrays, dt)
+                self._hold(k, arrays)
+                seconds[k] = dt
+            bar.update(len(chunk))
+        bar.close()
+        self.seconds = [seconds[k] for k in ids]
 
     def _hold(self, k: int, arrays: dict) -> None:
         self._held[k] = arrays
@@ -121,6 +133,40 @@ class _SceneFeatures:
         arrays, _ = self.cache.load(self.scene.name, k, self.scene.fragment_path(k))
         self._hold(k, arrays)
         return arrays
+
+
+SAMPLE_STREAM = (1 << 30) + 1  # the seed stream of the keypoint subsets (features use 1 << 30)
+PairHook = Callable[[dict, dict, PairOutcome, NDArray], dict]
+
+
+def _subsample(features: dict, k: int, seed: int) -> dict:
+    """A seeded random subset of ``k`` keypoints (all when there are fewer): every per-keypoint
+    array (first axis as long as 'keypoints') is cut alike, the others are kept."""
+    n = len(features["keypoints"])
+    if n <= k:
+        return features
+    pick = np.sort(np.random.default_rng(seed).choice(n, size=k, replace=False))
+    return {name: (a[pick] if name != "timing" and a.ndim and len(a) == n else a)
+            for name, a in features.items()}
+
+
+def _extract_task(method: RegistrationMethod, points: NDArray, seed: int) -> tuple[dict, float]:
+    """One fragment's features and the seconds they took (a task of :class:`yoho.parallel.Runner`)."""
+    t0 = time.perf_counter()
+    arrays = method.extract(points, seed=seed)
+    return arrays, time.perf_counter() - t0
+
+
+def _register_task(method: RegistrationMethod, source: dict, target: dict, sample: tuple | None,
+                   seed: int) -> tuple[PairOutcome, float]:
+    """One pair's outcome and the seconds it took; ``source``/``target`` may name spilled arrays
+    (:func:`yoho.parallel.open_spilled`), ``sample`` = (k, source seed, target seed) subsamples."""
+    source, target = open_spilled(source), open_spilled(target)
+    if sample:
+        source, target = _subsample(source, sample[0], sample[1]), _subsample(target, sample[0], sample[2])
+    t0 = time.perf_counter()
+    outcome = method.register(source, target, seed=seed)
+    return outcome, time.perf_counter() - t0
 
 
 def _mean(values) -> float:
@@ -143,16 +189,17 @@ def _summary(ir: list[float], success: list[bool], rre: list[float], rte: list[f
 
 
 def _pose_scores(T_est: np.ndarray, T_gt: np.ndarray, info, pair) -> dict:
-    """RRE / RTE of an estimate and, for pairs that count for RR, its RMSE and success."""
+    """The estimate (4 x 4, as a list), its RRE / RTE and, for pairs that count for RR, its RMSE
+    and success."""
     rre, rte = rre_rte(T_est, T_gt)
-    out = {"RRE_deg": rre, "RTE_m": rte}
+    out = {"RRE_deg": rre, "RTE_m": rte, "T_target_source": np.asarray(T_est).round(9).tolist()}
     if counts_for_registration_recall(pair.i, pair.j) and info is not None:
         rmse_sq = transformation_rmse_sq(T_est, T_gt, info)
         out.update(rmse=float(np.sqrt(max(rmse_sq, 0.0))), success=bool(rmse_sq <= RMSE_THRESHOLD_M ** 2))
     return out
 
 
-def _scores(records: list[dict], scene_names: list[str]) -> dict:
+def score_records(records: list[dict], scene_names: list[str]) -> dict:
     """{"mean", "pooled", "scenes"} from per-pair records (RRE/RTE over successful pairs)."""
     def summary(rows):
         ok = [r for r in rows if r.get("success")]
@@ -169,7 +216,9 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                   max_pairs: int | None = None, rotated: bool = False, seed: int = 0,
                   cache_dir: Path | None = DEFAULT_CACHE, scenes: list[str] | None = None,
                   progress: bool = True, feature_memory_mb: float = 1500.0, refine: str = "none",
-                  icp_voxel: float = 0.025) -> dict:
+                  icp_voxel: float = 0.025, sample_keypoints: int | None = None,
+                  pair_hook: PairHook | None = None, workers: int = 1,
+                  scheduler: str | None = None) -> dict:
     """Run ``method`` on every scene of ``benchmark`` found under ``data_root``.
 
     Args:
@@ -184,6 +233,14 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
             :func:`yoho.icp.refine_icp` on the fragments voxelised at ``icp_voxel`` (the same
             for every method, so comparisons stay fair). Its time is reported separately, and
             the scores of the unrefined estimates of the same run go under "unrefined".
+        sample_keypoints: register on a seeded random subset of this many of each fragment's
+            keypoints (the paper's "#Samples"; None: all of them), drawn from the same features.
+        pair_hook: called as ``hook(source, target, outcome, T_gt)`` after every pair; the dict
+            it returns is added to the pair's record (e.g. per-hypothesis statistics).
+        workers, scheduler: extract features and register pairs on ``workers`` local processes
+            or on the Dask cluster at ``scheduler`` (:mod:`yoho.parallel`). Every task runs BLAS
+            on one thread, so the results equal the sequential run's bit for bit; per-fragment
+            and per-pair times are each task's own, ``timing.wall_s`` is the whole run's.
     Returns:
         The results dictionary (see the README for its schema). Fractions lie in [0, 1].
     """
@@ -195,41 +252,48 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
     feature_seconds: list[float] = []
     pair_seconds: list[float] = []
     icp_seconds: list[float] = []
-    for scene in chosen:
-        pairs = scene.pairs[:max_pairs] if max_pairs else scene.pairs
-        ids = sorted({p.i for p in pairs} | {p.j for p in pairs})
-        feats = _SceneFeatures(bench, scene, ids, method, cache, seed, progress,
-                               int(feature_memory_mb * 1e6))
-        feature_seconds += feats.seconds
-        icp_clouds: dict[int, IcpCloud] = {}
-        for pair in tqdm(pairs, desc=f"{scene.name[:28]:28s} pairs", unit=" pairs",
-                         disable=not progress, leave=False):
-            T_gt, info = bench.pair_ground_truth(pair)
-            src, tgt = feats[pair.j], feats[pair.i]
-            t0 = time.perf_counter()
-            outcome = method.register(src, tgt, seed=_pair_seed(seed, scene.name, pair.i, pair.j))
-            pair_seconds.append(time.perf_counter() - t0)
-            corr = outcome.correspondences
-            ir = inlier_ratio(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], T_gt)
-            record = {"scene": scene.name, "i": pair.i, "j": pair.j, "IR": ir,
-                      "n_correspondences": int(len(corr)), "n_inliers": outcome.num_inliers,
-                      **_pose_scores(outcome.T_target_source, T_gt, info, pair)}
-            if refine == "icp":
-                for k in (pair.i, pair.j):  # prepared once per fragment, outside the timing
-                    if k not in icp_clouds:
-                        icp_clouds[k] = prepare_icp_cloud(bench.load_fragment(scene, k), icp_voxel)
-                t0 = time.perf_counter()
-                icp = refine_icp(icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source)
-                icp_seconds.append(time.perf_counter() - t0)
-                # The record scores the refined estimate; the RANSAC one stays beside it.
-                record = {**record, "unrefined": _pose_scores(outcome.T_target_source, T_gt, info, pair),
-                          **_pose_scores(icp.T_target_source, T_gt, info, pair),
-                          "icp_fitness": icp.fitness, "icp_rmse": icp.rmse}
-            pairs_out.append(record)
-    scored = _scores(pairs_out, [s.name for s in chosen])
+    t_start = time.perf_counter()
+    with runner(workers, scheduler) as run:
+        for scene in chosen:
+            pairs = scene.pairs[:max_pairs] if max_pairs else scene.pairs
+            ids = sorted({p.i for p in pairs} | {p.j for p in pairs})
+            feats = _SceneFeatures(bench, scene, ids, method, cache, seed, progress,
+                                   int(feature_memory_mb * 1e6), run)
+            feature_seconds += feats.seconds
+            with tempfile.TemporaryDirectory(prefix="yoho-bench-") as spill:
+                outcomes = _register_pairs(run, method, scene, pairs, feats, ids, Path(spill), seed,
+                                           sample_keypoints, progress)
+                icp_clouds: dict[int, IcpCloud] = {}
+                for pair, (outcome, dt) in zip(pairs, outcomes):
+                    pair_seconds.append(dt)
+                    T_gt, info = bench.pair_ground_truth(pair)
+                    src, tgt = feats[pair.j], feats[pair.i]
+                    if sample_keypoints:
+                        src = _subsample(src, sample_keypoints, _pair_seed(seed, scene.name, pair.j, SAMPLE_STREAM))
+                        tgt = _subsample(tgt, sample_keypoints, _pair_seed(seed, scene.name, pair.i, SAMPLE_STREAM))
+                    corr = outcome.correspondences
+                    ir = inlier_ratio(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], T_gt)
+                    record = {"scene": scene.name, "i": pair.i, "j": pair.j, "IR": ir,
+                              "n_correspondences": int(len(corr)), "n_inliers": outcome.num_inliers,
+                              **_pose_scores(outcome.T_target_source, T_gt, info, pair)}
+                    if pair_hook is not None:
+                        record.update(pair_hook(src, tgt, outcome, T_gt))
+                    if refine == "icp":
+                        for k in (pair.i, pair.j):  # prepared once per fragment, outside the timing
+                            if k not in icp_clouds:
+                                icp_clouds[k] = prepare_icp_cloud(bench.load_fragment(scene, k), icp_voxel)
+                        t0 = time.perf_counter()
+                        icp = one_thread(refine_icp, icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source)
+                        icp_seconds.append(time.perf_counter() - t0)
+                        # The record scores the refined estimate; the RANSAC one stays beside it.
+                        record = {**record, "unrefined": _pose_scores(outcome.T_target_source, T_gt, info, pair),
+                                  **_pose_scores(icp.T_target_source, T_gt, info, pair),
+                                  "icp_fitness": icp.fitness, "icp_rmse": icp.rmse}
+                    pairs_out.append(record)
+    scored = score_records(pairs_out, [s.name for s in chosen])
     if refine == "icp":
         unrefined = [{**p, **p["unrefined"]} for p in pairs_out]
-        scored["unrefined"] = _scores(unrefined, [s.name for s in chosen])
+        scored["unrefined"] = score_records(unrefined, [s.name for s in chosen])
     return {
         "benchmark": bench.name,
         "method": method.name,
@@ -240,15 +304,51 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
             "registration_s_per_pair_mean": float(np.mean(pair_seconds)) if pair_seconds else None,
             "icp_s_per_pair_median": median(icp_seconds) if icp_seconds else None,
             "icp_s_per_pair_mean": float(np.mean(icp_seconds)) if icp_seconds else None,
+            "feature_s_total": float(np.sum(feature_seconds)),
+            "registration_s_total": float(np.sum(pair_seconds)),
+            "icp_s_total": float(np.sum(icp_seconds)),
             "n_fragments": len(feature_seconds),
+            "wall_s": time.perf_counter() - t_start,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         },
         "config": {**method.config(), "data_root": str(data_root), "rotated": rotated,
+                   "workers": workers, "scheduler": scheduler,
                    "seed": seed, "max_pairs": max_pairs, "refine": refine,
+                   "sample_keypoints": sample_keypoints,
                    "icp_voxel": icp_voxel if refine == "icp" else None},
         "version": __version__,
         "pairs": pairs_out,
     }
+
+
+def _register_pairs(run: Runner, method: RegistrationMethod, scene: BenchmarkScene, pairs: list,
+                    feats: _SceneFeatures, ids: list[int], spill: Path, seed: int,
+                    sample_keypoints: int | None, progress: bool) -> list[tuple[PairOutcome, float]]:
+    """Every pair's (outcome, seconds), run by ``run``. Local processes read the fragments'
+    group features from memory-mapped files under ``spill``; a Dask cluster is sent them."""
+    if run.parallel:
+        handles = {}
+        for k in ids:
+            arrays = feats[k]
+            handles[k] = (run.share({n: np.asarray(a) for n, a in arrays.items()}) if run.scheduler
+                          else spill_arrays(arrays, spill / str(k), by_path=True))
+    else:
+        handles = None
+    out = []
+    bar = tqdm(total=len(pairs), desc=f"{scene.name[:28]:28s} pairs", unit=" pairs",
+               disable=not progress, leave=False)
+    step = max(4, 4 * run.workers) if run.parallel else 1
+    for s in range(0, len(pairs), step):
+        jobs = []
+        for pair in pairs[s:s + step]:
+            src, tgt = (handles[pair.j], handles[pair.i]) if handles else (feats[pair.j], feats[pair.i])
+            sample = ((sample_keypoints, _pair_seed(seed, scene.name, pair.j, SAMPLE_STREAM),
+                       _pair_seed(seed, scene.name, pair.i, SAMPLE_STREAM)) if sample_keypoints else None)
+            jobs.append((method, src, tgt, sample, _pair_seed(seed, scene.name, pair.i, pair.j)))
+        out += run.map(_register_task, jobs)
+        bar.update(len(jobs))
+    bar.close()
+    return out
 
 
 def format_table(results: dict) -> str:

@@ -44,9 +44,13 @@ def _add_benchmark(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results JSON (without per-pair records) "
                                                        "instead of the table")
-    from yoho.cli_register import add_refine_option
+    p.add_argument("--sample-keypoints", type=int, default=None,
+                   help="register on a seeded random subset of K of each fragment's keypoints "
+                        "(the paper's #Samples sweep; default: all)")
+    from yoho.cli_register import add_parallel_options, add_refine_option
 
     add_refine_option(p, "none")  # the paper's protocol: no refinement
+    add_parallel_options(p)
 
 
 def _cmd_benchmark(args) -> int:
@@ -58,7 +62,9 @@ def _cmd_benchmark(args) -> int:
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE
     results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
                             rotated=args.rotated, seed=args.seed, cache_dir=cache,
-                            scenes=args.scenes, progress=not args.quiet, refine=args.refine)
+                            scenes=args.scenes, progress=not args.quiet, refine=args.refine,
+                            sample_keypoints=args.sample_keypoints, workers=args.workers,
+                            scheduler=args.scheduler)
     if args.json:
         print(json.dumps({k: v for k, v in results.items() if k != "pairs"}, indent=1))
     else:

@@ -23,7 +23,7 @@ from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
-from yoho.parallel import runner
+from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
 from yoho.pointops import voxel_downsample
 from yoho.posegraph import SOLVERS, Edge, component_of_zero, optimise_open3d, optimise_scipy
@@ -179,7 +179,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         feats = [f for f, _ in prepared]
         icp_clouds = [c for _, c in prepared]
         candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
-        refs = [run.share(_loaded(f) if scheduler else f) for f in feats]
+        refs = [run.share(load_spilled(f) if scheduler else f) for f in feats]
         icp_refs = [run.share(c) for c in icp_clouds]
         pair_jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed)
                      for a, b in candidates]
@@ -203,42 +203,19 @@ def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str
     """Features of one scan, its group features spilled to ``spill_stem`` (referenced by path
     when ``by_path``, for other processes), and the scan prepared for ICP."""
     feats = YohoExtractor(_networks(weights), cfg).extract(cloud, seed, name)
-    return _spill(feats, Path(spill_stem), by_path), prepare_icp_cloud(cloud, cfg.voxel_size)
+    return spill_arrays(feats, Path(spill_stem), by_path), prepare_icp_cloud(cloud, cfg.voxel_size)
 
 
 def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,
                a: int, b: int, seed: int) -> PairRecord:
     """Register scan b onto scan a (``T_a_b``) and assess it."""
-    fa, fb = _opened(fa), _opened(fb)
+    fa, fb = open_spilled(fa), open_spilled(fb)
     corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
     res, _ = estimate(_networks(weights), fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed)
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
     verdict = assess(res.num_inliers, len(corr), fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
                       verdict.confidence, verdict.confident)
-
-
-def _spill(features: dict, stem: Path, by_path: bool = False) -> dict:
-    """The features with the group features (f0, fl: most of the memory, ~77 MB a scan) moved
-    to memory-mapped files: a pair reads only its correspondences' rows, so merging a whole
-    scene stays within a few GB. With ``by_path`` the files are referenced by name (a cheap
-    handle for another process)."""
-    out = dict(features)
-    for key in ("f0", "fl"):
-        path = stem.with_suffix(f".{key}.npy")
-        np.save(path, features[key])
-        out[key] = str(path) if by_path else np.load(path, mmap_mode="r")
-    return out
-
-
-def _opened(features: dict) -> dict:
-    """Memory-map the group features a handle names by path."""
-    return {k: np.load(v, mmap_mode="r") if isinstance(v, str) else v for k, v in features.items()}
-
-
-def _loaded(features: dict) -> dict:
-    """The features with every array in memory (to ship to a Dask cluster)."""
-    return {k: np.load(v) if isinstance(v, str) else np.asarray(v) for k, v in features.items()}
 
 
 def _place(clouds, pairs: list[PairRecord], cfg: YohoConfig, solver: str, seed: int) -> MergeResult:

@@ -12,8 +12,10 @@ from __future__ import annotations
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from multiprocessing import get_context
+from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from yoho.errors import InputError
@@ -81,3 +83,31 @@ def _star(job: tuple) -> Any:
 def runner(workers: int = 1, scheduler: str | None = None) -> Iterator[Runner]:
     with Runner(workers, scheduler) as r:
         yield r
+
+
+SPILLED = ("f0", "fl")
+"""The per-keypoint group features (most of a feature set's memory, ~77 MB a scan)."""
+
+
+def spill_arrays(features: dict, stem: Path, by_path: bool = False) -> dict:
+    """The features with the group features (:data:`SPILLED`) moved to ``stem.<key>.npy`` and
+    memory-mapped: a pair reads only its correspondences' rows, so many scans stay within a few
+    GB. With ``by_path`` they are referenced by file name (a cheap handle for another process on
+    this machine; :func:`open_spilled` maps them there)."""
+    out = dict(features)
+    for key in SPILLED:
+        if key in features:
+            path = stem.with_suffix(f".{key}.npy")
+            np.save(path, features[key])
+            out[key] = str(path) if by_path else np.load(path, mmap_mode="r")
+    return out
+
+
+def open_spilled(features: dict) -> dict:
+    """Memory-map the arrays a handle names by path."""
+    return {k: np.load(v, mmap_mode="r") if isinstance(v, str) else v for k, v in features.items()}
+
+
+def load_spilled(features: dict) -> dict:
+    """The features with every array in memory (to ship to a Dask cluster)."""
+    return {k: np.load(v) if isinstance(v, str) else np.asarray(v) for k, v in features.items()}
