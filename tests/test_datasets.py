@@ -56,3 +56,26 @@ def test_missing_or_empty_dataset_errors(tmp_path):
         load_benchmark(tmp_path)
     with pytest.raises(InputError, match="unknown benchmark"):
         load_benchmark(tmp_path, "KITTI")
+
+
+def test_bunny_scans_read_with_their_poses(tmp_path):
+    from yoho.datasets import find_bunny_scans, load_bunny_scans
+
+    scans = tmp_path / "bunny" / "scans"
+    scans.mkdir(parents=True)
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, 0.2, 0.3]
+    rows = "\n".join(" ".join(str(v) for v in row) for row in pose)
+    (scans / "poses_scan_to_world.txt").write_text(f"a\n{rows}\nmissing\n{rows}\n")
+    np.savez(scans / "a.npz", points=np.arange(30, dtype=np.float32).reshape(10, 3))
+    assert find_bunny_scans(tmp_path) == tmp_path / "bunny"
+    loaded = load_bunny_scans(tmp_path / "bunny")
+    assert list(loaded) == ["a"]  # a scan without its file is left out
+    points, T = loaded["a"]
+    assert points.shape == (10, 3) and np.array_equal(T, pose)
+    (scans / "poses_scan_to_world.txt").write_text("a\n1 2 3\n")
+    with pytest.raises(InputError, match="4x4"):
+        load_bunny_scans(tmp_path / "bunny")
+    with pytest.raises(InputError, match="poses_scan_to_world"):
+        load_bunny_scans(tmp_path)
+    assert find_bunny_scans(tmp_path / "nowhere") is None

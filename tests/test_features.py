@@ -188,3 +188,22 @@ def test_backbone_first_layer_in_fourier_basis_equals_the_60_dense_products(rng)
     literal = np.stack([np.maximum(hist[:, BIN_PERMUTATIONS[g]].reshape(5, -1) @ w0 + b0, 0) @ w1 + b1
                         for g in range(60)], axis=1)
     np.testing.assert_allclose(nets.backbone(hist), literal, rtol=1e-4, atol=1e-4)
+
+
+def test_pca_local_frames_are_rotations_and_make_patches_invariant(rng):
+    from yoho.features import Patches, pca_local_frames
+    from yoho.geometry import random_rotations
+
+    # Anisotropic patches (distinct eigenvalues, skewed along each axis) so the frame is unique.
+    offsets = (rng.normal(size=(5, 120, 3)) * [0.12, 0.06, 0.02] + [0.03, 0.02, 0.01]).astype(np.float32)
+    valid = rng.random((5, 120)) < 0.9
+    patches = Patches(offsets * valid[..., None], valid)
+    R = pca_local_frames(patches)
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    Q = random_rotations(5, seed=2)
+    turned = patches.rotated(Q)
+    R2 = pca_local_frames(turned)
+    canon = np.einsum("nij,nkj->nki", R, patches.offsets)
+    canon2 = np.einsum("nij,nkj->nki", R2, turned.offsets)
+    np.testing.assert_allclose(canon2, canon, atol=1e-5)

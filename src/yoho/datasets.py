@@ -177,3 +177,38 @@ def load_benchmark(root: str | Path, benchmark: str = "3DMatch",
         raise InputError(f"{root}: found no {bench} scene (fragments with a gt.log); see "
                          "`yoho benchmark --help` for the folder layouts")
     return RegistrationBenchmark(root, bench, scenes, rotation_seed)
+
+
+def find_bunny_scans(root: str | Path) -> Path | None:
+    """The first folder under ``root`` (or ``root`` itself) holding ``scans/poses_scan_to_world.txt``."""
+    root = Path(root)
+    if (root / "scans" / "poses_scan_to_world.txt").exists():
+        return root
+    if not root.is_dir():
+        return None
+    return next((p for p in sorted(root.iterdir()) if (p / "scans" / "poses_scan_to_world.txt").exists()), None)
+
+
+def load_bunny_scans(root: str | Path) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """The Stanford bunny range scans of ``root/scans``: name -> ((N, 3) points in scanner
+    coordinates, metres; (4, 4) T_world_scan from ``poses_scan_to_world.txt``, a name line then
+    four rows per scan). Scans whose ``<name>.npz`` is missing are left out.
+
+    Raises:
+        InputError: no pose file, or a malformed one.
+    """
+    scans_dir = Path(root) / "scans"
+    pose_file = scans_dir / "poses_scan_to_world.txt"
+    if not pose_file.exists():
+        raise InputError(f"{root}: no scans/poses_scan_to_world.txt (the bunny layout)")
+    lines = [ln.strip() for ln in pose_file.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    out = {}
+    try:
+        for k in range(0, len(lines), 5):
+            pose = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1:k + 5]]).reshape(4, 4)
+            f = scans_dir / f"{lines[k]}.npz"
+            if f.exists():
+                out[lines[k]] = (read_point_cloud(f), pose)
+    except ValueError as exc:
+        raise InputError(f"{pose_file}: expected a name line then a 4x4 pose per scan") from exc
+    return out

@@ -243,3 +243,25 @@ def select_keypoints(points: NDArray, n: int, seed: int) -> NDArray[np.int64]:
         return np.arange(len(points))
     rng = np.random.default_rng(seed)
     return np.sort(rng.choice(len(points), size=n, replace=False))
+
+
+def pca_local_frames(patches: Patches) -> NDArray[np.float64]:
+    """A PCA local reference frame per patch (the classic alternative to group features).
+
+    Axes are the eigenvectors of the covariance of the offsets about the keypoint, largest
+    spread first; x and z point to the side holding more of the offsets, and y = z x x.
+    Rotating a patch by Q turns its frame R into R Q^T, so R @ offset is rotation invariant
+    (up to ties in the eigenvalues or the sign tests).
+
+    Returns:
+        (N, 3, 3) rotations R (rows: the axes) mapping offsets into the canonical frame.
+    """
+    w = patches.valid.astype(np.float64)
+    off = patches.offsets.astype(np.float64) * w[..., None]
+    cov = np.einsum("nki,nkj->nij", off, off) / np.maximum(w.sum(axis=1), 1.0)[:, None, None]
+    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues; columns are the axes
+    x, z = vecs[:, :, 2], vecs[:, :, 0]
+    x = x * np.where(np.einsum("nki,ni->n", off, x) < 0, -1.0, 1.0)[:, None]
+    z = z * np.where(np.einsum("nki,ni->n", off, z) < 0, -1.0, 1.0)[:, None]
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from yoho.datasets import load_benchmark
+from yoho.datasets import load_benchmark, load_bunny_scans
 from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
 from yoho.pointops import voxel_downsample
@@ -110,17 +110,9 @@ def rgbd_pairs(root: Path, min_overlap: float = 0.2) -> list[FragmentPair]:
 
 def bunny_pairs(root: Path, scale: float = 20.0, min_overlap: float = 0.3) -> list[FragmentPair]:
     """Bunny scan pairs, scaled by ``scale`` to 3DMatch-like sizes (0.15 m -> 3 m)."""
-    scans_dir = root / "scans"
-    lines = [ln.strip() for ln in (scans_dir / "poses_scan_to_world.txt").read_text().splitlines()
-             if ln.strip() and not ln.startswith("#")]
-    poses = {}
-    for k in range(0, len(lines), 5):
-        poses[lines[k]] = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1:k + 5]])
-    scans = {}
-    for name in poses:
-        f = scans_dir / f"{name}.npz"
-        if f.exists():
-            scans[name] = voxel_downsample(np.load(f)["points"].astype(np.float64) * scale, 0.0125)
+    loaded = load_bunny_scans(root)
+    poses = {name: pose for name, (_, pose) in loaded.items()}
+    scans = {name: voxel_downsample(points * scale, 0.0125) for name, (points, _) in loaded.items()}
     names = sorted(scans)
     out = []
     for a in names:

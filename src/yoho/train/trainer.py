@@ -22,6 +22,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from yoho import group as G
+from yoho.datasets import find_bunny_scans
 from yoho.features import PatchConfig, bin_patches, extract_patches, support_cloud, usable_patches
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
@@ -216,7 +217,7 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
             train += extra[:4] if cfg.quick else extra
             log(f"fused RGB-D pairs: {len(extra)} ({rgbd_root})")
     if cfg.use_bunny:
-        bunny_root = next((p for p in sorted(root.iterdir()) if (p / "scans" / "poses_scan_to_world.txt").exists()), None)
+        bunny_root = find_bunny_scans(root)
         if bunny_root is not None:
             extra = bunny_pairs(bunny_root)
             train += extra[:4] if cfg.quick else extra
