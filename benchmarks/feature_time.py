@@ -8,7 +8,7 @@ from yoho.nn import YohoNetworks
 from yoho.datasets import load_benchmark
 b = load_benchmark("../shared/data/3dmatch_test_predator", "3DMatch"); sc = b.scenes[0]
 frags = [b.load_fragment(sc, k) for k in range(6)]
-ex = {n: YohoExtractor(YohoNetworks.load(w)) for n, w in [("old", "benchmarks/weights/yoho_pn_val_mit_lab.npz"), ("new", "src/yoho/weights/yoho_pn.npz")]}
+ex = {n: YohoExtractor(YohoNetworks.load(w)) for n, w in [("old", "benchmarks/weights/density/yoho_pn_val_mit_lab.npz"), ("new", "src/yoho/weights/yoho_pn.npz")]}
 for e in ex.values(): e.extract(frags[0])
 t = {n: [] for n in ex}
 for f in frags:
