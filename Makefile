@@ -1,9 +1,10 @@
 # Set-up and entry points. Each target creates or updates the virtual environment it needs.
 PYTHON ?= python3.11
 VENV   := .venv
+DATA   ?= ../shared/data
 BIN    := $(VENV)/bin
 
-.PHONY: demo test benchmark clean
+.PHONY: demo test results results-quick clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +28,14 @@ demo: $(VENV)/.core
 
 test: $(VENV)/.test
 	$(BIN)/python -m pytest
+
+# The evidence suite (benchmarks/suite.py): every table and figure of benchmarks/RESULTS.md's
+# generated part, from the data under $(DATA). About 90 minutes on 2 cores; the quick subset ~10.
+results: $(VENV)/.test
+	$(BIN)/python benchmarks/suite.py --data $(DATA)
+
+results-quick: $(VENV)/.test
+	$(BIN)/python benchmarks/suite.py --data $(DATA) --quick
 
 clean:
 	rm -rf $(VENV)
