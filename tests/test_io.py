@@ -125,3 +125,61 @@ def test_transform_text_and_json(tmp_path, rng):
     (tmp_path / "bad.txt").write_text("1 2 3\n")
     with pytest.raises(InputError, match="4x4"):
         read_transform(tmp_path / "bad.txt")
+
+
+def test_chunked_voxelising_equals_the_one_array_result(tmp_path, rng):
+    from yoho.io import count_points, read_voxelised
+    from yoho.io.pointclouds import iter_point_chunks
+    from yoho.pointops import voxel_downsample, voxel_downsample_chunks
+
+    pts = rng.uniform(-1, 1, size=(12_345, 3))
+    whole = voxel_downsample(pts, 0.1)
+    np.testing.assert_array_equal(voxel_downsample_chunks([pts], 0.1), whole)
+    np.testing.assert_allclose(voxel_downsample_chunks(np.array_split(pts, 7), 0.1), whole, atol=1e-12)
+    np.save(tmp_path / "a.npy", pts.astype(np.float32))
+    write_ply(tmp_path / "a.ply", pts.astype(np.float32), binary=True)
+    ref = voxel_downsample(pts.astype(np.float32).astype(np.float64), 0.1)
+    for name in ("a.npy", "a.ply"):
+        assert count_points(tmp_path / name) == len(pts)
+        chunks = list(iter_point_chunks(tmp_path / name, chunk=1000))
+        assert len(chunks) == 13 and all(c.dtype == np.float64 for c in chunks)
+        np.testing.assert_allclose(read_voxelised(tmp_path / name, 0.1, chunk=1000), ref, atol=1e-9)
+        strided = np.concatenate(list(iter_point_chunks(tmp_path / name, chunk=1000, stride=10)))
+        np.testing.assert_array_equal(strided, pts.astype(np.float32)[::10])
+    np.savetxt(tmp_path / "a.xyz", pts)
+    assert count_points(tmp_path / "a.xyz") is None  # text: no header count, read whole
+
+
+def test_chunked_reading_drops_nan_points_and_rejects_all_nan(tmp_path):
+    from yoho.errors import InputError
+    from yoho.io import read_voxelised
+
+    pts = np.array([[0.0, 0, 0], [np.nan, 0, 0], [1, 1, 1], [np.inf, 2, 2]])
+    np.save(tmp_path / "b.npy", pts)
+    with pytest.warns(UserWarning, match="dropped 2 of 4 points"):
+        out = read_voxelised(tmp_path / "b.npy", 0.5, chunk=2)
+    assert len(out) == 2
+    np.save(tmp_path / "c.npy", np.full((5, 3), np.nan))
+    with pytest.warns(UserWarning), pytest.raises(InputError, match="no point with finite"):
+        read_voxelised(tmp_path / "c.npy", 0.5)
+    np.save(tmp_path / "d.npy", np.zeros((5, 2)))
+    with pytest.raises(InputError, match="N x 3"):
+        read_voxelised(tmp_path / "d.npy", 0.5)
+
+
+def test_large_clouds_are_read_voxelised_by_the_command_line(tmp_path, rng, monkeypatch):
+    import yoho.io
+    from yoho.cli_register import _load_clouds
+
+    pts = rng.uniform(0, 3, size=(20_000, 3))
+    np.save(tmp_path / "big.npy", pts)
+    np.save(tmp_path / "small.npy", pts[:5000])
+    monkeypatch.setattr(yoho.io, "LARGE_CLOUD_POINTS", 10_000)
+    (big, small), voxel = _load_clouds([str(tmp_path / "big.npy"), str(tmp_path / "small.npy")], 0.1)
+    assert voxel == 0.1 and len(small) == 5000 and len(big) < len(pts)
+    from yoho.pointops import voxel_downsample
+
+    np.testing.assert_allclose(big, voxel_downsample(pts, 0.05), atol=1e-12)  # at half the voxel
+    with pytest.warns(UserWarning, match="auto"):
+        (_, _), auto = _load_clouds([str(tmp_path / "big.npy"), str(tmp_path / "small.npy")], "auto")
+    assert isinstance(auto, float) and auto > 0

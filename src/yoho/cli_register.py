@@ -59,13 +59,39 @@ def _add_picture_options(p) -> None:
     p.add_argument("--show", action="store_true", help="open Open3D's interactive viewer (baselines extra)")
 
 
+def _load_clouds(paths: list[str], voxel_size: float | str) -> tuple[list[np.ndarray], float | str]:
+    """Read the clouds. One with at least ``LARGE_CLOUD_POINTS`` points (a .npy or binary .ply)
+    is read in chunks and voxelised at half the voxel size as it is read, so that no float64
+    copy of the whole cloud is ever held; "auto" is then resolved on strided samples of it.
+    Returns the clouds and the voxel size to use."""
+    from yoho.io import LARGE_CLOUD_POINTS, count_points, iter_point_chunks, read_point_cloud, read_voxelised
+    from yoho.pipeline import resolve_voxel_size
+
+    counts = [count_points(p) or 0 for p in paths]
+    large = [c >= LARGE_CLOUD_POINTS for c in counts]
+    if not any(large):
+        return [read_point_cloud(p) for p in paths], voxel_size
+    if voxel_size == "auto":
+        samples = [np.concatenate(list(iter_point_chunks(p, stride=max(1, c // 1_000_000)))) if big
+                   else read_point_cloud(p) for p, c, big in zip(paths, counts, large)]
+        voxel_size = resolve_voxel_size("auto", samples)
+    voxel = float(voxel_size)
+    clouds = []
+    for p, c, big in zip(paths, counts, large):
+        if big:
+            print(f"{p}: {c} points, read in chunks and voxelised at {voxel / 2:g} as read", file=sys.stderr)
+            clouds.append(read_voxelised(p, voxel / 2))
+        else:
+            clouds.append(read_point_cloud(p))
+    return clouds, voxel
+
+
 def _cmd_register(args) -> int:
-    from yoho.io import read_point_cloud, write_transform
+    from yoho.io import write_transform
     from yoho.pipeline import register
 
-    source = read_point_cloud(args.source)
-    target = read_point_cloud(args.target)
-    res = register(source, target, method=args.method, voxel_size=args.voxel_size,
+    (source, target), voxel_size = _load_clouds([args.source, args.target], args.voxel_size)
+    res = register(source, target, method=args.method, voxel_size=voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
                    weights=args.weights, refine=args.refine)
     _print_result(res, args.json)
@@ -97,11 +123,11 @@ def _json_rows(obj) -> str:
 
 
 def _cmd_merge(args) -> int:
-    from yoho.io import read_point_cloud, write_ply
+    from yoho.io import write_ply
     from yoho.multiway import merge_scans
 
-    clouds = [read_point_cloud(p) for p in args.scans]
-    merged = merge_scans(clouds, method=args.method, voxel_size=args.voxel_size, iters=args.iters,
+    clouds, voxel_size = _load_clouds(args.scans, args.voxel_size)
+    merged = merge_scans(clouds, method=args.method, voxel_size=voxel_size, iters=args.iters,
                          seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver,
                          progress=True, workers=args.workers, scheduler=args.scheduler)
     names = [Path(p).name for p in args.scans]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -16,14 +18,37 @@ def voxel_downsample(points: NDArray, voxel_size: float) -> NDArray[np.float64]:
     Returns:
         (M, 3) voxel centroids, ordered by voxel key (deterministic).
     """
+    return voxel_downsample_chunks([points], voxel_size)
+
+
+def voxel_downsample_chunks(chunks: Iterable[NDArray], voxel_size: float) -> NDArray[np.float64]:
+    """:func:`voxel_downsample` of the concatenated chunks, holding only one chunk and the
+    per-voxel sums at a time (for clouds too large to copy whole). Equal to the one-array
+    result up to the order of the floating-point sums (exactly equal for a single chunk)."""
     if voxel_size <= 0:
         raise ValueError("voxel_size must be positive")
-    pts = np.asarray(points, dtype=np.float64)
-    keys = np.floor(pts / voxel_size).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    parts = []
+    for chunk in chunks:
+        pts = np.asarray(chunk, dtype=np.float64)
+        if not len(pts):
+            continue
+        keys = np.floor(pts / voxel_size).astype(np.int64)
+        uniq, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        sums = np.zeros((len(counts), 3))
+        np.add.at(sums, inverse.reshape(-1), pts)
+        parts.append((uniq, sums, counts))
+    if not parts:
+        return np.zeros((0, 3))
+    if len(parts) == 1:
+        _, sums, counts = parts[0]
+        return sums / counts[:, None]
+    keys = np.concatenate([k for k, _, _ in parts])
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, pts)
+    n = int(inverse.max()) + 1
+    sums, counts = np.zeros((n, 3)), np.zeros(n)
+    np.add.at(sums, inverse, np.concatenate([s for _, s, _ in parts]))
+    np.add.at(counts, inverse, np.concatenate([c for _, _, c in parts]))
     return sums / counts[:, None]
 
 

@@ -10,8 +10,12 @@ from yoho.io.logs import (
     write_transform,
 )
 from yoho.io.pointclouds import (
+    LARGE_CLOUD_POINTS,
     SUPPORTED_SUFFIXES,
+    count_points,
+    iter_point_chunks,
     read_point_cloud,
+    read_voxelised,
     validate_points,
     write_ply,
 )
@@ -19,4 +23,5 @@ from yoho.io.pointclouds import (
 __all__ = [
     "LogRecord", "read_info", "read_log", "read_transform", "write_info", "write_log",
     "write_transform", "SUPPORTED_SUFFIXES", "read_point_cloud", "validate_points", "write_ply",
+    "LARGE_CLOUD_POINTS", "count_points", "iter_point_chunks", "read_voxelised",
 ]

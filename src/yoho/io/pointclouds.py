@@ -7,6 +7,7 @@ Every reader returns an (N, 3) float64 array of x, y, z (other fields are droppe
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,9 @@ from numpy.typing import NDArray
 from yoho.errors import InputError
 
 SUPPORTED_SUFFIXES = (".ply", ".pcd", ".npy", ".npz", ".xyz", ".txt", ".csv", ".pts", ".bin")
+LARGE_CLOUD_POINTS = 5_000_000
+"""From this many points on, the command line reads a cloud in chunks, voxelised as it goes."""
+CHUNK_POINTS = 2_000_000
 
 
 def read_point_cloud(path: str | Path) -> NDArray[np.float64]:
@@ -58,6 +62,92 @@ def read_point_cloud(path: str | Path) -> NDArray[np.float64]:
     if points.ndim != 2 or points.shape[1] != 3:
         raise InputError(f"{p}: expected N x 3 coordinates, got shape {points.shape}")
     return points
+
+
+def _mapped_xyz(path: Path):
+    """The x, y, z columns of a .npy or binary .ply file, memory-mapped (not read), as a
+    function from a row slice to a (n, 3) array; with the row count. None for other files."""
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        arr = np.load(path, mmap_mode="r", allow_pickle=False)
+        if arr.ndim != 2 or arr.shape[1] < 3:
+            raise InputError(f"{path}: expected an N x 3 array, got shape {arr.shape}")
+        return (lambda sl: arr[sl, :3]), len(arr)
+    if suffix == ".ply":
+        from plyfile import PlyData
+
+        with open(path, "rb") as fh:
+            if fh.read(3) != b"ply":
+                raise InputError(f"{path}: not a PLY file (missing 'ply' magic line)")
+        ply = PlyData.read(str(path), mmap="r")
+        if "vertex" not in ply or ply.text:
+            return None
+        vertex = ply["vertex"].data
+        if not all(n in (vertex.dtype.names or ()) for n in ("x", "y", "z")):
+            raise InputError(f"{path}: PLY vertex element lacks x, y, z properties")
+        return (lambda sl: np.stack([vertex["x"][sl], vertex["y"][sl], vertex["z"][sl]], axis=1)), len(vertex)
+    return None
+
+
+def count_points(path: str | Path) -> int | None:
+    """The number of points of a .npy or binary .ply file, from its header (None for others)."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    try:
+        mapped = _mapped_xyz(p)
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{p}: could not read as {p.suffix[1:]}: {exc}") from exc
+    return None if mapped is None else mapped[1]
+
+
+def iter_point_chunks(path: str | Path, chunk: int = CHUNK_POINTS, stride: int = 1) -> Iterator[NDArray[np.float64]]:
+    """The cloud's points as (n, 3) float64 chunks of at most ``chunk`` rows, every ``stride``-th
+    point. A .npy or binary .ply file is memory-mapped, so only one chunk is ever copied;
+    other formats are read whole (and yielded as one chunk)."""
+    p = Path(path)
+    mapped = _mapped_xyz(p) if p.is_file() else None
+    if mapped is None:
+        yield read_point_cloud(p)[::stride]
+        return
+    rows, n = mapped
+    for s in range(0, n, chunk * stride):
+        yield np.asarray(rows(slice(s, min(n, s + chunk * stride), stride)), dtype=np.float64)
+
+
+def read_voxelised(path: str | Path, voxel_size: float, chunk: int = CHUNK_POINTS) -> NDArray[np.float64]:
+    """A cloud read in chunks and voxelised at ``voxel_size`` as it is read
+    (:func:`yoho.pointops.voxel_downsample_chunks`); points with NaN or infinite coordinates
+    are dropped, with a warning. Peak memory stays near a few chunks plus the voxel sums.
+
+    Raises:
+        InputError: as :func:`read_point_cloud`, or when no finite point is left.
+    """
+    from yoho.pointops import voxel_downsample_chunks
+
+    p = Path(path)
+    dropped = [0, 0]
+
+    def finite():
+        for c in iter_point_chunks(p, chunk):
+            ok = np.isfinite(c).all(axis=1)
+            dropped[0] += int((~ok).sum())
+            dropped[1] += len(c)
+            yield c[ok]
+
+    try:
+        out = voxel_downsample_chunks(finite(), voxel_size)
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"{p}: could not read as {p.suffix[1:]}: {exc}") from exc
+    if dropped[0]:
+        warnings.warn(f"{p}: dropped {dropped[0]} of {dropped[1]} points with NaN or infinite coordinates")
+    if not len(out):
+        raise InputError(f"{p}: no point with finite coordinates")
+    return out
 
 
 def _read_ply(path: Path) -> NDArray:

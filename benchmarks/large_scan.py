@@ -1,0 +1,107 @@
+"""A very large scan registers within 4 GB: fuse development fragments into one ~50M-point scene
+(.npy and binary .ply), register one fragment onto it with ``yoho register``, and report the time,
+the peak memory and the error against the fragment's known world pose.
+
+    python benchmarks/large_scan.py --data ../shared/data/3dmatch_test_predator --points 50000000 \
+        --out benchmarks/results/large_scan.json
+
+The scene is every fragment of the first scene found, moved to the world frame by its pose
+(``cloud_bin_K.info.txt``) and repeated with a seeded 3 mm jitter until it has ``--points``
+points, written in chunks (the script never holds the whole cloud either).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import write_report
+from yoho.datasets import load_benchmark
+from yoho.geometry import apply_transform, transform_errors
+
+
+def fuse(data: str, n_points: int, out_dir: Path, seed: int = 0) -> tuple[Path, Path, Path, np.ndarray, str]:
+    """Write the fused scene as .npy and binary .ply, and the source fragment as .npy.
+    Returns (npy, ply, fragment, T_world_fragment, scene name)."""
+    bench = load_benchmark(data, "3DMatch")
+    scene = bench.scenes[0]
+    ids = scene.fragment_ids()
+    if any(bench.fragment_pose(scene, k) is None for k in ids):
+        raise SystemExit(f"{scene.name}: every fragment needs its world pose (cloud_bin_K.info.txt)")
+    world = [apply_transform(bench.fragment_pose(scene, k), bench.load_fragment(scene, k)).astype(np.float32)
+             for k in ids]
+    base = np.concatenate(world)
+    rng = np.random.default_rng(seed)
+    npy, ply = out_dir / "large_scene.npy", out_dir / "large_scene.ply"
+    arr = np.lib.format.open_memmap(npy, mode="w+", dtype=np.float32, shape=(n_points, 3))
+    with open(ply, "wb") as fh:
+        fh.write(f"ply\nformat binary_little_endian 1.0\nelement vertex {n_points}\nproperty float x\n"
+                 f"property float y\nproperty float z\nend_header\n".encode())
+        for s in range(0, n_points, len(base)):
+            m = min(len(base), n_points - s)
+            block = base[:m] + rng.normal(scale=0.003, size=(m, 3)).astype(np.float32)
+            arr[s:s + m] = block
+            fh.write(block.astype("<f4").tobytes())
+    arr.flush()
+    del arr
+    k = ids[len(ids) // 2]
+    frag = out_dir / "large_scene_fragment.npy"
+    np.save(frag, bench.load_fragment(scene, k))
+    return npy, ply, frag, bench.fragment_pose(scene, k), scene.name
+
+
+_CHILD = """import json, resource, sys
+from yoho.cli import main
+rc = main(sys.argv[1:])
+print("PEAK_RSS_MB " + json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0), file=sys.stderr)
+sys.exit(rc)
+"""
+
+
+def register(source: Path, target: Path) -> dict:
+    """Run ``yoho register source target --json`` in a fresh process: its result, wall time and
+    the process's own peak RSS."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _CHILD, "register", str(source), str(target), "--json"],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode not in (0, 3):
+        raise SystemExit(f"yoho register failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    peak = [float(line.split()[1]) for line in proc.stderr.splitlines() if line.startswith("PEAK_RSS_MB")]
+    return {"result": json.loads(proc.stdout), "wall_s": wall, "peak_rss_mb": peak[-1],
+            "stderr_tail": proc.stderr[-500:]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
+    ap.add_argument("--points", type=int, default=50_000_000)
+    ap.add_argument("--work-dir", default="/tmp/yoho_large_scan")
+    ap.add_argument("--out", default="benchmarks/results/large_scan.json")
+    args = ap.parse_args(argv)
+    work = Path(args.work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    npy, ply, frag, T_world_frag, scene = fuse(args.data, args.points, work)
+    report = {"scene": scene, "points": args.points, "fuse_s": time.perf_counter() - t0,
+              "target_limits": {"peak_rss_mb": 4096}, "runs": {}}
+    print(f"fused {args.points} points of {scene} in {report['fuse_s']:.0f} s", flush=True)
+    for name, big in (("ply", ply), ("npy", npy)):
+        run = register(frag, big)
+        T = np.array(run["result"]["T_target_source"])
+        run["RRE_deg"], run["RTE_m"] = transform_errors(T, T_world_frag)
+        report["runs"][name] = run
+        print(f"{name}: {run['wall_s']:.0f} s, peak RSS {run['peak_rss_mb']:.0f} MB, RRE {run['RRE_deg']:.2f} deg, "
+              f"RTE {run['RTE_m']:.3f} m, confidence {run['result']['confidence']:.2f}", flush=True)
+    write_report(args.out, report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
