@@ -5,9 +5,11 @@ the peak memory and the error against the fragment's known world pose.
     python benchmarks/large_scan.py --data ../shared/data/3dmatch_test_predator --points 50000000 \
         --out benchmarks/results/large_scan.json
 
-The scene is every fragment of the first scene found, moved to the world frame by its pose
-(``cloud_bin_K.info.txt``) and repeated with a seeded 3 mm jitter until it has ``--points``
-points, written in chunks (the script never holds the whole cloud either).
+The scan is the chosen fragment's neighbourhood in the first scene found: the fragments within
+``--span`` of it (by index; not the fragment itself), moved to the world frame by their poses (``cloud_bin_K.info.txt``)
+and repeated with a seeded 3 mm jitter until it has ``--points`` points, written in chunks (the
+script never holds the whole cloud either). A region, like one terrestrial scan, rather than the
+whole scene: 5000 keypoints spread over a whole building leave too few in the fragment's part.
 """
 
 from __future__ import annotations
@@ -26,12 +28,15 @@ from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, transform_errors
 
 
-def fuse(data: str, n_points: int, out_dir: Path, seed: int = 0) -> tuple[Path, Path, Path, np.ndarray, str]:
+def fuse(data: str, n_points: int, out_dir: Path, span: int = 2, seed: int = 0
+         ) -> tuple[Path, Path, Path, np.ndarray, str]:
     """Write the fused scene as .npy and binary .ply, and the source fragment as .npy.
     Returns (npy, ply, fragment, T_world_fragment, scene name)."""
     bench = load_benchmark(data, "3DMatch")
     scene = bench.scenes[0]
-    ids = scene.fragment_ids()
+    all_ids = scene.fragment_ids()
+    k = all_ids[len(all_ids) // 2]
+    ids = [i for i in all_ids if 0 < abs(i - k) <= span]  # its neighbours, not itself
     if any(bench.fragment_pose(scene, k) is None for k in ids):
         raise SystemExit(f"{scene.name}: every fragment needs its world pose (cloud_bin_K.info.txt)")
     world = [apply_transform(bench.fragment_pose(scene, k), bench.load_fragment(scene, k)).astype(np.float32)
@@ -50,7 +55,6 @@ def fuse(data: str, n_points: int, out_dir: Path, seed: int = 0) -> tuple[Path, 
             fh.write(block.astype("<f4").tobytes())
     arr.flush()
     del arr
-    k = ids[len(ids) // 2]
     frag = out_dir / "large_scene_fragment.npy"
     np.save(frag, bench.load_fragment(scene, k))
     return npy, ply, frag, bench.fragment_pose(scene, k), scene.name
@@ -82,14 +86,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
     ap.add_argument("--points", type=int, default=50_000_000)
+    ap.add_argument("--span", type=int, default=2, help="fragments either side of the registered one")
     ap.add_argument("--work-dir", default="/tmp/yoho_large_scan")
     ap.add_argument("--out", default="benchmarks/results/large_scan.json")
     args = ap.parse_args(argv)
     work = Path(args.work_dir)
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    npy, ply, frag, T_world_frag, scene = fuse(args.data, args.points, work)
-    report = {"scene": scene, "points": args.points, "fuse_s": time.perf_counter() - t0,
+    npy, ply, frag, T_world_frag, scene = fuse(args.data, args.points, work, args.span)
+    report = {"scene": scene, "points": args.points, "span": args.span, "fuse_s": time.perf_counter() - t0,
               "target_limits": {"peak_rss_mb": 4096}, "runs": {}}
     print(f"fused {args.points} points of {scene} in {report['fuse_s']:.0f} s", flush=True)
     for name, big in (("ply", ply), ("npy", npy)):
