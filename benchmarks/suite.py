@@ -511,6 +511,8 @@ def section_failures(suite: Suite, figures: Path) -> dict:
     from yoho.plots import plot_registration
 
     out: dict = {"worst": {}}
+    for old in figures.glob("worst_*.png"):  # a previous run's pictures
+        old.unlink()
     for bench_name in BENCHMARKS:
         bench = load_benchmark(suite.reg_root, bench_name)
         scenes = {s.name: s for s in bench.scenes}
