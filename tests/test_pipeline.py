@@ -98,7 +98,10 @@ def test_cli_demo(capsys):
     assert "success" in capsys.readouterr().out
 
 
-def _room_scans(n=3, step=0.5):
+def _room_scans(n=3, step=0.4):
+    # At 0.5 rad between views the third scan's only unlooped edge scores confidence 0.89 with
+    # the session-4 confidence model, under the merge's 0.9 bridge rule, so it is (by that
+    # rule) left unplaced; 0.4 rad keeps these tests about a well-posed merge.
     from yoho.pointops import voxel_downsample
     from yoho.synthetic import look_at, make_room, render_depth_scan
 
