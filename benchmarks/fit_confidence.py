@@ -114,22 +114,20 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
     return rows
 
 
-def _plot(path: Path, p: np.ndarray, y: np.ndarray) -> None:
-    import matplotlib
+def plot_reliability(path: Path, p: np.ndarray, y: np.ndarray, title: str = "held out") -> None:
+    from yoho.plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     bins = reliability(p, y)
     fig, ax = plt.subplots(1, 2, figsize=(9, 4))
     ax[0].plot([0, 1], [0, 1], "k--", lw=1)
     ax[0].plot([b["predicted"] for b in bins], [b["observed"] for b in bins], "o-")
     for b in bins:
         ax[0].annotate(str(b["n"]), (b["predicted"], b["observed"]), fontsize=7)
-    ax[0].set(xlabel="predicted confidence", ylabel="observed success rate", title="reliability (held out)")
+    ax[0].set(xlabel="predicted confidence", ylabel="observed success rate", title=f"reliability ({title})")
     ax[1].hist([p[y == 1], p[y == 0]], bins=20, range=(0, 1), label=["RR success", "failure / no overlap"])
     ax[1].axvline(0.5, color="k", lw=1)
-    ax[1].set(xlabel="confidence", ylabel="pairs", title="held-out pairs")
+    ax[1].set(xlabel="confidence", ylabel="pairs", title=f"{title} pairs")
     ax[1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -196,7 +194,7 @@ def main(argv=None) -> int:
     for path in (args.report, args.plot):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
-    _plot(Path(args.plot), held_p[ok], y[ok])
+    plot_reliability(Path(args.plot), held_p[ok], y[ok])
     print(json.dumps({k: v for k, v in report.items() if k != "reliability"}, indent=1))
     print(f"wrote {args.out}, {args.report}, {args.plot}")
     return 0

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from fit_confidence import plot_reliability
 from yoho import __version__
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark, score_records
 from yoho.confidence import ConfidenceModel, assess, precision_recall, reliability
@@ -48,6 +49,7 @@ from yoho.metrics import first_correct_hypothesis
 from yoho.nn import YohoNetworks
 from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, coarse_rotations,
                            one_shot_rotations, register, resolve_voxel_size)
+from yoho.plots import pyplot
 from yoho.pointops import voxel_downsample
 from yoho.ransac import (coarse_verified_hypotheses, one_shot_hypotheses, ransac_coarse_verified,
                          ransac_triplets, triplet_hypotheses)
@@ -201,9 +203,8 @@ def section_main(suite: Suite) -> dict:
             for name, iters in MAIN_ROWS:
                 per_seed = []
                 for seed in seeds:
-                    refine = "icp" if variant == "origin" and (name, iters) in REFINE_ROWS else "none"
-                    hook = variant == "origin" and seed == seeds[0] and (name, iters) in ITERATION_ROWS
-                    run = suite.run(name, iters, bench, variant, seed, refine=refine, hook=hook)
+                    run = (_main_run(suite, name, iters, bench, seed) if variant == "origin"
+                           else suite.run(name, iters, bench, variant, seed))
                     per_seed.append(Suite.scores(run))
                 table[f"{name} {iters}|{bench}|{variant}"] = {
                     "FMR": float(np.mean([s["FMR"] for s in per_seed])),
@@ -246,7 +247,7 @@ def section_iterations(suite: Suite, figures: Path) -> dict:
                 "median_first_correct": float(np.median(first)) if len(first) else None,
                 "fraction_within": {int(n): float(np.mean(first <= n)) for n in (1, 10, 100, 1000, 10_000, 50_000)},
                 "curve": [float(np.mean(first <= n)) for n in grid]}
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, bench in zip(axes, BENCHMARKS):
         for name, iters in ITERATION_ROWS:
@@ -266,10 +267,7 @@ def section_runtime(suite: Suite) -> dict:
     out = {}
     for bench in BENCHMARKS:
         for name, iters in MAIN_ROWS:
-            run = suite.run(name, iters, bench, "origin", suite.args.seeds[0],
-                            refine="icp" if (name, iters) in REFINE_ROWS else "none",
-                            hook=(name, iters) in ITERATION_ROWS)
-            t = run["timing"]
+            t = _main_run(suite, name, iters, bench)["timing"]
             out[f"{name} {iters}|{bench}"] = {
                 "t1_s_per_fragment": t["feature_s_total"] / max(1, t["n_fragments"]),
                 "t2_s_per_pair": t["registration_s_total"] / max(1, t["n_pairs"]),
@@ -306,7 +304,6 @@ class AblationMethod:
         return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
     def register(self, source, target, seed=0):
-        from yoho.group import coarse_rotation_scores
         from yoho.methods import PairOutcome
 
         corr = mutual_nearest_neighbours(self._descriptors(source), self._descriptors(target))
@@ -315,11 +312,7 @@ class AblationMethod:
         if self.model < 2:
             res = ransac_triplets(p, q, thr, self.iters, seed)
         else:
-            coarse = np.concatenate([np.argmax(coarse_rotation_scores(
-                target["f0"][corr[s:s + 1024, 1]].astype(np.float32),
-                source["f0"][corr[s:s + 1024, 0]].astype(np.float32)), axis=1)
-                for s in range(0, len(corr), 1024)]) if len(corr) else np.zeros(0, np.int64)
-            res = ransac_coarse_verified(p, q, coarse, thr, self.iters, seed)
+            res = ransac_coarse_verified(p, q, coarse_rotations(source, target, corr, "f0"), thr, self.iters, seed)
         return PairOutcome(res.T_target_source, corr, res.num_inliers, {})
 
 
@@ -404,7 +397,7 @@ def section_robustness(suite: Suite, figures: Path) -> dict:
            for (kind, ratio), per in scores.items()}
     out["n_patch_sets"] = len(scores[("drop", 1.0)]["yoho"])
     out["keypoints_per_set"] = args.robust_keypoints
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, (kind, values, label) in zip(axes, [("drop", drops, "retained ratio"), ("noise", noises, "noise ratio")]):
         for name in ("yoho", "pca-lrf backbone", "fpfh"):
@@ -552,15 +545,7 @@ def section_failures(suite: Suite, figures: Path) -> dict:
                          "model_fitted_on_scenes": fitted_on,
                          "in_sample_scenes": sorted(set(fitted_on) & set(scored_on))}
     if len(p):
-        plt = _pyplot()
-        bins = out["confidence"]["reliability"]
-        fig, ax = plt.subplots(figsize=(4.5, 4))
-        ax.plot([0, 1], [0, 1], "k--", lw=1)
-        ax.plot([b["predicted"] for b in bins], [b["observed"] for b in bins], "o-")
-        ax.set(xlabel="predicted confidence", ylabel="observed RR success", title="confidence, suite pairs")
-        fig.tight_layout()
-        fig.savefig(figures / "suite_confidence_reliability.png", dpi=110)
-        plt.close(fig)
+        plot_reliability(figures / "suite_confidence_reliability.png", p, y, title="suite")
     return out
 
 
@@ -582,14 +567,6 @@ def _cause(src: np.ndarray, tgt: np.ndarray, T_gt: np.ndarray, r: dict) -> str:
         if wrong_fit >= 0.5 * overlap:
             return f"symmetric or repeated structure: the wrong pose fits {wrong_fit:.0%} (truth {overlap:.0%})"
     return f"few correct matches (IR {r['IR']:.1%}, overlap {overlap:.0%}): RANSAC picked a wrong consensus"
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
 
 
 # ----------------------------------------------------------------------------- report

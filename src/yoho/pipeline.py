@@ -180,13 +180,15 @@ def _refined(networks: YohoNetworks, feats: tuple, coarse: NDArray) -> NDArray[n
     return quaternion_to_matrix(q) @ G.ROTATIONS[coarse]
 
 
-def coarse_rotations(source: Features, target: Features, corr: NDArray) -> NDArray[np.int64]:
-    """Coarse rotation index (argmax over the 60 permutations of f_l) of each correspondence."""
+def coarse_rotations(source: Features, target: Features, corr: NDArray, feature: str = "fl"
+                     ) -> NDArray[np.int64]:
+    """Coarse rotation index (argmax over the 60 permutations of the group feature ``feature``,
+    f_l by default; "f0" for the backbone's) of each correspondence."""
     out = np.empty(len(corr), dtype=np.int64)
     for s in range(0, len(corr), _CHUNK):
         c = corr[s:s + _CHUNK]
-        out[s:s + _CHUNK] = _coarse_index(target["fl"][c[:, 1]].astype(np.float32),
-                                          source["fl"][c[:, 0]].astype(np.float32))
+        out[s:s + _CHUNK] = _coarse_index(target[feature][c[:, 1]].astype(np.float32),
+                                          source[feature][c[:, 0]].astype(np.float32))
     return out
 
 

@@ -16,7 +16,7 @@ from yoho.geometry import apply_transform
 MAX_POINTS = 20000  # per cloud and panel; a seeded subsample keeps files small and fast
 
 
-def _pyplot():
+def pyplot():
     try:
         import matplotlib
 
@@ -45,7 +45,7 @@ def plot_registration(path: str | Path, source: NDArray, target: NDArray, T_targ
                       title: str = "") -> None:
     """Write a PNG: source (orange) and target (blue) before (left) and after (right) applying
     ``T_target_source``, each from the top and from the side of the target's principal axes."""
-    plt = _pyplot()
+    plt = pyplot()
     tgt = _sub(target, 1)
     src = _sub(source, 2)
     centre, axes = _principal_frame(tgt)
@@ -70,7 +70,7 @@ def plot_merge(path: str | Path, clouds: list[NDArray], T_world_scan: list[NDArr
                names: list[str]) -> None:
     """Write a PNG: the placed scans from the top (one colour per scan) and each scan's sensor
     origin (its frame's origin) as a numbered marker; unplaced scans are listed in the title."""
-    plt = _pyplot()
+    plt = pyplot()
     placed = [k for k, T in enumerate(T_world_scan) if T is not None]
     world = np.concatenate([apply_transform(T_world_scan[k], _sub(clouds[k], k)) for k in placed])
     centre, axes = _principal_frame(world)
