@@ -729,7 +729,12 @@ def main(argv=None) -> int:
     args.bunny_pairs = 3 if quick else 100
     args.worst = 2 if quick else 5
     data = Path(args.data)
-    reg_root = find_registration_root(data)
+    if not data.is_dir():
+        ap.error(f"{data}: no such folder (the datasets' root, e.g. ../shared/data)")
+    try:
+        reg_root = find_registration_root(data)
+    except InputError as exc:
+        ap.error(str(exc))
     scenes = [s.name for s in load_benchmark(reg_root, "3DMatch").scenes]
     weights = args.weights or sorted(str(p.relative_to(ROOT.parent)) for p in (ROOT / "weights").glob("*.npz")
                                      if held_out_scene(str(p)) in scenes)
