@@ -145,14 +145,15 @@ class Suite:
                                 scenes=[fold.scene] if fold.scene else None,
                                 max_pairs=self.args.max_pairs, cache_dir=Path(self.args.cache_dir),
                                 progress=False, refine=refine, sample_keypoints=sample,
-                                pair_hook=iteration_hook(name, method) if hook else None)
+                                pair_hook=iteration_hook(name, method) if hook else None,
+                                workers=self.args.workers)
             for r in res["pairs"]:
                 records.append({**r, "weights": fold.weights, "held_out": fold.held_out})
             for k in ("feature_s_total", "registration_s_total", "icp_s_total", "n_fragments"):
                 timing[k] += res["timing"][k]
             timing["n_pairs"] += len(res["pairs"])
             config = res["config"]
-        timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        timing["peak_rss_mb"] = peak_rss_mb(self.args.workers)
         out = {"records": records, "timing": timing, "config": config, "wall_s": time.perf_counter() - t0}
         self.runs[key] = out
         s = self.scores(out)
@@ -167,6 +168,14 @@ class Suite:
         records = [_view(r, refine) for r in run["records"]]
         scenes = sorted({r["scene"] for r in records})
         return score_records(records, scenes)["mean"]
+
+
+def peak_rss_mb(workers: int) -> float:
+    """An upper bound on the memory in use so far (MB): the suite process's peak plus ``workers``
+    times the largest worker process's peak (workers of finished runs count once they end)."""
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss if workers > 1 else 0
+    return (own + workers * child) / 1024.0
 
 
 def iteration_hook(name: str, method):
@@ -625,8 +634,9 @@ def render(res: dict) -> str:
     if "runtime" in res:
         L += ["### Runtime (paper Table 7), this machine, origin, first seed", "",
               "t1: feature extraction per fragment (as measured when extracted; cached features keep their time), "
-              "t2: matching + RANSAC per pair, T: t1 over all fragments + t2 over all pairs. Peak RSS is the suite "
-              "process's so far (an upper bound for each method).", "",
+              "t2: matching + RANSAC per pair, T: t1 over all fragments + t2 over all pairs. Both are single-core task times (the suite "
+              "runs its tasks on `--workers` processes, one BLAS thread each). Peak RSS is the suite process's "
+              "so far plus its workers' (an upper bound for each method).", "",
               "| method | benchmark | t1 s | t2 s | ICP s | T s | fragments | pairs | peak RSS MB |", "|---|---|---|---|---|---|---|---|---|"]
         for bench in BENCHMARKS:
             for name, iters in MAIN_ROWS:
@@ -719,6 +729,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rotated-seeds", type=int, default=1, help="how many of the seeds the rotated variant runs")
     ap.add_argument("--max-pairs", type=int, default=None, help="first K pairs of each scene (quick: 6)")
     ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE))
+    ap.add_argument("--workers", type=int, default=2,
+                    help="local processes for features and pairs (one BLAS thread each; results "
+                         "equal the sequential run's, per-fragment and per-pair times are single-core)")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     quick = args.quick
@@ -764,12 +777,12 @@ def main(argv=None) -> int:
     res["meta"] = {"command": "python benchmarks/suite.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                    "version": __version__, "date": time.strftime("%Y-%m-%d"), "quick": quick,
                    "wall_s": time.perf_counter() - t_start, "seeds": args.seeds, "rotated_seeds": args.rotated_seeds,
-                   "max_pairs": args.max_pairs, "samples": args.samples,
+                   "max_pairs": args.max_pairs, "samples": args.samples, "workers": args.workers,
                    "folds": [{"weights": f.weights, "scene": f.scene,
                               "sha1": YohoNetworks.load(f.weights).config["sha1"]} for f in folds],
                    "results_dir": str(results_dir.relative_to(ROOT.parent)),
                    "figures_dir": str(figures.relative_to(ROOT.parent)),
-                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+                   "peak_rss_mb": peak_rss_mb(args.workers)}
     (results_dir / "meta.json").write_text(json.dumps(res["meta"], indent=1) + "\n")
     (results_dir / "log.txt").write_text("\n".join(suite.log_lines) + "\n")
     text = render(res)

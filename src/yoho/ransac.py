@@ -39,26 +39,27 @@ def count_inliers(rotations: NDArray, translations: NDArray, source: NDArray, ta
     """Inlier counts of H hypotheses ((H, 3, 3), (H, 3)) over C correspondences ((C, 3) each).
 
     Expands ||R p + t - q||^2 = |p|^2 + |q|^2 + |t|^2 + 2 p.(R^T t) - 2 t.q - 2 <R, q p^T>,
-    so that all H x C residuals come from one (H, 15) @ (15, C) product. Points are centred
-    first (which shifts t) to keep the expansion well conditioned.
+    so that all H x C squared residuals come from one (H, 17) @ (17, C) product (the two
+    squared-norm terms ride along as a column of ones on either side), leaving a single
+    comparison pass over the residuals. Points are centred first (which shifts t) to keep the
+    expansion well conditioned; everything stays float64.
     """
     p_mean, q_mean = source.mean(axis=0), target.mean(axis=0)
     p = np.asarray(source, np.float64) - p_mean
     q = np.asarray(target, np.float64) - q_mean
     rot = np.asarray(rotations, np.float64)
     t = np.asarray(translations, np.float64) + rot @ p_mean - q_mean
-    per_corr = np.concatenate([np.einsum("ci,cj->cij", q, p).reshape(-1, 9), p, q], axis=1).T
-    per_corr_sq = (p * p).sum(axis=1) + (q * q).sum(axis=1)
+    ones = np.ones((len(p), 1))
+    per_corr = np.ascontiguousarray(np.concatenate(
+        [np.einsum("ci,cj->cij", q, p).reshape(-1, 9), p, q,
+         ((p * p).sum(axis=1) + (q * q).sum(axis=1))[:, None], ones], axis=1).T)  # (17, C)
     thr2 = threshold * threshold
     counts = np.empty(len(rot), dtype=np.int64)
     for s in range(0, len(rot), chunk):
         r, tt = rot[s:s + chunk], t[s:s + chunk]
-        per_hyp = np.concatenate([-2.0 * r.reshape(-1, 9), 2.0 * np.einsum("hji,hj->hi", r, tt),
-                                  -2.0 * tt], axis=1)
-        d2 = per_hyp @ per_corr
-        d2 += per_corr_sq[None, :]
-        d2 += (tt * tt).sum(axis=1)[:, None]
-        counts[s:s + chunk] = (d2 < thr2).sum(axis=1)
+        per_hyp = np.concatenate([-2.0 * r.reshape(-1, 9), 2.0 * np.einsum("hji,hj->hi", r, tt), -2.0 * tt,
+                                  np.ones((len(r), 1)), (tt * tt).sum(axis=1)[:, None]], axis=1)  # (h, 17)
+        counts[s:s + chunk] = np.count_nonzero(per_hyp @ per_corr < thr2, axis=1)
     return counts
 
 
