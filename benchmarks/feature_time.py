@@ -1,18 +1,70 @@
-"""Feature time per fragment at 5000 keypoints: old (density) against new (normal channels) weights, alternating on the same 6 kitchen fragments, one process.
+"""Feature time per fragment at 5000 keypoints, in one process, alternating on the same kitchen
+fragments (default 6):
 
-    python benchmarks/feature_time.py
+* ``chunked``: the shipped weights as ``yoho`` runs them (backbone + embedder 512 patches a pass);
+* ``one-pass``: the same weights, backbone + embedder over all patches at once (before session 6);
+* ``density``: the old density-only encoding (fold 1's before-weights), chunked.
+
+Prints the median per fragment and its split, checks that chunked and one-pass features are
+equal, and writes benchmarks/results/feature_time.json.
+
+    python benchmarks/feature_time.py [--data ../shared/data/3dmatch_test_predator] [--fragments 6]
 """
-import time, numpy as np
-from yoho.pipeline import YohoExtractor
-from yoho.nn import YohoNetworks
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
 from yoho.datasets import load_benchmark
-b = load_benchmark("../shared/data/3dmatch_test_predator", "3DMatch"); sc = b.scenes[0]
-frags = [b.load_fragment(sc, k) for k in range(6)]
-ex = {n: YohoExtractor(YohoNetworks.load(w)) for n, w in [("old", "benchmarks/weights/density/yoho_pn_val_mit_lab.npz"), ("new", "src/yoho/weights/yoho_pn.npz")]}
-for e in ex.values(): e.extract(frags[0])
-t = {n: [] for n in ex}
-for f in frags:
-    for n, e in ex.items():
-        t0 = time.perf_counter(); out = e.extract(f); t[n].append((time.perf_counter() - t0, *out["timing"], len(out["keypoints"])))
-for n, v in t.items():
-    v = np.array(v); print(n, "median total %.2f s" % np.median(v[:,0]), "patches/binning+backbone/embedder", np.round(np.median(v[:,1:4],0),2), "keypoints", int(np.median(v[:,4])))
+from yoho.nn import YohoNetworks
+from yoho.pipeline import YohoExtractor
+
+
+class OnePass(YohoNetworks):
+    """The networks with the whole batch in one backbone + embedder pass."""
+
+    def describe(self, hist, group_dtype=np.float32, chunk=None):
+        return super().describe(hist, group_dtype, chunk=max(len(hist), 1))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="../shared/data/3dmatch_test_predator")
+    ap.add_argument("--fragments", type=int, default=6)
+    ap.add_argument("--out", default="benchmarks/results/feature_time.json")
+    args = ap.parse_args()
+    bench = load_benchmark(args.data, "3DMatch")
+    scene = bench.scenes[0]
+    frags = [bench.load_fragment(scene, k) for k in range(args.fragments)]
+    shipped = "src/yoho/weights/yoho_pn.npz"
+    extractors = {"chunked": YohoExtractor(YohoNetworks.load(shipped)),
+                  "one-pass": YohoExtractor(OnePass.load(shipped)),
+                  "density": YohoExtractor(YohoNetworks.load("benchmarks/weights/density/yoho_pn_val_mit_lab.npz"))}
+    for e in extractors.values():  # warm-up: caches, derived kernels
+        e.extract(frags[0])
+    rows = {name: [] for name in extractors}
+    equal = True
+    for f in frags:
+        out = {}
+        for name, e in extractors.items():
+            t0 = time.perf_counter()
+            out[name] = e.extract(f)
+            rows[name].append([time.perf_counter() - t0, *out[name]["timing"]])
+        equal &= all(np.array_equal(out["chunked"][k], out["one-pass"][k]) for k in ("descriptors", "f0", "fl"))
+    summary = {}
+    for name, v in rows.items():
+        med = np.median(np.array(v), axis=0)
+        summary[name] = {"total_s": med[0], "patches_s": med[1], "binning_s": med[2], "networks_s": med[3]}
+        print(f"{name:9s} median {med[0]:.2f} s per fragment (patches {med[1]:.2f}, binning {med[2]:.2f}, "
+              f"backbone + embedder {med[3]:.2f})")
+    ratio = summary["chunked"]["total_s"] / summary["one-pass"]["total_s"]
+    print(f"chunked / one-pass: x{ratio:.2f}; features equal: {equal}")
+    result = {"scene": scene.name, "fragments": args.fragments, "keypoints": 5000, "median": summary,
+              "chunked_over_one_pass": ratio, "chunked_equals_one_pass": bool(equal)}
+    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -84,6 +84,19 @@ def test_group_features_and_descriptor_equivariance(patches, rng, m):
     np.testing.assert_allclose(d_r, d, atol=1e-4)
 
 
+def test_describe_in_chunks_equals_one_pass(rng):
+    nets = random_networks(rng)
+    hist = rng.random((11, 60, CFG.bin_features)).astype(np.float32)
+    f0 = nets.backbone(hist)
+    fl, d = nets.embed(f0)
+    for chunk, dtype in [(4, np.float32), (11, np.float16), (100, np.float32)]:
+        f0_c, fl_c, d_c = nets.describe(hist, group_dtype=dtype, chunk=chunk)
+        assert f0_c.dtype == fl_c.dtype == dtype and d_c.dtype == np.float32
+        np.testing.assert_allclose(f0_c, f0.astype(dtype), rtol=1e-3 if dtype == np.float16 else 1e-6, atol=1e-5)
+        np.testing.assert_allclose(fl_c, fl.astype(dtype), rtol=1e-3 if dtype == np.float16 else 1e-6, atol=1e-5)
+        np.testing.assert_allclose(d_c, d, rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("h", range(0, 60, 3))
 def test_regressor_rotates_with_the_pair(rng, h):
     """Rotating both patches by R_h turns the predicted residual R into R_h R R_h^T."""

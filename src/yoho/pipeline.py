@@ -124,9 +124,7 @@ class YohoExtractor:
 
     def encode(self, patches: Patches) -> tuple[NDArray, NDArray, NDArray]:
         """Group features f0 (N, 60, n0), fl (N, 60, n) and invariant descriptors d (N, n) of patches."""
-        f0 = self.networks.backbone(bin_patches(patches, cfg=self.config.patch))
-        fl, d = self.networks.embed(f0)
-        return f0, fl, d
+        return self.networks.describe(bin_patches(patches, cfg=self.config.patch))
 
     def extract(self, points: NDArray, seed: int = 0, name: str = "points") -> Features:
         """Features of one cloud.
@@ -151,12 +149,10 @@ class YohoExtractor:
                 "geometry is degenerate (planar or too sparse) for rotation estimation")
         t1 = time.perf_counter()
         hist = bin_patches(patches.take(keep_idx), cfg=cfg.patch)
-        f0 = self.networks.backbone(hist)
         t2 = time.perf_counter()
-        fl, d = self.networks.embed(f0)
+        f0, fl, d = self.networks.describe(hist, group_dtype=np.float16)
         t3 = time.perf_counter()
-        return {"keypoints": candidates[keep_idx], "descriptors": d.astype(np.float32),
-                "f0": f0.astype(np.float16), "fl": fl.astype(np.float16),
+        return {"keypoints": candidates[keep_idx], "descriptors": d, "f0": f0, "fl": fl,
                 "timing": np.array([t1 - t0, t2 - t1, t3 - t2])}
 
 
