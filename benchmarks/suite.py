@@ -48,7 +48,7 @@ from yoho.methods import make_method
 from yoho.metrics import first_correct_hypothesis
 from yoho.nn import YohoNetworks
 from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, coarse_rotations,
-                           one_shot_rotations, register, resolve_voxel_size)
+                           one_shot_rotations, overlap_verifier, register, resolve_voxel_size)
 from yoho.plots import pyplot
 from yoho.pointops import voxel_downsample
 from yoho.ransac import (coarse_verified_hypotheses, one_shot_hypotheses, ransac_coarse_verified,
@@ -318,10 +318,12 @@ class AblationMethod:
         corr = mutual_nearest_neighbours(self._descriptors(source), self._descriptors(target))
         p, q = source["keypoints"][corr[:, 0]], target["keypoints"][corr[:, 1]]
         thr = self.inner.config_.inlier_threshold
+        verify = overlap_verifier(source, target, self.inner.config_)  # as the yoho methods verify
         if self.model < 2:
-            res = ransac_triplets(p, q, thr, self.iters, seed)
+            res = ransac_triplets(p, q, thr, self.iters, seed, verify)
         else:
-            res = ransac_coarse_verified(p, q, coarse_rotations(source, target, corr, "f0"), thr, self.iters, seed)
+            res = ransac_coarse_verified(p, q, coarse_rotations(source, target, corr, "f0"), thr, self.iters,
+                                         seed, verify)
         return PairOutcome(res.T_target_source, corr, res.num_inliers, {})
 
 

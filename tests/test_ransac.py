@@ -141,3 +141,40 @@ def test_first_correct_hypothesis_of_each_sampler(problem, rng):
     ro, to = one_shot_hypotheses(src, tgt, rots, 1000, seed=0)
     assert first_correct_hypothesis(ro, to, T) == np.flatnonzero(inlier)[0] + 1
     assert first_correct_hypothesis(ro[~inlier], to[~inlier], T) is None
+
+
+def test_overlap_verifier_fraction(rng):
+    from yoho.ransac import OverlapVerifier
+
+    cloud = rng.uniform(-1, 1, size=(8000, 3))
+    T = make_transform(random_rotations(1, seed=5)[0], [0.3, 0.1, -0.2])
+    verify = OverlapVerifier(cloud, apply_transform(T, cloud), distance=0.01)
+    assert len(verify.source) == 5000  # a subset of the larger cloud
+    assert verify(T) == 1.0
+    assert verify(make_transform(np.eye(3), [10.0, 0, 0])) == 0.0
+    half = apply_transform(T, cloud[cloud[:, 0] < 0])  # the target holds only one half
+    assert 0.4 < OverlapVerifier(cloud, half, 0.01)(T) < 0.6
+    assert OverlapVerifier(cloud, np.zeros((0, 3)), 0.01)(T) == 0.0
+
+
+def test_verification_rejects_a_pose_that_only_wins_on_correspondences(rng):
+    """40 correspondences agree with a pose that lays the cloud nowhere near the target, 30 with
+    the true one (both among the 10 refitted hypotheses): inliers alone pick the wrong pose,
+    inliers x overlap the right one."""
+    from yoho.ransac import OverlapVerifier
+
+    cloud = rng.uniform(-1, 1, size=(3000, 3))
+    T = make_transform(random_rotations(1, seed=7)[0], [0.2, 0.0, 0.1])
+    T_wrong = make_transform(random_rotations(1, seed=8)[0], [4.0, 1.0, 0.0])
+    true_idx, wrong_idx = rng.choice(3000, 30, replace=False), rng.choice(3000, 40, replace=False)
+    src = np.concatenate([cloud[true_idx], cloud[wrong_idx], rng.uniform(-1, 1, (100, 3))])
+    tgt = np.concatenate([apply_transform(T, cloud[true_idx]), apply_transform(T_wrong, cloud[wrong_idx]),
+                          rng.uniform(-1, 1, (100, 3))])
+    rots = random_rotations(len(src), seed=9)
+    rots[:30], rots[30:35] = T[:3, :3], T_wrong[:3, :3]  # 5 wrong hypotheses in the refitted 10
+    plain = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0)
+    assert transform_errors(plain.T_target_source, T_wrong)[0] < 1.0
+    verify = OverlapVerifier(cloud, apply_transform(T, cloud), 0.02)
+    checked = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0, verify=verify)
+    rre, rte = transform_errors(checked.T_target_source, T)
+    assert rre < 1.0 and rte < 0.02 and checked.num_inliers == 30

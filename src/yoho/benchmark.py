@@ -141,12 +141,13 @@ PairHook = Callable[[dict, dict, PairOutcome, NDArray], dict]
 
 def _subsample(features: dict, k: int, seed: int) -> dict:
     """A seeded random subset of ``k`` keypoints (all when there are fewer): every per-keypoint
-    array (first axis as long as 'keypoints') is cut alike, the others are kept."""
+    array (first axis as long as 'keypoints'; not the fragment's 'cloud') is cut alike, the
+    others are kept."""
     n = len(features["keypoints"])
     if n <= k:
         return features
     pick = np.sort(np.random.default_rng(seed).choice(n, size=k, replace=False))
-    return {name: (a[pick] if name != "timing" and a.ndim and len(a) == n else a)
+    return {name: (a[pick] if name not in ("timing", "cloud") and a.ndim and len(a) == n else a)
             for name, a in features.items()}
 
 

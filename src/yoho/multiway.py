@@ -24,7 +24,8 @@ from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, resolve_voxel_size
+from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
+                           resolve_voxel_size)
 from yoho.pointops import voxel_downsample
 from yoho.posegraph import SOLVERS, Edge, component_of_zero, optimise_open3d, optimise_scipy
 
@@ -211,7 +212,8 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     """Register scan b onto scan a (``T_a_b``) and assess it."""
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
-    res, _ = estimate(_networks(weights), fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed)
+    res, _ = estimate(_networks(weights), fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed,
+                      overlap_verifier(fb, fa, cfg))
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
     verdict = assess(res.num_inliers, len(corr), fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,

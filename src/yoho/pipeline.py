@@ -29,7 +29,8 @@ from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome, register_method
 from yoho.nn import YohoNetworks
 from yoho.pointops import auto_voxel_size, bounding_extent, voxel_downsample
-from yoho.ransac import RansacResult, ransac_coarse_verified, ransac_one_shot, ransac_triplets
+from yoho.ransac import (OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
+                         ransac_triplets)
 
 REFERENCE_VOXEL = 0.025
 METHODS = ("yoho-o", "yoho-c", "ransac")
@@ -44,6 +45,7 @@ class YohoConfig:
     num_keypoints: int = 5000
     planarity_min: float = 0.01  # drop patches whose smallest PCA eigenvalue ratio is below
     inlier_voxels: float = 3.0  # RANSAC inlier threshold in voxels
+    overlap_voxels: float = 2.0  # hypothesis verification: source points within this of the target
     iters: int = 1000
     min_inliers: int = 10  # fewer inliers than this: low-confidence result
     patch_reference: PatchConfig = PatchConfig()  # the patch at the reference voxel (0.025 m)
@@ -56,6 +58,10 @@ class YohoConfig:
     @property
     def inlier_threshold(self) -> float:
         return self.inlier_voxels * self.voxel_size
+
+    @property
+    def overlap_distance(self) -> float:
+        return self.overlap_voxels * self.voxel_size
 
 
 def resolve_voxel_size(voxel_size: float | str, clouds: list[NDArray]) -> float:
@@ -131,7 +137,8 @@ class YohoExtractor:
 
         Returns:
             dict with 'keypoints' (N, 3), 'descriptors' d (N, n) unit rows, 'f0' (N, 60, n0) and
-            'fl' (N, 60, n) group features (float16 to halve memory), 'timing' (3,) seconds.
+            'fl' (N, 60, n) group features (float16 to halve memory), 'cloud' (M, 3) float32 the
+            voxelised points (for hypothesis verification), 'timing' (3,) seconds.
         Raises:
             InputError: empty/NaN/too-small input, or too few non-planar keypoints.
         """
@@ -153,10 +160,11 @@ class YohoExtractor:
         f0, fl, d = self.networks.describe(hist, group_dtype=np.float16)
         t3 = time.perf_counter()
         return {"keypoints": candidates[keep_idx], "descriptors": d, "f0": f0, "fl": fl,
-                "timing": np.array([t1 - t0, t2 - t1, t3 - t2])}
+                "cloud": down.astype(np.float32), "timing": np.array([t1 - t0, t2 - t1, t3 - t2])}
 
 
 _CHUNK = 1024
+FEATURE_ARRAYS = ("keypoints", "descriptors", "f0", "fl", "cloud", "timing")  # of YohoExtractor.extract
 
 
 def _pair_group_features(source: Features, target: Features, corr: NDArray
@@ -208,9 +216,19 @@ def one_shot_rotations(networks: YohoNetworks, source: Features, target: Feature
     return out
 
 
+def overlap_verifier(source: Features, target: Features, config: YohoConfig) -> OverlapVerifier:
+    """The hypothesis verifier of a pair: how much of the source's voxelised cloud a transform
+    lays within ``config.overlap_distance`` of the target's."""
+    return OverlapVerifier(source["cloud"], target["cloud"], config.overlap_distance)
+
+
 def estimate(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
-             method: str, threshold: float, iters: int, seed: int) -> tuple[RansacResult, dict]:
-    """Run one estimator on matched features; returns the RANSAC result and timings."""
+             method: str, threshold: float, iters: int, seed: int,
+             verify: OverlapVerifier | None = None) -> tuple[RansacResult, dict]:
+    """Run one estimator on matched features; returns the RANSAC result and timings.
+
+    ``verify`` (:func:`overlap_verifier`) picks among the refitted best hypotheses by inliers x
+    overlap; without it by inliers alone."""
     if method not in METHODS:
         raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
     src = source["keypoints"][corr[:, 0]]
@@ -218,15 +236,15 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
     t0 = time.perf_counter()
     info: dict = {}
     if method == "ransac":
-        res = ransac_triplets(src, tgt, threshold, iters, seed)
+        res = ransac_triplets(src, tgt, threshold, iters, seed, verify)
     elif method == "yoho-c":
         coarse = coarse_rotations(source, target, corr)
-        res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed)
+        res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed, verify)
     else:
         def rotations_of(pick: NDArray) -> NDArray:  # only the sampled correspondences
             return one_shot_rotations(networks, source, target, corr[pick])
 
-        res = ransac_one_shot(src, tgt, rotations_of, threshold, iters, seed)
+        res = ransac_one_shot(src, tgt, rotations_of, threshold, iters, seed, verify)
     info["estimate_s"] = time.perf_counter() - t0
     return res, info
 
@@ -246,7 +264,7 @@ class YohoMethod:
         c = self.config_
         return {"method": self.name, "voxel_size": c.voxel_size, "num_keypoints": c.num_keypoints,
                 "iters": c.iters, "inlier_threshold": c.inlier_threshold,
-                "planarity_min": c.planarity_min, "patch": c.patch.__dict__,
+                "overlap_distance": c.overlap_distance, "planarity_min": c.planarity_min, "patch": c.patch.__dict__,
                 "weights": self.weights or "shipped",
                 "weights_tag": self.extractor.networks.config.get("tag", ""),
                 "weights_sha1": self.extractor.networks.config["sha1"]}
@@ -254,8 +272,9 @@ class YohoMethod:
     def feature_config(self) -> dict:
         """What the features depend on (not the estimator): the cache key of the harness."""
         cfg = self.config()
-        for key in ("method", "iters", "inlier_threshold", "weights"):  # weights: by sha1, not path
+        for key in ("method", "iters", "inlier_threshold", "overlap_distance", "weights"):  # weights: by sha1
             cfg.pop(key)
+        cfg["arrays"] = FEATURE_ARRAYS  # what a cache entry holds
         return cfg
 
     def extract(self, points: NDArray, seed: int = 0) -> Features:
@@ -264,7 +283,8 @@ class YohoMethod:
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
         corr = mutual_nearest_neighbours(source["descriptors"], target["descriptors"])
         res, info = estimate(self.extractor.networks, source, target, corr, self.name,
-                             self.config_.inlier_threshold, self.config_.iters, seed)
+                             self.config_.inlier_threshold, self.config_.iters, seed,
+                             overlap_verifier(source, target, self.config_))
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
 
@@ -348,7 +368,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     corr = mutual_nearest_neighbours(src_f["descriptors"], tgt_f["descriptors"])
     t2 = time.perf_counter()
     res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
-                         iters, seed)
+                         iters, seed, overlap_verifier(src_f, tgt_f, cfg))
     t3 = time.perf_counter()
     T = res.T_target_source
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}

@@ -7,7 +7,9 @@
 
 Every estimator scores hypotheses by the number of correspondences within
 ``inlier_threshold`` (metres), refits its 10 best by iterated least squares on their inliers
-(:func:`refine_on_inliers`) and keeps the refit with the most inliers.
+(:func:`refine_on_inliers`) and keeps the refit with the most inliers; given an
+:class:`OverlapVerifier` (the two clouds), the one with the most inliers times the fraction of
+the source cloud it lays onto the target, as Open3D's RANSAC scores by that fraction.
 """
 
 from __future__ import annotations
@@ -18,7 +20,11 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from scipy.spatial import cKDTree
+
 from yoho.geometry import kabsch, make_transform
+
+VERIFY_SOURCE_POINTS = 5000  # source points an OverlapVerifier tests (a seeded subset)
 
 
 @dataclass
@@ -99,12 +105,42 @@ REFIT_WIDEN = 3.0
 (chosen on the validation scene: 1, 2 and 3 were tried; 3 helped YOHO-O on 3DLoMatch most)."""
 
 
-def _best(rotations, translations, source, target, threshold, refine_top: int = 10) -> RansacResult:
+class OverlapVerifier:
+    """The fraction of a source cloud that a transform lays within ``distance`` of a target cloud.
+
+    Args:
+        source_cloud: (M, 3) source points (a seeded subset of ``VERIFY_SOURCE_POINTS`` is tested).
+        target_cloud: (M', 3) target points.
+        distance: how near a target point must be (data units; 2 voxels in the pipeline).
+    """
+
+    def __init__(self, source_cloud: NDArray, target_cloud: NDArray, distance: float):
+        src = np.asarray(source_cloud, np.float64)
+        if len(src) > VERIFY_SOURCE_POINTS:
+            src = src[np.sort(np.random.default_rng(len(src)).choice(len(src), VERIFY_SOURCE_POINTS, replace=False))]
+        self.source = src
+        self.tree = cKDTree(np.asarray(target_cloud, np.float64))
+        self.distance = float(distance)
+
+    def __call__(self, T: NDArray) -> float:
+        """Overlap fraction in [0, 1] of T_target_source (4, 4); 0 for an empty cloud."""
+        if len(self.source) == 0 or self.tree.n == 0:
+            return 0.0
+        moved = self.source @ T[:3, :3].T + T[:3, 3]
+        dist, _ = self.tree.query(moved, distance_upper_bound=self.distance)
+        return float(np.isfinite(dist).mean())
+
+
+def _best(rotations, translations, source, target, threshold, refine_top: int = 10,
+          verify: OverlapVerifier | None = None) -> RansacResult:
     """Refit the ``refine_top`` best-scoring hypotheses on their inliers; keep the best refit.
 
     Each refit is a local optimisation (:func:`refine_on_inliers`, first with a wider
     threshold). Refitting a few runners-up as well as the winner costs little and rescues
     cases where a slightly wrong hypothesis has the most inliers but a nearby one refits better.
+    The best refit has the most inliers, or with ``verify`` the most inliers x overlap fraction
+    (a wrong pose that gathers chance inliers among the correspondences lays little of the
+    source cloud onto the target).
     """
     counts = count_inliers(rotations, translations, source, target, threshold)
     order = np.argsort(-counts, kind="stable")[:refine_top]  # ties: first hypothesis first
@@ -112,8 +148,9 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
     for k in order:
         T, inliers = refine_on_inliers(make_transform(rotations[k], translations[k]),
                                        source, target, threshold, widen=REFIT_WIDEN)
-        if best is None or inliers.sum() > best[1].sum():
-            best = (T, inliers)
+        score = inliers.sum() * (verify(T) if verify is not None else 1.0)
+        if best is None or score > best[2]:
+            best = (T, inliers, score)
     return RansacResult(best[0], best[1], len(rotations))
 
 
@@ -138,7 +175,7 @@ def triplet_hypotheses(source: NDArray, target: NDArray, iters: int, seed: int =
 
 
 def ransac_triplets(source: NDArray, target: NDArray, threshold: float, iters: int = 1000,
-                    seed: int = 0) -> RansacResult:
+                    seed: int = 0, verify: OverlapVerifier | None = None) -> RansacResult:
     """Classic RANSAC: ``iters`` random 3-correspondence hypotheses.
 
     Args:
@@ -147,7 +184,7 @@ def ransac_triplets(source: NDArray, target: NDArray, threshold: float, iters: i
     """
     if len(source) < 3:
         return _empty(len(source))
-    return _best(*triplet_hypotheses(source, target, iters, seed), source, target, threshold)
+    return _best(*triplet_hypotheses(source, target, iters, seed), source, target, threshold, verify=verify)
 
 
 def _distinct_triplets(rng: np.random.Generator, n: int, count: int) -> NDArray[np.int64]:
@@ -185,7 +222,8 @@ def coarse_verified_hypotheses(source: NDArray, target: NDArray, coarse_index: N
 
 
 def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArray,
-                           threshold: float, iters: int = 1000, seed: int = 0) -> RansacResult:
+                           threshold: float, iters: int = 1000, seed: int = 0,
+                           verify: OverlapVerifier | None = None) -> RansacResult:
     """YOHO-C: triplets whose three correspondences share one coarse rotation.
 
     Args:
@@ -194,7 +232,7 @@ def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArr
     if len(source) < 3:
         return _empty(len(source))
     return _best(*coarse_verified_hypotheses(source, target, coarse_index, iters, seed),
-                 source, target, threshold)
+                 source, target, threshold, verify=verify)
 
 
 def one_shot_hypotheses(source: NDArray, target: NDArray,
@@ -219,9 +257,10 @@ def one_shot_hypotheses(source: NDArray, target: NDArray,
 
 def ransac_one_shot(source: NDArray, target: NDArray,
                     rotations: NDArray | Callable[[NDArray], NDArray], threshold: float,
-                    iters: int = 1000, seed: int = 0) -> RansacResult:
+                    iters: int = 1000, seed: int = 0, verify: OverlapVerifier | None = None) -> RansacResult:
     """YOHO-O: each hypothesis is one correspondence with its refined rotation
     (:func:`one_shot_hypotheses`); at most ``iters`` correspondences are tried."""
     if len(source) == 0:
         return _empty(0)
-    return _best(*one_shot_hypotheses(source, target, rotations, iters, seed), source, target, threshold)
+    return _best(*one_shot_hypotheses(source, target, rotations, iters, seed), source, target, threshold,
+                 verify=verify)
