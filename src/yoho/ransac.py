@@ -9,7 +9,7 @@ Every estimator scores hypotheses by the number of correspondences within
 ``inlier_threshold`` (metres), refits its 10 best by iterated least squares on their inliers
 (:func:`refine_on_inliers`) and keeps the refit with the most inliers; given an
 :class:`OverlapVerifier` (the two clouds), the one with the most inliers times the fraction of
-the source cloud it lays onto the target, as Open3D's RANSAC scores by that fraction.
+the source cloud it lays onto the target.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
-
 from scipy.spatial import cKDTree
 
 from yoho.geometry import kabsch, make_transform
