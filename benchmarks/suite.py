@@ -743,6 +743,8 @@ def main(argv=None) -> int:
     args.robust_pairs, args.robust_keypoints = (1, 128) if quick else (3, 256)
     args.bunny_pairs = 3 if quick else 100
     args.worst = 2 if quick else 5
+    if args.workers < 1:
+        ap.error(f"--workers must be at least 1, got {args.workers}")
     data = Path(args.data)
     if not data.is_dir():
         ap.error(f"{data}: no such folder (the datasets' root, e.g. ../shared/data)")

@@ -82,3 +82,25 @@ def test_a_folder_or_a_missing_file_in_place_of_a_scan(tmp_path, capsys):
     assert "is a folder" in capsys.readouterr().err
     assert main(["register", str(tmp_path / "nope.ply"), str(tmp_path / "nope.ply")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["register", "a.ply", "b.ply", "--iters", "0"], "--iters"),
+    (["register", "a.ply", "b.ply", "--keypoints", "-5"], "--keypoints"),
+    (["merge", "a.ply", "b.ply", "--out", "m.ply", "--workers", "0"], "--workers"),
+    (["benchmark", "--data", ".", "--max-pairs", "ten"], "--max-pairs"),
+])
+def test_counts_below_one_are_refused_in_one_line(argv, option, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert option in err[-1] and "Traceback" not in "".join(err)
+
+
+def test_register_refuses_zero_iterations(rng):
+    from yoho.pipeline import register
+
+    pts = rng.uniform(-1, 1, size=(500, 3))
+    with pytest.raises(InputError, match="iters must be at least 1"):
+        register(pts, pts, iters=0)

@@ -178,3 +178,9 @@ def test_verification_rejects_a_pose_that_only_wins_on_correspondences(rng):
     checked = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0, verify=verify)
     rre, rte = transform_errors(checked.T_target_source, T)
     assert rre < 1.0 and rte < 0.02 and checked.num_inliers == 30
+
+
+def test_no_hypotheses_give_an_empty_result(problem):
+    src, tgt, _, _ = problem
+    res = ransac_triplets(src, tgt, 0.05, iters=0, seed=0)
+    assert res.num_hypotheses == 0 and res.num_inliers == 0

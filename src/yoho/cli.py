@@ -21,6 +21,8 @@ EXAMPLES = """examples:
 
 
 def _add_benchmark(sub) -> None:
+    from yoho.cli_register import add_parallel_options, add_refine_option, positive_int
+
     p = sub.add_parser(
         "benchmark", help="run a method on a 3DMatch-style benchmark",
         description="Score a method with the 3DMatch protocol (FMR, IR, RR) per scene; "
@@ -30,10 +32,10 @@ def _add_benchmark(sub) -> None:
     p.add_argument("--data", required=True, help="dataset root folder")
     p.add_argument("--benchmark", default="3DMatch", help="3DMatch or 3DLoMatch")
     p.add_argument("--method", default="yoho-o", help="yoho-o, yoho-c, ransac or fpfh-ransac")
-    p.add_argument("--keypoints", type=int, default=5000, help="keypoints per fragment (yoho methods)")
-    p.add_argument("--iters", type=int, default=None,
+    p.add_argument("--keypoints", type=positive_int, default=5000, help="keypoints per fragment (yoho methods)")
+    p.add_argument("--iters", type=positive_int, default=None,
                    help="RANSAC iterations (default: 1000 for yoho methods, 50000 for fpfh-ransac)")
-    p.add_argument("--max-pairs", type=int, default=None, help="first K pairs of each scene only")
+    p.add_argument("--max-pairs", type=positive_int, default=None, help="first K pairs of each scene only")
     p.add_argument("--scenes", nargs="*", default=None, help="only these scene names")
     p.add_argument("--rotated", action="store_true", help="rotate every fragment randomly (seeded)")
     p.add_argument("--seed", type=int, default=0)
@@ -44,11 +46,9 @@ def _add_benchmark(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the results JSON (without per-pair records) "
                                                        "instead of the table")
-    p.add_argument("--sample-keypoints", type=int, default=None,
+    p.add_argument("--sample-keypoints", type=positive_int, default=None,
                    help="register on a seeded random subset of K of each fragment's keypoints "
                         "(the paper's #Samples sweep; default: all)")
-    from yoho.cli_register import add_parallel_options, add_refine_option
-
     add_refine_option(p, "none")  # the paper's protocol: no refinement
     add_parallel_options(p)
 

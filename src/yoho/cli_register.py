@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -228,8 +229,19 @@ def add_voxel_option(p) -> None:
                         "value always wins)")
 
 
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (counts: iterations, keypoints, workers, pairs, epochs)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got '{text}'") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def add_parallel_options(p) -> None:
-    p.add_argument("--workers", type=int, default=1,
+    p.add_argument("--workers", type=positive_int, default=1,
                    help="local worker processes for features and registrations (default 1); the "
                         "result equals the sequential one")
     p.add_argument("--scheduler", default=None,
@@ -251,7 +263,7 @@ def _common(p, iters_default=1000) -> None:
     p.add_argument("--method", default="yoho-o", choices=["yoho-o", "yoho-c", "ransac"],
                    help="yoho-o: one correspondence per hypothesis; yoho-c: triplets sharing a coarse "
                         "rotation; ransac: classic 3-point (default yoho-o)")
-    p.add_argument("--iters", type=int, default=iters_default, help="RANSAC iterations (default 1000)")
+    p.add_argument("--iters", type=positive_int, default=iters_default, help="RANSAC iterations (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="seed for keypoints and RANSAC (default 0)")
     p.add_argument("--weights", default=None, help="weights .npz (default: the shipped ones)")
 
@@ -265,7 +277,7 @@ def add_commands(sub) -> None:
     p.add_argument("target", help="target point cloud (TGT)")
     _common(p)
     add_voxel_option(p)
-    p.add_argument("--keypoints", type=int, default=5000)
+    p.add_argument("--keypoints", type=positive_int, default=5000)
     add_refine_option(p, "icp")
     p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -307,7 +319,7 @@ def add_commands(sub) -> None:
     p.add_argument("--data", required=True, help="folder holding the datasets (e.g. ../shared/data)")
     p.add_argument("--out", required=True, help="output weights .npz")
     p.add_argument("--val-scene", default=None, help="3DMatch scene held out for validation")
-    p.add_argument("--epochs", type=int, nargs=3, default=None, help="epochs per stage")
+    p.add_argument("--epochs", type=positive_int, nargs=3, default=None, help="epochs per stage")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
     p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")

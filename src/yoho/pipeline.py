@@ -357,6 +357,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     if method not in METHODS:
         raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
     check_refine(refine)
+    for name, count in (("iters", iters), ("num_keypoints", num_keypoints)):
+        if int(count) < 1:
+            raise InputError(f"{name} must be at least 1, got {count}")
     voxel_size = resolve_voxel_size(voxel_size, [source, target])
     extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
         voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))

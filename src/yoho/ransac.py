@@ -141,6 +141,8 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
     (a wrong pose that gathers chance inliers among the correspondences lays little of the
     source cloud onto the target).
     """
+    if len(rotations) == 0:
+        return _empty(len(source))
     counts = count_inliers(rotations, translations, source, target, threshold)
     order = np.argsort(-counts, kind="stable")[:refine_top]  # ties: first hypothesis first
     best: tuple | None = None
