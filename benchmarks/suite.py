@@ -1,6 +1,6 @@
 """The paper's experiments on our data: every table and figure of the evidence from one command.
 
-    make results          # = python benchmarks/suite.py --data ../shared/data   (72 minutes with cached features)
+    make results          # = python benchmarks/suite.py --data ../shared/data   (54 minutes with cached features)
     make results-quick    # = the same with --quick                             (about 10 minutes)
 
 Which weights score which scenes: every ``--weights`` file is evaluated on the scene its
