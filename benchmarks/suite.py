@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 from fit_confidence import plot_reliability
 from yoho import __version__
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark, score_records
+from yoho.cli_register import positive_int
 from yoho.confidence import ConfidenceModel, assess, precision_recall, reliability
 from yoho.datasets import find_bunny_scans, load_benchmark, load_bunny_scans
 from yoho.errors import InputError
@@ -731,7 +732,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rotated-seeds", type=int, default=1, help="how many of the seeds the rotated variant runs")
     ap.add_argument("--max-pairs", type=int, default=None, help="first K pairs of each scene (quick: 6)")
     ap.add_argument("--cache-dir", default=str(DEFAULT_CACHE))
-    ap.add_argument("--workers", type=int, default=2,
+    ap.add_argument("--workers", type=positive_int, default=2,
                     help="local processes for features and pairs (one BLAS thread each; results "
                          "equal the sequential run's, per-fragment and per-pair times are single-core)")
     args = ap.parse_args(argv)
@@ -743,8 +744,6 @@ def main(argv=None) -> int:
     args.robust_pairs, args.robust_keypoints = (1, 128) if quick else (3, 256)
     args.bunny_pairs = 3 if quick else 100
     args.worst = 2 if quick else 5
-    if args.workers < 1:
-        ap.error(f"--workers must be at least 1, got {args.workers}")
     data = Path(args.data)
     if not data.is_dir():
         ap.error(f"{data}: no such folder (the datasets' root, e.g. ../shared/data)")

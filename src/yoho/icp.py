@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from yoho.errors import InputError
 from yoho.geometry import make_transform, quaternion_to_matrix
-from yoho.pointops import estimate_normals, voxel_downsample
+from yoho.pointops import capped_subset, estimate_normals, voxel_downsample
 
 REFINE_CHOICES = ("none", "icp")
 """The values of ``--refine`` / ``refine=``."""
@@ -90,12 +90,6 @@ class IcpResult:
     iterations: int
 
 
-def _subset(n: int, cap: int) -> NDArray[np.int64]:
-    if n <= cap:
-        return np.arange(n)
-    return np.random.default_rng(n).choice(n, size=cap, replace=False)  # seeded by the size
-
-
 def _step(src: NDArray, tgt_pts: NDArray, tgt_nrm: NDArray, tree: cKDTree, T: NDArray,
           max_distance: float) -> tuple[NDArray | None, int]:
     """One Gauss-Newton step; returns the increment dT (None: too few matches) and the count."""
@@ -130,7 +124,7 @@ def refine_icp(source: IcpCloud, target: IcpCloud, T_init: NDArray,
     T = np.asarray(T_init, dtype=np.float64).copy()
     steps = 0
     for level, (_, first, last) in enumerate(LEVELS):
-        src = source.points[level][_subset(len(source.points[level]), MAX_SOURCE_POINTS)]
+        src = source.points[level][capped_subset(len(source.points[level]), MAX_SOURCE_POINTS)]
         for k in range(iterations_per_level):
             frac = k / max(1, iterations_per_level - 1)
             max_distance = v * first * (last / first) ** frac  # geometric shrink

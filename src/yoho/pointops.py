@@ -9,6 +9,14 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 
+def capped_subset(n: int, cap: int) -> NDArray[np.int64]:
+    """Indices of at most ``cap`` of ``n`` points: all of them, or a subset seeded by ``n`` (the
+    same cloud always gives the same subset)."""
+    if n <= cap:
+        return np.arange(n)
+    return np.random.default_rng(n).choice(n, size=cap, replace=False)
+
+
 def voxel_downsample(points: NDArray, voxel_size: float) -> NDArray[np.float64]:
     """Average the points falling in each cubic voxel of edge ``voxel_size`` (same units).
 

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from yoho.geometry import kabsch, make_transform
+from yoho.pointops import capped_subset
 
 VERIFY_SOURCE_POINTS = 5000  # source points an OverlapVerifier tests (a seeded subset)
 
@@ -115,9 +116,7 @@ class OverlapVerifier:
 
     def __init__(self, source_cloud: NDArray, target_cloud: NDArray, distance: float):
         src = np.asarray(source_cloud, np.float64)
-        if len(src) > VERIFY_SOURCE_POINTS:
-            src = src[np.sort(np.random.default_rng(len(src)).choice(len(src), VERIFY_SOURCE_POINTS, replace=False))]
-        self.source = src
+        self.source = src[capped_subset(len(src), VERIFY_SOURCE_POINTS)]
         self.tree = cKDTree(np.asarray(target_cloud, np.float64))
         self.distance = float(distance)
 
