@@ -148,9 +148,61 @@ ALL_CHANNELS = PatchConfig(channels=CHANNELS)
 def normal_patches(rng):
     """Random patches with normals, read from a support cloud as at inference."""
     support = rng.uniform(-0.3, 0.3, size=(800, 3))
-    support, normals, tree = support_cloud(support, dataclasses.replace(ALL_CHANNELS, support_voxel=0.02))
+    sup = support_cloud(support, dataclasses.replace(ALL_CHANNELS, support_voxel=0.02))
     keypoints = rng.uniform(-0.05, 0.05, size=(4, 3))
-    return extract_patches(support, normals, keypoints, ALL_CHANNELS, tree)
+    return extract_patches(sup, keypoints, ALL_CHANNELS)
+
+
+TWO_SCALES = PatchConfig(radius=0.15, support_voxel=0.02, channels=CHANNELS[:3], context_radius=0.3,
+                         context_voxel=0.04)
+
+
+@pytest.fixture
+def two_scale_patches(rng):
+    """Random patches at a fine and a context scale, read from their support clouds."""
+    support = rng.uniform(-0.4, 0.4, size=(3000, 3))
+    keypoints = rng.uniform(-0.05, 0.05, size=(4, 3))
+    return extract_patches(support_cloud(support, TWO_SCALES), keypoints, TWO_SCALES)
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_two_scale_histogram_is_permuted_exactly(two_scale_patches, m):
+    """Both scales rotate about the same keypoint: the concatenated histogram of R_m · patch is
+    the histogram of the patch with its direction bins permuted, for all 60 rotations."""
+    R = np.broadcast_to(G.ROTATIONS[m], (len(two_scale_patches), 3, 3))
+    rotated = bin_patches(two_scale_patches.rotated(R), cfg=TWO_SCALES)
+    np.testing.assert_allclose(rotated, bin_patches(two_scale_patches, cfg=TWO_SCALES)[:, BIN_PERMUTATIONS[m]],
+                               atol=1e-6)
+
+
+def test_two_scale_layout_is_fine_then_context(two_scale_patches):
+    both = bin_patches(two_scale_patches, cfg=TWO_SCALES)
+    half = TWO_SCALES.bin_features // 2
+    assert both.shape[2] == TWO_SCALES.bin_features == 2 * TWO_SCALES.n_shells * 3
+    fine = dataclasses.replace(TWO_SCALES, context_radius=0.0)
+    np.testing.assert_allclose(both[..., :half], bin_patches(two_scale_patches, cfg=fine), atol=1e-7)
+    np.testing.assert_allclose(both[..., half:], bin_patches(two_scale_patches.context, cfg=TWO_SCALES.context()),
+                               atol=1e-7)
+    # each scale's density channel is a distribution over its own bins
+    s = TWO_SCALES.n_shells
+    np.testing.assert_allclose(both[..., :s].sum(axis=(1, 2)), 1.0, atol=1e-5)
+    np.testing.assert_allclose(both[..., half:half + s].sum(axis=(1, 2)), 1.0, atol=1e-5)
+    # the context patch is read from the coarser cloud and reaches further
+    ctx_r = np.linalg.norm(two_scale_patches.context.offsets, axis=-1)[two_scale_patches.context.valid]
+    assert ctx_r.max() > TWO_SCALES.radius
+
+
+def test_two_scale_config_scales_and_refuses_missing_context(rng, two_scale_patches):
+    half = TWO_SCALES.scaled(0.5)
+    assert (half.context_radius, half.context_voxel) == (0.15, 0.02)
+    assert half.context().radius == 0.15 and half.context().context() is None
+    single = extract_patches(support_cloud(rng.uniform(-0.4, 0.4, size=(500, 3)), ALL_CHANNELS),
+                             np.zeros((1, 3)), ALL_CHANNELS)
+    with pytest.raises(ValueError, match="context"):
+        bin_patches(single, cfg=TWO_SCALES)
+    with pytest.raises(ValueError, match="context"):
+        extract_patches(support_cloud(rng.uniform(-0.4, 0.4, size=(500, 3)), ALL_CHANNELS),
+                        np.zeros((1, 3)), TWO_SCALES)
 
 
 @pytest.mark.parametrize("m", range(60))

@@ -60,6 +60,11 @@ class PatchConfig:
     kappa: float = 8.0  # angular concentration of the soft direction bins
     support_voxel: float = 0.05  # voxel of the support cloud the patch is read from
     channels: tuple[str, ...] = ("density",)  # per-bin channels, from CHANNELS
+    # A second, wider scale around the same keypoint (0: none): a patch of this radius read
+    # from a support cloud of ``context_voxel``, binned over the same 60 directions and
+    # shells with the same channels and concatenated per direction bin after the fine one.
+    context_radius: float = 0.0
+    context_voxel: float = 0.1
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(self.channels))  # a list from JSON
@@ -73,26 +78,64 @@ class PatchConfig:
 
     @property
     def bin_features(self) -> int:
-        """Values per direction bin: shells x channels (the last axis of a histogram)."""
-        return self.n_shells * len(self.channels)
+        """Values per direction bin: shells x channels, times 2 with a context scale (the last
+        axis of a histogram)."""
+        return self.n_shells * len(self.channels) * (2 if self.context_radius > 0 else 1)
+
+    def context(self) -> "PatchConfig | None":
+        """The wider patch as a single-scale config of its own, or None without one."""
+        if self.context_radius <= 0:
+            return None
+        return dataclasses.replace(self, radius=self.context_radius, support_voxel=self.context_voxel,
+                                   context_radius=0.0)
 
     def scaled(self, factor: float) -> "PatchConfig":
         """The same patch for data in other units or at another voxel size."""
         return dataclasses.replace(self, radius=self.radius * factor,
-                                   support_voxel=self.support_voxel * factor)
+                                   support_voxel=self.support_voxel * factor,
+                                   context_radius=self.context_radius * factor,
+                                   context_voxel=self.context_voxel * factor)
 
 
-def support_cloud(points: NDArray, cfg: PatchConfig) -> tuple[NDArray, NDArray | None, cKDTree]:
-    """The cloud patches are read from: ``points`` voxelised at ``cfg.support_voxel``, its unit
-    normals (M, 3) (local PCA over 2.5 support voxels, sign arbitrary; None when the channels
-    need none) and its KD-tree. Training and inference share this."""
-    support = voxel_downsample(points, cfg.support_voxel)
-    tree = cKDTree(support)
-    normals = None
-    if cfg.needs_normals:
-        _, evecs = local_pca(support, support, 2.5 * cfg.support_voxel, 32, tree)
-        normals = evecs[:, :, 0].astype(np.float32)
-    return support, normals, tree
+@dataclass
+class Support:
+    """The cloud patches are read from.
+
+    Attributes:
+        points: (M, 3) the support points (the cloud voxelised at the patch's support voxel).
+        normals: (M, 3) float32 unit normals (sign arbitrary), or None when the channels need none.
+        tree: KD-tree of ``points``.
+        context: the support cloud of the context scale (:meth:`PatchConfig.context`), or None.
+    """
+
+    points: NDArray
+    normals: NDArray[np.float32] | None
+    tree: cKDTree
+    context: "Support | None" = None
+
+    @classmethod
+    def of(cls, points: NDArray, normals: NDArray | None = None) -> "Support":
+        """A single-scale support cloud from given points (and normals)."""
+        return cls(points, normals, cKDTree(points))
+
+
+def support_cloud(points: NDArray, cfg: PatchConfig) -> Support:
+    """The support cloud of ``points`` (M0, 3) for ``cfg``: voxelised at ``cfg.support_voxel``,
+    unit normals by local PCA over 2.5 support voxels when the channels need them, and the
+    same at ``cfg.context_voxel`` for a context scale. Training and inference share this."""
+    def level(voxel: float) -> Support:
+        support = voxel_downsample(points, voxel)
+        tree = cKDTree(support)
+        normals = None
+        if cfg.needs_normals:
+            _, evecs = local_pca(support, support, 2.5 * voxel, 32, tree)
+            normals = evecs[:, :, 0].astype(np.float32)
+        return Support(support, normals, tree)
+
+    out = level(cfg.support_voxel)
+    if cfg.context() is not None:
+        out.context = level(cfg.context_voxel)
+    return out
 
 
 @dataclass
@@ -104,12 +147,14 @@ class Patches:
         valid: (N, K) bool, neighbour within the patch radius.
         normals: (N, K, 3) float32 unit normals of the neighbours, or None.
         centre_normals: (N, 3) float32 normal at each keypoint (its nearest support point), or None.
+        context: the same keypoints' patches at the context scale, or None.
     """
 
     offsets: NDArray[np.float32]
     valid: NDArray[np.bool_]
     normals: NDArray[np.float32] | None = None
     centre_normals: NDArray[np.float32] | None = None
+    context: "Patches | None" = None
 
     def __len__(self) -> int:
         return len(self.offsets)
@@ -117,38 +162,52 @@ class Patches:
     def take(self, idx: NDArray) -> "Patches":
         """The patches at ``idx`` (an index array or a mask)."""
         pick = (lambda a: None if a is None else a[idx])
-        return Patches(self.offsets[idx], self.valid[idx], pick(self.normals), pick(self.centre_normals))
+        ctx = None if self.context is None else self.context.take(idx)
+        return Patches(self.offsets[idx], self.valid[idx], pick(self.normals), pick(self.centre_normals), ctx)
 
     def rotated(self, R: NDArray) -> "Patches":
         """Every patch n rotated about its keypoint by R[n] (N, 3, 3)."""
         def rot(a):
             return None if a is None else np.einsum("nij,n...j->n...i", R, a).astype(np.float32)
 
-        return Patches(rot(self.offsets), self.valid, rot(self.normals), rot(self.centre_normals))
+        ctx = None if self.context is None else self.context.rotated(R)
+        return Patches(rot(self.offsets), self.valid, rot(self.normals), rot(self.centre_normals), ctx)
 
 
-def extract_patches(support: NDArray, normals: NDArray | None, keypoints: NDArray, cfg: PatchConfig,
-                    tree: cKDTree | None = None) -> Patches:
-    """The patch of every keypoint (N, 3): its K nearest support points within the radius."""
-    tree = tree if tree is not None else cKDTree(support)
-    k = min(cfg.max_neighbours, len(support))
-    dist, idx = tree.query(keypoints, k=k, distance_upper_bound=cfg.radius)
+def _patches_one_scale(support: Support, keypoints: NDArray, cfg: PatchConfig) -> Patches:
+    k = min(cfg.max_neighbours, len(support.points))
+    dist, idx = support.tree.query(keypoints, k=k, distance_upper_bound=cfg.radius)
     dist = dist.reshape(len(keypoints), k)
     idx = idx.reshape(len(keypoints), k)
     valid = np.isfinite(dist) & (dist > 1e-9)
     nearest = np.where(np.isfinite(dist[:, 0]), idx[:, 0], 0)
     idx = np.where(valid, idx, 0)
-    offsets = (support[idx] - keypoints[:, None, :]).astype(np.float32)
+    offsets = (support.points[idx] - keypoints[:, None, :]).astype(np.float32)
     offsets[~valid] = 0.0
-    if normals is None:
+    if support.normals is None:
         return Patches(offsets, valid)
-    return Patches(offsets, valid, normals[idx].astype(np.float32), normals[nearest].astype(np.float32))
+    nrm = support.normals
+    return Patches(offsets, valid, nrm[idx].astype(np.float32), nrm[nearest].astype(np.float32))
+
+
+def extract_patches(support: Support, keypoints: NDArray, cfg: PatchConfig) -> Patches:
+    """The patch of every keypoint (N, 3): its K nearest support points within the radius,
+    and the same at the context scale when ``cfg`` has one (``support.context`` needed)."""
+    out = _patches_one_scale(support, keypoints, cfg)
+    ctx = cfg.context()
+    if ctx is not None:
+        if support.context is None:
+            raise ValueError("this patch has a context scale; build the support with support_cloud(points, cfg)")
+        out.context = _patches_one_scale(support.context, keypoints, ctx)
+    return out
 
 
 def patch_offsets(support: NDArray, keypoints: NDArray, cfg: PatchConfig,
                   tree: cKDTree | None = None) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-    """Neighbour offsets (N, K, 3) float32 and validity mask (N, K) of every keypoint."""
-    p = extract_patches(support, None, keypoints, cfg, tree)
+    """Neighbour offsets (N, K, 3) float32 and validity mask (N, K) of every keypoint (the
+    fine scale of ``cfg``) in the support points (M, 3)."""
+    sup = Support(support, None, tree if tree is not None else cKDTree(support))
+    p = _patches_one_scale(sup, keypoints, cfg)
     return p.offsets, p.valid
 
 
@@ -168,17 +227,25 @@ def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: P
     the channels of ``cfg`` (see :data:`CHANNELS`).
 
     Args:
-        patches: a :class:`Patches` (normals needed for any channel but density), or the
-            (N, K, 3) offsets alone with ``valid`` (N, K).
+        patches: a :class:`Patches` (normals needed for any channel but density, the context
+            patches for a config with a context scale), or the (N, K, 3) offsets alone with
+            ``valid`` (N, K).
     Returns:
-        (N, 60, n_shells * n_channels) float32, channel-major on the last axis; the density
-        channel of each patch sums to 1 (0 for an empty patch). Rotating a patch by R_g permutes
-        axis 1 by BIN_PERMUTATIONS[g].
+        (N, 60, cfg.bin_features) float32: per scale (fine, then context), channel-major on
+        the last axis; the density channel of each scale sums to 1 (0 for an empty patch).
+        Rotating a patch by R_g permutes axis 1 by BIN_PERMUTATIONS[g].
     """
     if not isinstance(patches, Patches):
         patches = Patches(patches, valid)
     if cfg.needs_normals and patches.normals is None:
         raise ValueError(f"channels {cfg.channels} need the patches' normals")
+    ctx = cfg.context()
+    if ctx is not None:
+        if patches.context is None:
+            raise ValueError("this config has a context scale; the patches carry none (extract_patches)")
+        fine = dataclasses.replace(cfg, context_radius=0.0)
+        return np.concatenate([bin_patches(patches, cfg=fine, chunk=chunk),
+                               bin_patches(patches.context, cfg=ctx, chunk=chunk)], axis=-1)
     n = len(patches)
     s_count = cfg.n_shells
     out = np.zeros((n, 60, cfg.bin_features), dtype=np.float32)

@@ -14,12 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from yoho import group as G
 from yoho.confidence import assess
 from yoho.errors import InputError
-from yoho.features import (PatchConfig, Patches, bin_patches, extract_patches, select_keypoints,
+from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
@@ -107,9 +106,9 @@ class YohoExtractor:
         # The histogram layout is part of the trained weights.
         self.config = dataclasses.replace(config, patch_reference=self.networks.patch_config)
 
-    def _prepare(self, points: NDArray, name: str) -> tuple[NDArray, NDArray, NDArray | None, cKDTree]:
-        """Checked, voxelised ``points`` and the support cloud (points, normals, tree) patches
-        are read from. Raises InputError for unusable input."""
+    def _prepare(self, points: NDArray, name: str) -> tuple[NDArray, Support]:
+        """Checked, voxelised ``points`` and the support cloud patches are read from. Raises
+        InputError for unusable input."""
         cfg = self.config
         pts = validate_points(points, name)
         reach = float(np.abs(pts).max())
@@ -121,12 +120,12 @@ class YohoExtractor:
         if len(down) < MIN_KEYPOINTS:
             raise InputError(f"{name}: only {len(down)} points remain after voxel downsampling at "
                              f"{cfg.voxel_size}; use a smaller --voxel-size or a denser cloud")
-        return (down, *support_cloud(down, cfg.patch))
+        return down, support_cloud(down, cfg.patch)
 
     def patches_at(self, points: NDArray, keypoints: NDArray, name: str = "points") -> Patches:
         """The patches of ``points`` around the given (N, 3) keypoints (no planarity filter)."""
-        _, support, normals, tree = self._prepare(points, name)
-        return extract_patches(support, normals, np.asarray(keypoints, np.float64), self.config.patch, tree)
+        _, support = self._prepare(points, name)
+        return extract_patches(support, np.asarray(keypoints, np.float64), self.config.patch)
 
     def encode(self, patches: Patches) -> tuple[NDArray, NDArray, NDArray]:
         """Group features f0 (N, 60, n0), fl (N, 60, n) and invariant descriptors d (N, n) of patches."""
@@ -144,10 +143,10 @@ class YohoExtractor:
         """
         cfg = self.config
         t0 = time.perf_counter()
-        down, support, normals, tree = self._prepare(points, name)
+        down, support = self._prepare(points, name)
         # Draw extra candidates so that planar ones can be dropped.
         candidates = down[select_keypoints(down, int(cfg.num_keypoints * 1.25), seed)]
-        patches = extract_patches(support, normals, candidates, cfg.patch, tree)
+        patches = extract_patches(support, candidates, cfg.patch)
         keep = usable_patches(patches.offsets, patches.valid, cfg.planarity_min)
         keep_idx = np.flatnonzero(keep)[: cfg.num_keypoints]
         if len(keep_idx) < MIN_KEYPOINTS:

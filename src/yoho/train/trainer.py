@@ -56,7 +56,7 @@ class TrainConfig:
 
 def _prepare(points, cfg: YohoConfig):
     down = voxel_downsample(points, cfg.voxel_size)
-    return (down, cKDTree(down)) + support_cloud(down, cfg.patch)
+    return down, cKDTree(down), support_cloud(down, cfg.patch)
 
 
 def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig,
@@ -76,8 +76,8 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
         for arr in (pair.source, pair.target):
             if id(arr) not in prepared:
                 prepared[id(arr)] = _prepare(arr, cfg)
-        s_down, _, s_sup, s_nrm, s_tree = prepared[id(pair.source)]
-        t_down, t_down_tree, t_sup, t_nrm, t_tree = prepared[id(pair.target)]
+        s_down, _, s_sup = prepared[id(pair.source)]
+        t_down, t_down_tree, t_sup = prepared[id(pair.target)]
         cand = s_down[rng.choice(len(s_down), size=min(len(s_down), per_pair * 6), replace=False)]
         aligned = apply_transform(pair.T_target_source, cand)
         if jitter > 0:
@@ -91,8 +91,8 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
             ok = dist < cfg.voxel_size
         if ok.sum() < 4:
             continue
-        pat_p = extract_patches(s_sup, s_nrm, cand[ok], cfg.patch, s_tree)
-        pat_q = extract_patches(t_sup, t_nrm, t_down[idx[ok]], cfg.patch, t_tree)
+        pat_p = extract_patches(s_sup, cand[ok], cfg.patch)
+        pat_q = extract_patches(t_sup, t_down[idx[ok]], cfg.patch)
         keep = (usable_patches(pat_p.offsets, pat_p.valid, cfg.planarity_min)
                 & usable_patches(pat_q.offsets, pat_q.valid, cfg.planarity_min))
         keep = np.flatnonzero(keep)[:per_pair]
@@ -243,8 +243,14 @@ def train(cfg: TrainConfig, log=print) -> dict:
     train_data = _tensors(sample_patch_pairs(train_pairs, per_pair, ycfg, rng, cfg.keypoint_jitter))
     val_data = _tensors(sample_patch_pairs(val_pairs, val_per_pair, ycfg,
                                            np.random.default_rng(cfg.seed + 1), cfg.keypoint_jitter))
-    log(f"patch pairs: {len(train_data['g'])} train, {len(val_data['g'])} validation "
-        f"({time.time() - t_start:.0f} s)")
+    # Fresh patches of a seeded tenth of the training pairs: against the held-out figures, the
+    # gap says whether the next step is capacity (no gap) or more signal (a gap).
+    seen_rng = np.random.default_rng(cfg.seed + 2)
+    seen = [train_pairs[k] for k in sorted(seen_rng.choice(len(train_pairs), size=max(1, len(train_pairs) // 10),
+                                                           replace=False))]
+    seen_data = _tensors(sample_patch_pairs(seen, val_per_pair, ycfg, seen_rng, cfg.keypoint_jitter))
+    log(f"patch pairs: {len(train_data['g'])} train, {len(val_data['g'])} validation, "
+        f"{len(seen_data['g'])} fresh of training pairs ({time.time() - t_start:.0f} s)")
     arch = {**DEFAULT_ARCH, **cfg.arch, "bin_features": patch.bin_features, "patch": asdict(patch)}
     model = YohoModel(arch)
     history = []
@@ -275,17 +281,22 @@ def train(cfg: TrainConfig, log=print) -> dict:
                 sched.step()
                 losses.append(loss.item())
             val = evaluate(model, val_data)
+            on_train = {f"train_pairs_{k}": v for k, v in evaluate(model, seen_data).items()}
             entry = {"stage": name, "epoch": epoch + 1, "loss": float(np.mean(losses)),
-                     "elapsed_s": round(time.time() - t_start, 1), **val}
+                     "elapsed_s": round(time.time() - t_start, 1), **val, **on_train}
             history.append(entry)
             log(json.dumps(entry))
     model.eval()
     final_val = evaluate(model, val_data)
+    final_seen = evaluate(model, seen_data)
     meta = {"tag": f"yoho-pn-seed{cfg.seed}-{'quick' if cfg.quick else 'full'}",
             "train_config": {k: v for k, v in asdict(cfg).items()},
             "n_train_patch_pairs": int(n), "n_val_patch_pairs": int(len(val_data["g"])),
-            "validation": final_val, "train_seconds": round(time.time() - t_start, 1)}
+            "validation": final_val, "validation_on_training_pairs": final_seen,
+            "n_train_pair_check_patch_pairs": int(len(seen_data["g"])),
+            "train_seconds": round(time.time() - t_start, 1)}
     Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
     export_weights(model, cfg.out, meta)
-    log(f"wrote {cfg.out} ({time.time() - t_start:.0f} s); validation {json.dumps(final_val)}")
+    log(f"wrote {cfg.out} ({time.time() - t_start:.0f} s); validation {json.dumps(final_val)}; "
+        f"on fresh patches of training pairs {json.dumps(final_seen)}")
     return {"history": history, **meta}
