@@ -1,57 +1,103 @@
 """Merge accuracy on development scenes, where every fragment's world pose is known.
 
 For each scene: merge its first ``--first`` fragments (or all with ``--first 0``) with
-``yoho.multiway.merge_scans`` and compare each placed fragment's pose with the truth relative
-to the first fragment: the fraction placed within 0.2 m and 5 degrees, the absolute trajectory
-error (RMS of the translation errors over placed fragments) and the time.
+``yoho.multiway.merge_scans`` and compare each fragment of the scene (the largest consistent
+component) with the truth relative to the scene's frame (its first scan): the fraction of all
+fragments but that one placed within 0.2 m and 5 degrees, the count placed wrongly (beyond
+15 degrees or 0.5 m), the absolute trajectory error (RMS translation error over placed
+fragments), further components and the time.
 
     python benchmarks/merge_eval.py --data ../shared/data/3dmatch_test_predator \
         --scenes SCENE --first 20 --weights W.npz --out benchmarks/results/merge.json
+
+``--pairs-dir`` keeps each scene's pairwise registrations (the costly part) as JSON, so that a
+change of the pose-graph solve can be measured again in seconds; an entry is reused only for
+the same fragments, weights (sha1), method, seed and refinement.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from common import write_report
 from yoho.datasets import load_benchmark
 from yoho.geometry import invert_transform, transform_errors
-from yoho.multiway import merge_scans
+from yoho.multiway import PairRecord, merge_scans, place_scans
+from yoho.nn import DEFAULT_WEIGHTS
+from yoho.pipeline import REFERENCE_VOXEL
+
+CORRECT = (5.0, 0.2)  # degrees, metres
+WRONG = (15.0, 0.5)
 
 
-def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str) -> dict:
+def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str) -> str:
+    sha = hashlib.sha1(Path(weights or DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12]
+    text = json.dumps([scene, ids, sha, "yoho-o", seed, refine])
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
+                   pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp") -> dict:
     ids = scene.fragment_ids()
     ids = ids[:first] if first else ids
     clouds = [bench.load_fragment(scene, k) for k in ids]
     truth = [bench.fragment_pose(scene, k) for k in ids]
+    cached = pairs_dir / f"{scene.name}.{_pairs_key(scene.name, ids, weights, seed, refine)}.json" if pairs_dir else None
     t0 = time.perf_counter()
-    res = merge_scans(clouds, weights=weights, seed=seed, solver=solver)
+    if cached is not None and cached.exists():
+        pairs = [PairRecord.from_dict(d) for d in json.loads(cached.read_text())["pairs"]]
+        res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
+        registered = False
+    else:
+        res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine)
+        registered = True
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            cached.write_text(json.dumps({"scene": scene.name, "fragments": ids,
+                                          "pairs": [p.to_dict() for p in res.pairs]}) + "\n")
     seconds = time.perf_counter() - t0
+    anchor = res.anchors[0] if res.anchors else 0
     rows, errs = [], []
     for n, k in enumerate(ids):
-        T_gt = invert_transform(truth[0]) @ truth[n]
-        T = res.T_world_scan[n]
-        if T is None:
-            rows.append({"fragment": k, "placed": False, "reason": res.unplaced.get(n, "")})
+        if not res.connected[n]:
+            rows.append({"fragment": k, "placed": False, "component": res.component[n],
+                         "reason": res.not_in_scene().get(n, "")})
             continue
-        rre, rte = transform_errors(T, T_gt)
-        if n:  # the first fragment is the world frame, exact by definition
+        T_gt = invert_transform(truth[anchor]) @ truth[n]
+        rre, rte = transform_errors(res.T_world_scan[n], T_gt)
+        if n != anchor:
             errs.append(rte)
         rows.append({"fragment": k, "placed": True, "RRE_deg": rre, "RTE_m": rte,
-                     "correct": bool(rre <= 5.0 and rte <= 0.2)})
-    others = rows[1:]  # the first fragment is the world frame, exact by definition
-    return {"scene": scene.name, "n_fragments": len(ids), "seconds": seconds,
-            "n_pairs_registered": len(res.pairs), "edges_used": len(res.edges_used),
+                     "support": res.support[n], "weak": res.weak[n],
+                     "correct": bool(rre <= CORRECT[0] and rte <= CORRECT[1]),
+                     "wrong": bool(rre > WRONG[0] or rte > WRONG[1])})
+    further = []
+    for c, a in enumerate(res.anchors[1:], start=1):
+        members = [n for n in range(len(ids)) if res.component[n] == c]
+        ok = []
+        for n in members:
+            rre, rte = transform_errors(res.T_component_scan[n], invert_transform(truth[a]) @ truth[n])
+            ok.append(bool(rre <= CORRECT[0] and rte <= CORRECT[1]))
+        further.append({"frame": ids[a], "fragments": [ids[n] for n in members], "correct_within": sum(ok)})
+    others = [r for n, r in enumerate(rows) if n != anchor]  # the scene's frame is exact by definition
+    return {"scene": scene.name, "n_fragments": len(ids), "seconds": seconds, "registered_here": registered,
+            "scene_frame": ids[anchor], "n_pairs_registered": len(res.pairs), "edges_used": len(res.edges_used),
             "edges_rejected": len(res.edges_rejected),
             "placed": sum(r["placed"] for r in others),
+            "correct": sum(r.get("correct", False) for r in others),
             "correct_fraction": float(np.mean([r.get("correct", False) for r in others])) if others else float("nan"),
-            "wrongly_placed": sum(r["placed"] and not r["correct"] for r in others),
+            "wrongly_placed": sum(r.get("wrong", False) for r in others),
+            "between": sum(r["placed"] and not r["correct"] and not r["wrong"] for r in others),
+            "weak": sum(r.get("weak", False) for r in others),
             "ATE_m": float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan"),
-            "fragments": rows}
+            "further_components": further, "fragments": rows}
 
 
 def main(argv=None) -> int:
@@ -59,22 +105,38 @@ def main(argv=None) -> int:
     ap.add_argument("--data", required=True)
     ap.add_argument("--scenes", nargs="*", default=None)
     ap.add_argument("--first", type=int, default=20, help="first K fragments (0: all)")
-    ap.add_argument("--weights", default=None)
+    ap.add_argument("--weights", default=None, help="weights for every scene (default: the shipped ones)")
+    ap.add_argument("--scene-weights", nargs="*", default=None,
+                    help="SCENE=WEIGHTS pairs: per-scene weights (e.g. each fold's held-out scene)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--solver", default="auto")
+    ap.add_argument("--solver", default="irls")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    per_scene = dict(s.split("=", 1) for s in (args.scene_weights or []))
     bench = load_benchmark(args.data, "3DMatch")
-    out = {"first": args.first, "weights": args.weights or "shipped", "scenes": []}
+    out = {"first": args.first, "weights": args.weights or "shipped", "scene_weights": per_scene,
+           "solver": args.solver, "scenes": []}
     for scene in bench.scenes:
         if args.scenes and scene.name not in args.scenes:
             continue
-        r = evaluate_scene(bench, scene, args.first, args.weights, args.seed, args.solver)
+        weights = per_scene.get(scene.name, args.weights)
+        r = evaluate_scene(bench, scene, args.first, weights, args.seed, args.solver,
+                           Path(args.pairs_dir) if args.pairs_dir else None, args.workers)
+        r["weights"] = weights or "shipped"
         out["scenes"].append(r)
-        print(f"{scene.name[:40]:40s} {r['n_fragments']:3d} fragments: {r['placed']} placed, "
-              f"{r['correct_fraction']:.2f} within 0.2 m / 5 deg, {r['wrongly_placed']} wrong, "
-              f"ATE {r['ATE_m']:.3f} m, {r['seconds']:.0f} s ({r['n_pairs_registered']} pairs, "
-              f"{r['edges_rejected']} edges rejected)", flush=True)
+        n = r["n_fragments"] - 1
+        print(f"{scene.name[:40]:40s} {r['n_fragments']:3d} fragments: {r['placed']} of {n} placed, "
+              f"{r['correct']} right ({r['correct_fraction']:.2f}), {r['between']} between, "
+              f"{r['wrongly_placed']} wrong, {r['weak']} weak, ATE {r['ATE_m']:.3f} m, {r['seconds']:.0f} s "
+              f"({r['n_pairs_registered']} pairs, {r['edges_rejected']} edges rejected, "
+              f"{len(r['further_components'])} further components)", flush=True)
+    if out["scenes"]:
+        tot = sum(r["n_fragments"] - 1 for r in out["scenes"])
+        out["total"] = {"fragments_besides_frames": tot, "correct": sum(r["correct"] for r in out["scenes"]),
+                        "wrong": sum(r["wrongly_placed"] for r in out["scenes"])}
+        print(f"all: {out['total']['correct']} of {tot} right, {out['total']['wrong']} wrong")
     write_report(args.out, out)
     return 0
 

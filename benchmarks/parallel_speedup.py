@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     merges, wall = {}, {}
     for workers in (1, 2):
         t0 = time.perf_counter()
-        merges[workers] = merge_scans(clouds, weights=args.weights, seed=0, solver="scipy", workers=workers)
+        merges[workers] = merge_scans(clouds, weights=args.weights, seed=0, solver="irls", workers=workers)
         wall[workers] = time.perf_counter() - t0
         print(f"merge, {workers} worker(s): {wall[workers]:.1f} s", flush=True)
     same = all((a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))

@@ -15,7 +15,7 @@ def scans():
 
 @pytest.fixture(scope="module")
 def sequential(scans):
-    return merge_scans(scans, seed=0, solver="scipy")
+    return merge_scans(scans, seed=0, solver="irls")
 
 
 def _same(a, b):
@@ -29,14 +29,14 @@ def _same(a, b):
 
 
 def test_local_processes_equal_sequential(scans, sequential):
-    _same(merge_scans(scans, seed=0, solver="scipy", workers=2), sequential)
+    _same(merge_scans(scans, seed=0, solver="irls", workers=2), sequential)
 
 
 def test_dask_cluster_on_loopback_equals_sequential(scans, sequential):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
                                   dashboard_address=None, processes=True) as cluster:
-        _same(merge_scans(scans, seed=0, solver="scipy", scheduler=cluster.scheduler_address), sequential)
+        _same(merge_scans(scans, seed=0, solver="irls", scheduler=cluster.scheduler_address), sequential)
 
 
 def test_unreachable_scheduler_is_a_clear_error(scans):

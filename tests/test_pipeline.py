@@ -116,7 +116,7 @@ def _room_scans(n=3, step=0.4):
     return poses, clouds
 
 
-@pytest.mark.parametrize("solver", ["scipy", "open3d"])
+@pytest.mark.parametrize("solver", ["irls", "open3d"])
 def test_merge_three_scans(solver):
     pytest.importorskip("open3d") if solver == "open3d" else None
     from yoho.geometry import invert_transform
@@ -141,15 +141,101 @@ def test_cli_merge_writes_poses_json_and_names_the_unplaced(tmp_path, capsys, rn
         paths.append(str(tmp_path / f"scan{k}.ply"))
     write_ply(tmp_path / "noise.ply", rng.uniform(-2, 2, size=(4000, 3)))  # overlaps nothing
     code = main(["merge", *paths, str(tmp_path / "noise.ply"), "--out", str(tmp_path / "m.ply"),
-                 "--poses", str(tmp_path / "poses.json"), "--solver", "scipy"])
+                 "--poses", str(tmp_path / "poses.json")])
     out = json.loads((tmp_path / "poses.json").read_text())
     assert code == 3  # one scan unplaced
     assert set(out["T_world_scan"]) == {"scan0.ply", "scan1.ply", "scan2.ply"}
-    assert list(out["unplaced"]) == ["noise.ply"] and "no confident registration" in out["unplaced"]["noise.ply"]
+    assert list(out["unplaced"]) == ["noise.ply"] and "no registration" in out["unplaced"]["noise.ply"]
+    assert out["components"] == [{"frame": "scan0.ply", "scans": ["scan0.ply", "scan1.ply", "scan2.ply"]}]
+    for k in range(3):
+        scan = out["scans"][f"scan{k}.ply"]
+        assert scan["component"] == 0 and scan["support"] == 2 and not scan["weakly_supported"]
+        assert scan["uncertainty"]["rotation_deg"] < 2.0 and scan["uncertainty"]["translation"] < 0.05
     np.testing.assert_allclose(out["T_world_scan"]["scan0.ply"], np.eye(4))
     rre, rte = transform_errors(np.array(out["T_world_scan"]["scan2.ply"]), invert_transform(poses[0]) @ poses[2])
     assert rre < 2.0 and rte < 0.05
-    assert "NOT PLACED" in capsys.readouterr().out and (tmp_path / "m.ply").exists()
+    assert "NOT IN THE SCENE" in capsys.readouterr().out and (tmp_path / "m.ply").exists()
+
+
+def _true_records(poses, n, rng, wrong=()):
+    """PairRecords of every pair of ``n`` scans from the true poses, with small noise and
+    confidence 0.6; the pairs in ``wrong`` get a gross error and confidence 0.95."""
+    from yoho.geometry import invert_transform, make_transform, random_rotations
+    from yoho.multiway import PairRecord
+
+    out = []
+    for a in range(n):
+        for b in range(a + 1, n):
+            T = invert_transform(poses[a]) @ poses[b] @ make_transform(np.eye(3), rng.normal(size=3) * 0.005)
+            conf = 0.6
+            if (a, b) in wrong:
+                T, conf = make_transform(random_rotations(1, rng)[0], rng.uniform(-1, 1, 3)) @ T, 0.95
+            out.append(PairRecord(a, b, T, 60, 0.1, 0.5, conf, conf >= 0.5, 0.01))
+    return out
+
+
+def test_merge_rejects_deliberately_wrong_registrations(rng):
+    """Six scans of a room, all 15 pairs registered; three registrations are wrong and more
+    confident than the right ones. Cycle consistency rejects exactly those three and every
+    scan is placed right."""
+    from yoho.geometry import invert_transform
+    from yoho.multiway import place_scans
+
+    poses, clouds = _room_scans(n=6, step=0.3)
+    wrong = {(0, 3), (1, 4), (2, 5)}
+    records = _true_records(poses, 6, rng, wrong)
+    res = place_scans(clouds, records, 0.025)
+    assert {(records[k].a, records[k].b) for k in res.edges_rejected} == wrong
+    assert all(res.connected) and not res.unplaced and res.anchors == [0]
+    for k in range(6):
+        rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
+        assert rre < 1.0 and rte < 0.03
+
+
+def test_merge_places_the_largest_component_and_lists_the_rest(rng):
+    """Scan 0 overlaps nothing: the scene is the other scans, in the frame of scan 1."""
+    from yoho.geometry import invert_transform
+    from yoho.multiway import PairRecord, place_scans
+
+    poses, clouds = _room_scans(n=5, step=0.3)
+    records = [r for r in _true_records(poses, 5, rng) if r.a != 0]
+    records += [PairRecord(0, b, np.eye(4), 2, 0.001, 0.0, 0.01, False, None) for b in range(1, 5)]
+    res = place_scans(clouds, records, 0.025)
+    assert res.anchors == [1] and res.component == [None, 0, 0, 0, 0]
+    assert "estimate" in res.unplaced[0] and res.T_world_scan[0] is None
+    for k in range(1, 5):
+        rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[1]) @ poses[k])
+        assert rre < 1.0 and rte < 0.03
+
+
+def test_merge_fails_fast_on_unwritable_outputs_and_missing_extras(tmp_path, monkeypatch, capsys):
+    """Before any work: --poses into a missing folder, --out a folder, --plot without
+    matplotlib are one-line errors (exit 2), not a traceback after the merge."""
+    import yoho.multiway
+    import yoho.plots
+    from yoho.errors import YohoError
+
+    def no_work(*a, **k):
+        raise AssertionError("the merge started")
+
+    monkeypatch.setattr(yoho.multiway, "merge_scans", no_work)
+    scans = []
+    for k in range(2):
+        write_ply(tmp_path / f"s{k}.ply", np.random.default_rng(k).uniform(size=(100, 3)))
+        scans.append(str(tmp_path / f"s{k}.ply"))
+    out = str(tmp_path / "m.ply")
+    assert main(["merge", *scans, "--out", out, "--poses", str(tmp_path / "nope" / "poses.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["merge", *scans, "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+
+    def missing():
+        raise YohoError("--plot needs matplotlib: pip install 'yoho[plot]'")
+
+    monkeypatch.setattr(yoho.plots, "pyplot", missing)
+    assert main(["merge", *scans, "--out", out, "--plot", str(tmp_path / "p.png")]) == 2
+    assert "matplotlib" in capsys.readouterr().err
+    assert main(["register", *scans, "--out", str(tmp_path / "x" / "T.txt")]) == 2
 
 
 def test_candidate_pairs_grow_about_linearly_for_large_sets(rng):
@@ -157,10 +243,10 @@ def test_candidate_pairs_grow_about_linearly_for_large_sets(rng):
 
     small = [rng.normal(size=(20, 8)) for _ in range(5)]
     assert len(candidate_pairs(small)) == 10
-    large = [rng.normal(size=(20, 8)) + 3 * rng.normal(size=8) for _ in range(40)]
+    large = [rng.normal(size=(20, 8)) + 3 * rng.normal(size=8) for _ in range(60)]
     pairs = candidate_pairs(large, top_k=4)
-    assert len(pairs) <= 40 * 4 and all(a < b for a, b in pairs)
-    assert {k for p in pairs for k in p} == set(range(40))
+    assert len(pairs) <= 60 * 4 and all(a < b for a, b in pairs)
+    assert {k for p in pairs for k in p} == set(range(60))
 
 
 def test_refined_rotations_feed_the_regressor_the_coarsely_aligned_source(rng):

@@ -1,79 +1,158 @@
-"""Robust pose-graph optimisation: exact on a consistent graph, wrong edges rejected by loops."""
+"""Multiview pose graph: exact on a consistent graph, wrong edges rejected by cycle
+consistency, components instead of one anchor, and a reason for every unplaced scan."""
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from yoho.geometry import invert_transform, make_transform, random_rotations, transform_errors
-from yoho.posegraph import Edge, optimise_open3d, optimise_scipy
+from yoho.posegraph import Edge, SOLVERS, solve_multiview, triangle_support
 
-SOLVERS = [optimise_scipy]
+AVAILABLE = ["irls"]
 try:
     import open3d  # noqa: F401
 
-    SOLVERS.append(optimise_open3d)
+    AVAILABLE.append("open3d")
 except ImportError:  # pragma: no cover
     pass
 
 
-def ring_graph(n=8, noise_deg=0.5, noise_m=0.01, wrong=(), seed=0):
-    """Scans on a circle; edges between neighbours and second neighbours (loops), noisy; the
-    edges listed in ``wrong`` get a gross error."""
+def _noisy(T, rng, noise_deg, noise_m):
+    rv = rng.normal(size=3)
+    return T @ make_transform(Rotation.from_rotvec(np.deg2rad(noise_deg) * rv / np.linalg.norm(rv)).as_matrix(),
+                              rng.normal(size=3) * noise_m)
+
+
+def scene_graph(n=8, steps=(1, 2), noise_deg=0.5, noise_m=0.01, wrong=(), wrong_weight=0.95, seed=0):
+    """Scans on a ring; edges between neighbours ``steps`` apart, noisy, weight 0.7; the edges
+    listed in ``wrong`` get a gross error and a *higher* weight than the right ones."""
     rng = np.random.default_rng(seed)
     rots = random_rotations(n, rng)
     truth = [np.eye(4)] + [make_transform(rots[k], rng.uniform(-3, 3, 3)) for k in range(1, n)]
     edges = []
     for a in range(n):
-        for step in (1, 2):
+        for step in steps:
             b = (a + step) % n
-            T = invert_transform(truth[a]) @ truth[b]
-            rv = rng.normal(size=3)
-            noise = make_transform(Rotation.from_rotvec(np.deg2rad(noise_deg) * rv / np.linalg.norm(rv)).as_matrix(),
-                                   rng.normal(size=3) * noise_m)
-            edges.append(Edge(a, b, T @ noise, 1.0))
+            edges.append(Edge(a, b, _noisy(invert_transform(truth[a]) @ truth[b], rng, noise_deg, noise_m), 0.7))
     for k in wrong:
         e = edges[k]
         edges[k] = Edge(e.a, e.b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)) @ e.T_a_b,
-                        e.weight * 3.0)  # wrong and *more* trusted than the rest
+                        wrong_weight)
     return truth, edges
 
 
-@pytest.mark.parametrize("solve", SOLVERS)
-def test_consistent_graph_is_recovered(solve):
-    truth, edges = ring_graph()
-    res = solve(len(truth), edges, prune_threshold=0.3)
-    assert res.rejected_edges == []
-    for k in range(len(truth)):
-        rre, rte = transform_errors(res.T_world_scan[k], truth[k])
-        assert rre < 1.5 and rte < 0.05, (k, rre, rte)
+def _check_poses(res, truth, nodes, anchor=0, rre_max=1.5, rte_max=0.05):
+    for k in nodes:
+        gt = invert_transform(truth[anchor]) @ truth[k]
+        rre, rte = transform_errors(res.T_component_scan[k], gt)
+        assert rre < rre_max and rte < rte_max, (k, rre, rte)
 
 
-@pytest.mark.parametrize("solve", SOLVERS)
-def test_wrong_edges_are_rejected_through_loops(solve):
-    truth, edges = ring_graph(wrong=(3, 10))
-    res = solve(len(truth), edges, prune_threshold=0.3)
+@pytest.mark.parametrize("solver", AVAILABLE)
+def test_consistent_graph_is_recovered(solver):
+    truth, edges = scene_graph()
+    res = solve_multiview(len(truth), edges, threshold=0.3, solver=solver)
+    assert res.rejected_edges == [] and res.reasons == {}
+    assert res.component == [0] * len(truth) and res.anchors == [0]
+    assert all(s == 4 for s in res.support) and not any(res.weak)
+    _check_poses(res, truth, range(len(truth)))
+    assert all(u[0] < 2.0 and u[1] < 0.1 for u in res.uncertainty)
+
+
+@pytest.mark.parametrize("solver", AVAILABLE)
+def test_wrong_edges_are_rejected_by_cycle_consistency(solver):
+    """Wrong edges that carry more weight than the right ones close no triangle, so they
+    neither build the start nor survive the reweighting."""
+    truth, edges = scene_graph(wrong=(3, 10))
+    count, _ = triangle_support(len(truth), edges, 0.3, 1.0)
+    assert count[3] == 0 and count[10] == 0 and count.max() > 0
+    res = solve_multiview(len(truth), edges, threshold=0.3, solver=solver)
     assert {3, 10} <= set(res.rejected_edges)
-    assert len(res.inlier_edges) >= len(edges) - 4
-    for k in range(len(truth)):
-        rre, rte = transform_errors(res.T_world_scan[k], truth[k])
-        assert rre < 1.5 and rte < 0.05, (k, rre, rte)
+    assert len(res.inlier_edges) == len(edges) - 2
+    _check_poses(res, truth, range(len(truth)))
 
 
-def test_a_scan_without_edges_is_left_unplaced():
-    truth, edges = ring_graph()
-    n = len(truth) + 1
-    res = optimise_scipy(n, edges, prune_threshold=0.3)
-    assert res.T_world_scan[-1] is None
-    assert all(p is not None for p in res.T_world_scan[:-1])
+def test_many_wrong_edges_among_all_pairs():
+    """All pairs of 10 scans, a third of them wrong and more trusted: every scan placed right."""
+    rng = np.random.default_rng(4)
+    n = 10
+    truth = [np.eye(4)] + [make_transform(r, rng.uniform(-3, 3, 3)) for r in random_rotations(n - 1, rng)]
+    edges = []
+    for a in range(n):
+        for b in range(a + 1, n):
+            T = _noisy(invert_transform(truth[a]) @ truth[b], rng, 0.5, 0.01)
+            if rng.random() < 1 / 3:
+                edges.append(Edge(a, b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.9))
+            else:
+                edges.append(Edge(a, b, T, 0.6))
+    res = solve_multiview(n, edges, threshold=0.3)
+    assert res.component == [0] * n and not res.reasons
+    _check_poses(res, truth, range(n))
+    wrong = {k for k, e in enumerate(edges) if e.weight == 0.9}
+    assert wrong <= set(res.rejected_edges)
+
+
+def test_scan_zero_cut_off_does_not_sink_the_scene():
+    """Scan 0 hangs on one weak edge: the rest is still placed, in its own first scan's frame."""
+    truth, edges = scene_graph(n=7)
+    edges = [e for e in edges if 0 not in (e.a, e.b)]
+    edges.append(Edge(0, 1, invert_transform(truth[0]) @ truth[1], 0.5))
+    res = solve_multiview(len(truth), edges, threshold=0.3)
+    assert res.component[0] is None and "closes a loop" in res.reasons[0]
+    assert res.anchors == [1] and all(c == 0 for c in res.component[1:])
+    _check_poses(res, truth, range(1, 7), anchor=1)
+    assert res.T_world_scan[0] is None and np.allclose(res.T_world_scan[1], np.eye(4))
+
+
+def test_two_components_are_listed_in_their_own_frames():
+    truth, edges = scene_graph(n=9, steps=(1, 2))
+    keep_a = {0, 1, 2, 3, 4}
+    keep_b = {5, 6, 7, 8}
+    edges = [e for e in edges if {e.a, e.b} <= keep_a or {e.a, e.b} <= keep_b]
+    res = solve_multiview(len(truth), edges, threshold=0.3)
+    assert res.anchors == [0, 5]
+    assert [res.component[i] for i in range(9)] == [0] * 5 + [1] * 4
+    _check_poses(res, truth, keep_a)
+    _check_poses(res, truth, keep_b, anchor=5)
+    assert all(T is None for T in res.T_world_scan[5:])
+
+
+def test_single_edges_weak_when_confident_unplaced_otherwise():
+    truth, edges = scene_graph(n=6)
+    edges = [e for e in edges if 5 not in (e.a, e.b)]
+    confident = edges + [Edge(4, 5, invert_transform(truth[4]) @ truth[5], 0.9)]
+    res = solve_multiview(6, confident, threshold=0.3)
+    assert res.component[5] == 0 and res.weak[5] and res.support[5] == 1
+    _check_poses(res, truth, range(6))
+    doubtful = edges + [Edge(4, 5, invert_transform(truth[4]) @ truth[5], 0.6)]
+    res = solve_multiview(6, doubtful, threshold=0.3)
+    assert res.component[5] is None and res.T_component_scan[5] is None
+    assert "confident enough" in res.reasons[5]
+
+
+def test_a_scan_without_edges_or_with_only_wrong_ones_has_a_reason():
+    truth, edges = scene_graph(n=6)
+    rng = np.random.default_rng(1)
+    wrong = [Edge(6, k, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.95) for k in (0, 2, 4)]
+    res = solve_multiview(8, edges + wrong, threshold=0.3)
+    assert res.reasons[7] == "no registration with any other scan"
+    assert res.component[6] is None and 6 in res.reasons
+    assert all(res.component[k] == 0 for k in range(6))
 
 
 def test_both_solvers_agree_on_the_same_graph():
-    if len(SOLVERS) < 2:
+    if len(AVAILABLE) < 2:
         pytest.skip("needs Open3D")
-    truth, edges = ring_graph(wrong=(5,), seed=3)
-    a = optimise_scipy(len(truth), edges, prune_threshold=0.3)
-    b = optimise_open3d(len(truth), edges, prune_threshold=0.3)
+    truth, edges = scene_graph(wrong=(5,), seed=3)
+    a = solve_multiview(len(truth), edges, threshold=0.3, solver="irls")
+    b = solve_multiview(len(truth), edges, threshold=0.3, solver="open3d")
     assert set(a.rejected_edges) == set(b.rejected_edges)
-    for pa, pb in zip(a.T_world_scan, b.T_world_scan):
+    for pa, pb in zip(a.T_component_scan, b.T_component_scan):
         rre, rte = transform_errors(pa, pb)
         assert rre < 1.0 and rte < 0.05
+
+
+def test_unknown_solver_is_refused():
+    assert "irls" in SOLVERS
+    with pytest.raises(ValueError, match="solver"):
+        solve_multiview(2, [], threshold=0.3, solver="ceres")

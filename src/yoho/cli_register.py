@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from yoho.errors import InputError
+from yoho.errors import InputError, YohoError
 
 
 def _print_result(res, as_json: bool) -> None:
@@ -91,6 +91,7 @@ def _cmd_register(args) -> int:
     from yoho.io import write_transform
     from yoho.pipeline import register
 
+    check_outputs(args, "out", "save_merged")
     (source, target), voxel_size = _load_clouds([args.source, args.target], args.voxel_size)
     res = register(source, target, method=args.method, voxel_size=voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
@@ -123,10 +124,60 @@ def _json_rows(obj) -> str:
                   lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
 
 
+def check_outputs(args, *names: str) -> None:
+    """Before any work: every output option among ``names`` that is set can be written, and
+    the optional extras that ``--plot`` (matplotlib) and ``--show`` (Open3D) need are there."""
+    from yoho.io import check_writable
+
+    for name in names:
+        path = getattr(args, name, None)
+        if path:
+            check_writable(path, "--" + name.replace("_", "-"))
+    if getattr(args, "plot", None):
+        from yoho.plots import pyplot
+
+        try:
+            pyplot()
+        except YohoError as exc:
+            raise InputError(str(exc)) from None
+    if getattr(args, "show", False):
+        try:
+            import open3d  # noqa: F401
+        except ImportError as exc:
+            raise InputError(f"--show needs Open3D: pip install 'yoho[baselines]' ({exc})") from None
+
+
+def poses_document(merged, names: list[str]) -> dict:
+    """The poses.json of a merge: the scene's poses with each scan's component, support,
+    weak flag and rough uncertainty, the further components, and the reason for every scan
+    left out."""
+    scans = {}
+    for k, name in enumerate(names):
+        c = merged.component[k]
+        if c is None:
+            continue
+        rot, trans = merged.uncertainty[k]
+        scans[name] = {"component": c, "T_component_scan": merged.T_component_scan[k].tolist(),
+                       "support": merged.support[k], "weakly_supported": merged.weak[k],
+                       "uncertainty": {"rotation_deg": round(rot, 3), "translation": round(trans, 4)}}
+    anchors = merged.anchors
+    return {"frame": (f"{names[anchors[0]]} (the first scan of the largest consistent component) is the world "
+                      "frame" if anchors else "no scan could be placed"),
+            "T_world_scan": {names[k]: T.tolist() for k, T in enumerate(merged.T_world_scan) if T is not None},
+            "scans": scans,
+            "components": [{"frame": names[a], "scans": [names[k] for k, c in enumerate(merged.component) if c == i]}
+                           for i, a in enumerate(anchors)],
+            "unplaced": {names[k]: why for k, why in merged.unplaced.items()},
+            "pairs_registered": len(merged.pairs), "edges_used": len(merged.edges_used),
+            "edges_rejected": len(merged.edges_rejected)}
+
+
 def _cmd_merge(args) -> int:
     from yoho.io import write_ply
-    from yoho.multiway import merge_scans
+    from yoho.multiway import check_solver, merge_scans
 
+    check_outputs(args, "out", "poses")
+    check_solver(args.solver)
     clouds, voxel_size = _load_clouds(args.scans, args.voxel_size)
     merged = merge_scans(clouds, method=args.method, voxel_size=voxel_size, iters=args.iters,
                          seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver,
@@ -134,14 +185,15 @@ def _cmd_merge(args) -> int:
     names = [Path(p).name for p in args.scans]
     if len(set(names)) < len(names):
         names = [str(p) for p in args.scans]  # base names collide: key by the path as given
-    poses = {"frame": f"{names[0]} (the first scan) is the world frame",
-             "T_world_scan": {names[k]: T.tolist() for k, T in enumerate(merged.T_world_scan) if T is not None},
-             "unplaced": {names[k]: why for k, why in merged.unplaced.items()},
-             "pairs_registered": len(merged.pairs), "edges_used": len(merged.edges_used),
-             "edges_rejected": len(merged.edges_rejected)}
+    poses = poses_document(merged, names)
     say = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
+    outside = merged.not_in_scene()
     for k, name in enumerate(names):
-        say(f"{name}: {'placed' if k not in merged.unplaced else 'NOT PLACED: ' + merged.unplaced[k]}")
+        if k in outside:
+            say(f"{name}: NOT IN THE SCENE: {outside[k]}")
+        else:
+            say(f"{name}: placed ({merged.support[k]} agreeing registrations"
+                + (", weakly supported" if merged.weak[k] else "") + ")")
     if args.json:
         print(_json_rows(poses))
     if args.poses:
@@ -156,9 +208,11 @@ def _cmd_merge(args) -> int:
     if args.show:
         placed = [k for k, T in enumerate(merged.T_world_scan) if T is not None]
         _show([merged.T_world_scan[k] for k in placed], [clouds[k] for k in placed])
-    say(f"wrote {args.out} ({len(merged.points)} points; {len(merged.pairs)} pairs registered, "
-          f"{len(merged.edges_rejected)} edges rejected by the pose graph)")
-    return 0 if not merged.unplaced else 3
+    placed = sum(merged.connected)
+    say(f"wrote {args.out} ({len(merged.points)} points; {placed} of {len(clouds)} scans in the scene; "
+        f"{len(merged.pairs)} pairs registered, {len(merged.edges_used)} agree, "
+        f"{len(merged.edges_rejected)} rejected)")
+    return 0 if not outside else 3
 
 
 def _cmd_demo(args) -> int:
@@ -166,6 +220,7 @@ def _cmd_demo(args) -> int:
     from yoho.pipeline import register
     from yoho.synthetic import example_pair
 
+    check_outputs(args, "save_merged")
     ex = example_pair(seed=args.seed)
     if not args.json:
         print(f"built-in example: a procedural room scanned from two poses "
@@ -287,22 +342,27 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("merge", help="register many scans into one cloud",
                        description="Extract descriptors once per scan, register candidate pairs "
-                                   "(all pairs for up to 12 scans, else the most similar ones), "
-                                   "optimise a robust pose graph that rejects wrong edges through "
-                                   "loops, and write the merged cloud. Exit code 3: some scans unplaced.")
+                                   "(all pairs for up to 40 scans, else each scan's most similar ones), "
+                                   "solve a multiview pose graph over every registration, weighted by its "
+                                   "confidence, that rejects wrong ones by cycle consistency, and write the "
+                                   "largest consistent component as the merged cloud. Exit code 3: some "
+                                   "scans are not in it.")
     p.add_argument("scans", nargs="+")
     _common(p)
     add_voxel_option(p)
     p.add_argument("--out", required=True, help="merged .ply")
     p.add_argument("--poses", default=None,
                    help="write poses.json: each input's base name -> its 4x4 T_world_scan (the first "
-                        "scan is the world frame), and the unplaced scans with the reason")
+                        "scan of the largest consistent component is the world frame), each placed "
+                        "scan's component, support and uncertainty, and the unplaced scans with the reason")
     p.add_argument("--json", action="store_true", help="print the poses JSON on stdout (messages go to stderr)")
     add_parallel_options(p)
     from yoho.posegraph import SOLVERS
 
-    p.add_argument("--solver", default="auto", choices=SOLVERS,
-                   help="pose-graph solver (auto: Open3D's when installed, else scipy)")
+    p.add_argument("--solver", default="irls", choices=SOLVERS,
+                   help="refinement of the multiview pose graph: irls (iteratively reweighted least "
+                        "squares, numpy) or open3d (Open3D's global optimisation, baselines extra); "
+                        "default irls")
     _add_picture_options(p)
     add_refine_option(p, "icp")
     p.set_defaults(handler=_cmd_merge)

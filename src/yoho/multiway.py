@@ -1,9 +1,12 @@
 """Merge many scans into one scene: descriptors once per scan, candidate pairs, pairwise YOHO
-registration with ICP, and a robust pose graph that rejects wrong edges through loops.
+registration with ICP, and a multiview pose graph (:func:`yoho.posegraph.solve_multiview`) that
+uses every registration, weighted by its confidence, and rejects wrong ones by cycle consistency.
 
-Candidate pairs are all pairs for small sets; for larger ones each scan is paired with its
-``top_k`` most similar scans by a global descriptor (the mean of its local descriptors), so the
-number of registrations grows about linearly with the number of scans.
+Candidate pairs are all pairs for up to ``ALL_PAIRS_UP_TO`` scans; for larger sets each scan is
+paired with its ``top_k`` most similar scans by a global descriptor (the mean of its local
+descriptors), so the number of registrations grows about linearly with the number of scans.
+The largest consistent component is the scene, in the frame of its first scan; other
+components are listed in their own frames, and every scan left out has a reason.
 """
 
 from __future__ import annotations
@@ -27,26 +30,24 @@ from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
                            resolve_voxel_size)
 from yoho.pointops import voxel_downsample
-from yoho.posegraph import SOLVERS, Edge, component_of_zero, optimise_open3d, optimise_scipy
+from yoho.posegraph import SOLVERS, Edge, PoseGraphResult, solve_multiview
 
-ALL_PAIRS_UP_TO = 12  # scans; beyond, top-k retrieval by global descriptor
-PRUNE_VOXELS = 8.0  # pose-graph residual beyond which an edge is wrong (0.2 m at 0.025)
+ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
+AGREE_VOXELS = 8.0  # pose-graph residual within which an edge agrees (0.2 m at 0.025)
 LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many voxels (1 m at 0.025)
+MIN_EDGE_INLIERS = 3  # a registration with fewer inliers is no estimate and enters no graph
+MIN_EDGE_WEIGHT = 1e-3  # confidences are floored here as edge weights
 
 
-def _solver(name: str):
-    """The pose-graph solver: Open3D's when asked for or, for "auto", when installed."""
+def check_solver(name: str) -> None:
+    """A one-line error for an unknown solver, or Open3D's without Open3D, before any work."""
     if name not in SOLVERS:
         raise InputError(f"unknown pose-graph solver '{name}'; choose from {', '.join(SOLVERS)}")
-    if name == "scipy":
-        return optimise_scipy
-    try:
-        import open3d  # noqa: F401
-    except ImportError:
-        if name == "open3d":
+    if name == "open3d":
+        try:
+            import open3d  # noqa: F401
+        except ImportError:
             raise InputError("the open3d solver needs Open3D: pip install 'yoho[baselines]'") from None
-        return optimise_scipy
-    return optimise_open3d
 
 
 @dataclass
@@ -60,21 +61,46 @@ class PairRecord:
     inlier_ratio: float
     icp_fitness: float
     confidence: float  # calibrated probability that T_a_b is right (yoho.confidence)
-    accepted: bool  # confident enough to enter the pose graph
+    confident: bool  # confidence >= the confidence threshold
+    icp_rmse: float | None = None
+
+    def to_dict(self) -> dict:
+        return {"a": self.a, "b": self.b, "T_a_b": self.T_a_b.tolist(), "num_inliers": self.num_inliers,
+                "inlier_ratio": self.inlier_ratio, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
+                "confidence": self.confidence, "confident": self.confident}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PairRecord":
+        return cls(d["a"], d["b"], np.array(d["T_a_b"], dtype=np.float64), d["num_inliers"], d["inlier_ratio"],
+                   d["icp_fitness"], d["confidence"], d["confident"], d.get("icp_rmse"))
 
 
 @dataclass
 class MergeResult:
-    """Per-scan poses in the frame of scan 0 (the world), and the merged cloud.
+    """The scene: the largest consistent component, in the frame of its first scan (the world).
 
     Attributes:
-        T_world_scan: per scan, (4, 4), or None when it could not be placed.
-        unplaced: scan index -> the reason it was not placed.
-        points: (M, 3) union of the placed scans, voxel-downsampled.
+        T_world_scan: per scan, (4, 4) for the scans of the scene, else None.
+        component: per scan, 0 for the scene, 1, 2, ... for further components (placed relative
+            to each other, in the frame of their own first scan), None when unplaced.
+        T_component_scan: per scan, its pose in its component's frame (None when unplaced).
+        anchors: per component, its first scan (the world of the scene is ``anchors[0]``).
+        support: per scan, how many registrations agree with its placement.
+        weak: per scan, placed on a single registration that no loop checks.
+        uncertainty: per placed scan, (RMS rotation residual in degrees, RMS translation
+            residual in data units) of its agreeing registrations, else None.
+        unplaced: scan index -> the reason it is in no component.
+        points: (M, 3) union of the scene's scans, voxel-downsampled.
         pairs: every candidate registration; ``edges_used`` / ``edges_rejected`` index it.
     """
 
     T_world_scan: list[NDArray[np.float64] | None]
+    component: list[int | None]
+    T_component_scan: list[NDArray[np.float64] | None]
+    anchors: list[int]
+    support: list[int]
+    weak: list[bool]
+    uncertainty: list[tuple[float, float] | None]
     unplaced: dict[int, str]
     points: NDArray[np.float64]
     pairs: list[PairRecord] = field(default_factory=list)
@@ -83,10 +109,20 @@ class MergeResult:
 
     @property
     def connected(self) -> list[bool]:
-        return [T is not None for T in self.T_world_scan]
+        """Per scan, whether it is placed in the scene (component 0)."""
+        return [c == 0 for c in self.component]
+
+    def not_in_scene(self) -> dict[int, str]:
+        """Every scan outside the scene -> why: its reason, or the further component it is in."""
+        out = dict(self.unplaced)
+        for k, c in enumerate(self.component):
+            if c is not None and c > 0:
+                out[k] = (f"placed in further component {c} (with scan {self.anchors[c]} as its frame): no "
+                          "agreeing registration joins it to the scene")
+        return dict(sorted(out.items()))
 
 
-def candidate_pairs(descriptors: list[NDArray], top_k: int = 6,
+def candidate_pairs(descriptors: list[NDArray], top_k: int = 10,
                     all_pairs_up_to: int = ALL_PAIRS_UP_TO) -> list[tuple[int, int]]:
     """(a, b) pairs with a < b to register: all of them for up to ``all_pairs_up_to`` scans,
     else each scan with its ``top_k`` nearest scans by cosine similarity of the global
@@ -105,70 +141,27 @@ def candidate_pairs(descriptors: list[NDArray], top_k: int = 6,
     return sorted(out)
 
 
-def _contested(n: int, edges: list[Edge], inliers: list[int], rejected: list[int]) -> dict[int, str]:
-    """Scans whose placement the graph cannot vouch for: exactly one kept edge while others
-    were rejected (one edge against disagreeing ones is no loop check; two or more kept edges
-    close a loop through the scan), and the scans that only they connect to scan 0."""
-    out: dict[int, str] = {}
-    for k in range(1, n):
-        kept = sum(k in (edges[e].a, edges[e].b) for e in inliers)
-        lost = sum(k in (edges[e].a, edges[e].b) for e in rejected)
-        if kept == 1 and lost > 0:
-            out[k] = (f"its registrations disagree (1 consistent with the others, {lost} rejected "
-                      "by the pose graph): placement not verified")
-    if out:
-        reach = component_of_zero(n, edges, [e for e in inliers
-                                             if edges[e].a not in out and edges[e].b not in out])
-        for k in range(1, n):
-            if k not in reach and k not in out and any(k in (edges[e].a, edges[e].b) for e in inliers):
-                out[k] = "connected to scan 0 only through scans whose placement is not verified"
-    return out
-
-
-BRIDGE_CONFIDENCE = 0.9
-"""An edge that no loop checks (a bridge of the kept graph) must be at least this confident."""
-
-
-def _weak_bridges(n: int, edges: list[Edge], inliers: list[int], unplaced: dict[int, str]) -> dict[int, str]:
-    """Scans joined to scan 0 only through a bridge edge (one that no loop checks) whose
-    confidence is below ``BRIDGE_CONFIDENCE``: loop consistency cannot vouch for it."""
-    keep = [e for e in inliers if edges[e].a not in unplaced and edges[e].b not in unplaced]
-    out: dict[int, str] = {}
-    for e in sorted(keep, key=lambda e: edges[e].weight):
-        if edges[e].weight >= BRIDGE_CONFIDENCE:
-            break
-        reach = component_of_zero(n, edges, keep)
-        without = [f for f in keep if f != e]
-        cut = reach - component_of_zero(n, edges, without)
-        if cut:  # a bridge: drop it and everything behind it
-            keep = without
-            for k in cut:
-                out[k] = (f"joined to the others only by one registration that no loop checks "
-                          f"(scans {edges[e].a}-{edges[e].b}, confidence {edges[e].weight:.2f} < "
-                          f"{BRIDGE_CONFIDENCE})")
-    return out
-
-
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
-                min_inliers: int = 10, refine: str = "icp", solver: str = "auto",
-                top_k: int = 6, progress: bool = False, workers: int = 1,
+                min_inliers: int = 10, refine: str = "icp", solver: str = "irls",
+                top_k: int = 10, progress: bool = False, workers: int = 1,
                 scheduler: str | None = None) -> MergeResult:
-    """Register scans into the frame of scan 0.
+    """Register scans into one scene (the frame of its first scan).
 
     Args:
         clouds: (N_k, 3) arrays in the same units.
         refine: "icp" refines every pairwise estimate (:mod:`yoho.icp`).
-        solver: "scipy", "open3d" or "auto" (Open3D when installed).
+        solver: "irls" or "open3d" (:func:`yoho.posegraph.solve_multiview`).
         top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
         progress: show progress bars (features, pairs).
         workers, scheduler: run feature extraction and the pairwise registrations on local
             processes or on a Dask cluster (:mod:`yoho.parallel`); the result is the same.
     Returns:
-        A :class:`MergeResult`; scans that no consistent edge connects to scan 0 are left
-        unplaced, with the reason.
+        A :class:`MergeResult`: the largest consistent component as the scene, further
+        components, and the reason for every scan left out.
     """
     check_refine(refine)
+    check_solver(solver)
     voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
@@ -185,7 +178,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         pair_jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed)
                      for a, b in candidates]
         pairs = run.map(_pair_task, bar(pair_jobs, desc="pairs", unit=" pairs"))
-        return _place(clouds, pairs, cfg, solver, seed)
+        return place_scans(clouds, pairs, voxel_size, solver)
 
 
 _NETWORKS: dict = {}
@@ -217,35 +210,33 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
     verdict = assess(res.num_inliers, len(corr), fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
-                      verdict.confidence, verdict.confident)
+                      verdict.confidence, verdict.confident, rmse)
 
 
-def _place(clouds, pairs: list[PairRecord], cfg: YohoConfig, solver: str, seed: int) -> MergeResult:
-    voxel_size = cfg.voxel_size
-    accepted = [k for k, p in enumerate(pairs) if p.accepted]
-    edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, pairs[k].confidence) for k in accepted]
+def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,
+                solver: str = "irls") -> MergeResult:
+    """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
+
+    Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge, weighted by its
+    confidence; lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``,
+    ``LENGTH_SCALE_VOXELS``)."""
+    check_solver(solver)
     n = len(clouds)
-    graph = _solver(solver)(n, edges, prune_threshold=PRUNE_VOXELS * voxel_size,
-                            length_scale=LENGTH_SCALE_VOXELS * voxel_size, seed=seed) if edges else None
-    poses = list(graph.T_world_scan) if graph else [np.eye(4)] + [None] * (n - 1)
-    unplaced = {}
-    if graph:
-        for k, why in _contested(n, edges, graph.inlier_edges, graph.rejected_edges).items():
-            poses[k], unplaced[k] = None, why
-        for k, why in _weak_bridges(n, edges, graph.inlier_edges, unplaced).items():
-            poses[k], unplaced[k] = None, why
-    for k in range(1, n):
-        if poses[k] is not None or k in unplaced:
-            continue
+    usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS]
+    edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, max(pairs[k].confidence, MIN_EDGE_WEIGHT))
+             for k in usable]
+    graph: PoseGraphResult = solve_multiview(n, edges, AGREE_VOXELS * voxel_size,
+                                             LENGTH_SCALE_VOXELS * voxel_size, solver)
+    unplaced = dict(graph.reasons)
+    for k in unplaced:
         own = [p for p in pairs if k in (p.a, p.b)]
-        if not any(p.accepted for p in own):
-            best = max(own, key=lambda p: p.confidence, default=None)
-            unplaced[k] = ("no confident registration with any other scan" + (
-                f" (best: confidence {best.confidence:.2f}, {best.num_inliers} inliers)" if best else ""))
-        else:
-            unplaced[k] = "its registrations do not connect it to scan 0 consistently (rejected by the pose graph)"
-    placed = [apply_transform(poses[k], c) for k, c in enumerate(clouds) if poses[k] is not None]
-    merged = voxel_downsample(np.concatenate(placed), voxel_size)
-    used = [accepted[k] for k in graph.inlier_edges] if graph else []
-    rejected = [accepted[k] for k in graph.rejected_edges] if graph else []
-    return MergeResult(poses, unplaced, merged, pairs, used, rejected)
+        if own and not any(p.num_inliers >= MIN_EDGE_INLIERS for p in own):
+            best = max(own, key=lambda p: p.num_inliers)
+            unplaced[k] = f"no registration with any other scan found an estimate (best: {best.num_inliers} inliers)"
+    world = graph.T_world_scan
+    placed = [apply_transform(world[k], c) for k, c in enumerate(clouds) if world[k] is not None]
+    merged = voxel_downsample(np.concatenate(placed), voxel_size) if placed else np.zeros((0, 3))
+    used = [usable[k] for k in graph.inlier_edges]
+    rejected = [usable[k] for k in graph.rejected_edges]
+    return MergeResult(world, graph.component, graph.T_component_scan, graph.anchors, graph.support.tolist(),
+                       graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected)

@@ -1,14 +1,27 @@
-"""Robust pose-graph optimisation over SE(3): place many scans from pairwise registrations.
+"""Multiview pose-graph solving over SE(3): place many scans from pairwise registrations.
 
-Nodes are scans with poses ``T_world_scan`` (node 0 is the world). An edge (a, b) carries a
-measured ``T_a_b`` (maps scan b into scan a's frame) and a weight. Wrong edges are found by
-loop consistency: after a robust solve (Cauchy loss on the residuals), an edge whose residual
-stays beyond the pruning threshold disagrees with the loops through it; it is dropped and the
-graph is solved again, until no edge is left to drop (a line process in its simplest form).
+Nodes are scans. An edge (a, b) carries a measured ``T_a_b`` (maps scan b into scan a's frame)
+and a weight in (0, 1] (its calibrated confidence). Some edges are wrong, often many of them;
+nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et al., CVPR 2023):
 
-Two solvers, tested on the same graphs: :func:`optimise_scipy` (``scipy.optimize.least_squares``,
-always there) and :func:`optimise_open3d` (Open3D's ``global_optimization`` with line-process
-pruning, the ``baselines`` extra).
+1. **Cycle consistency.** Every triangle of edges is closed (T_ij T_jk T_ki = I for right
+   edges); an edge in a closed triangle is verified by two others. Its triangle support is
+   the number of such triangles (weighted by the other two edges' weights).
+2. **A reliable sparse graph.** The trusted edges (triangle-verified, or confident enough on
+   their own) span a forest, most-supported edges first; each tree is a component, placed in
+   the frame of its first scan.
+3. **Iteratively reweighted least squares over every edge** of the component: rotations
+   first (chordal averaging, linear in the rotations, then projected onto SO(3)), then
+   translations (linear given the rotations). Each edge's weight is its own weight times a
+   Cauchy kernel of the mean of its residuals so far (the residual history).
+4. **Classification.** Edges with a final residual within the threshold agree. A scan is
+   placed when at least two agreeing edges hold it (a loop), or one agreeing edge whose
+   weight reaches ``single_edge_weight`` and that no other confident edge contradicts (flagged
+   weakly supported); the others are left unplaced with the reason. The largest component is the scene; the rest are listed.
+
+Residuals combine rotation and translation: the rotation angle (radians) times
+``length_scale`` plus the translation error (data units). Open3D's ``global_optimization``
+is the alternative refinement of step 3 (``solver="open3d"``, the ``baselines`` extra).
 """
 
 from __future__ import annotations
@@ -17,21 +30,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial.transform import Rotation
 
 from yoho.geometry import invert_transform, make_transform
 
+SOLVERS = ("irls", "open3d")
+"""Refinements of the multiview solve by name (``--solver``)."""
 
-SOLVERS = ("auto", "scipy", "open3d")
-"""Pose-graph solvers by name (``--solver``); "auto" takes Open3D's when it is installed."""
+SINGLE_EDGE_WEIGHT = 0.8
+"""A scan held by one agreeing edge only (no loop checks it) is placed, flagged weakly
+supported, when that edge's weight (confidence) reaches this."""
+
+CONTRADICTING_WEIGHT = 0.5
+"""A single agreeing edge does not place a scan that has a disagreeing edge of at least this
+weight: one registration against another is no check."""
 
 
 @dataclass
 class Edge:
-    """A pairwise registration: ``T_a_b`` maps scan b into scan a's frame; ``weight`` > 0
+    """A pairwise registration: ``T_a_b`` maps scan b into scan a's frame; ``weight`` in (0, 1]
     (for example the edge's confidence)."""
 
     a: int
@@ -42,198 +61,340 @@ class Edge:
 
 @dataclass
 class PoseGraphResult:
-    """Poses of the scans connected to node 0 through consistent edges.
+    """The scans placed by :func:`solve_multiview`, by component.
 
     Attributes:
-        T_world_scan: per node, (4, 4) or None when the node could not be placed.
+        T_component_scan: per node, (4, 4) in the frame of its component's first scan, or None.
+        component: per node, its component (0 = the largest, then by size), or None.
+        anchors: per component, its first scan (whose pose is the identity).
+        support: (n,) agreeing edges per node.
+        weak: per node, placed on a single agreeing edge (no loop checks it).
+        uncertainty: per placed node, the RMS rotation (degrees) and translation (data units)
+            residuals of its agreeing edges: a rough measure of how well its edges agree.
         inlier_edges / rejected_edges: indices into the input edge list.
-        residuals: per input edge, its final residual (rotation in radians times
-            ``length_scale`` plus translation, data units) under the placed poses (NaN when
-            one of its nodes is unplaced).
+        residuals: per edge, its final residual (NaN when a node of it is unplaced).
+        triangle_support: per edge, the closed triangles through it.
+        reasons: unplaced node -> why.
     """
 
-    T_world_scan: list[NDArray[np.float64] | None]
+    T_component_scan: list[NDArray[np.float64] | None]
+    component: list[int | None]
+    anchors: list[int]
+    support: NDArray[np.int64]
+    weak: list[bool]
+    uncertainty: list[tuple[float, float] | None]
     inlier_edges: list[int]
     rejected_edges: list[int]
-    residuals: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    residuals: NDArray[np.float64]
+    triangle_support: NDArray[np.int64]
+    reasons: dict[int, str] = field(default_factory=dict)
+
+    @property
+    def T_world_scan(self) -> list[NDArray[np.float64] | None]:
+        """Poses of the largest component (the scene) in the frame of its first scan; None for
+        every other node."""
+        return [T if c == 0 else None for T, c in zip(self.T_component_scan, self.component)]
 
 
-def spanning_tree_poses(n: int, edges: list[Edge], use: list[int],
-                        weights: NDArray | None = None) -> list[NDArray | None]:
-    """Chain the edges of a maximum-weight spanning tree from node 0 (``weights`` per edge
-    default to the edges' own); nodes outside node 0's component get None."""
-    if not use:
-        return [np.eye(4)] + [None] * (n - 1)
-    weights = np.array([e.weight for e in edges]) if weights is None else weights
-    w = np.zeros((n, n))
-    for k in use:
-        e = edges[k]
-        w[e.a, e.b] = w[e.b, e.a] = max(w[e.a, e.b], weights[k])
-    tree = minimum_spanning_tree(csr_matrix(np.triu(-w))).toarray()
-    tree = (tree + tree.T) != 0
-    order, parents = breadth_first_order(csr_matrix(tree.astype(float)), 0, directed=False)
-    best: dict[tuple[int, int], tuple] = {}
-    for k in use:
-        e = edges[k]
-        if (e.a, e.b) not in best or weights[k] > best[(e.a, e.b)][1]:
-            best[(e.a, e.b)] = (e.T_a_b, weights[k])
-    poses: list[NDArray | None] = [None] * n
-    poses[0] = np.eye(4)
-    for node in order[1:]:
-        if node < 0:
-            continue
-        parent = parents[node]
-        T = best[(parent, node)][0] if (parent, node) in best else invert_transform(best[(node, parent)][0])
-        poses[node] = poses[parent] @ T
-    return poses
+def _rotvec(R: NDArray) -> NDArray:
+    return Rotation.from_matrix(R).as_rotvec()
 
 
-def consensus_poses(n: int, edges: list[Edge], use: list[int], threshold: float,
-                    length_scale: float, trees: int = 64, seed: int = 0) -> list[NDArray | None]:
-    """Initial poses robust to wrong edges: of ``trees`` spanning trees (the maximum-weight one,
-    then ones with randomly re-weighted edges), the chain that the most edge weight agrees with
-    (residual below ``threshold``): most edges first, then most weight. A wrong edge in a
-    tree breaks the loops through it, so the trees that avoid wrong edges win, however much
-    weight the wrong edge carries."""
-    rng = np.random.default_rng(seed)
-    base = np.array([e.weight for e in edges], dtype=np.float64)
-    best, best_score = None, -1.0
-    for t in range(trees):
-        w = base if t == 0 else base * rng.uniform(0.05, 1.0, len(edges))
-        poses = spanning_tree_poses(n, edges, use, w)
-        res = edge_residuals(poses, edges, length_scale)
-        agree = [k for k in use if res[k] <= threshold]
-        score = len(agree) + float(sum(base[k] for k in agree)) / (1.0 + float(base.sum()))
-        if score > best_score + 1e-12:
-            best, best_score = poses, score
-    return best
-
-
-def _residuals(x: NDArray, fixed: NDArray, free: list[int], edges: list[Edge], use: list[int],
-               length_scale: float) -> NDArray:
-    poses = _poses_from(x, fixed, free)
-    out = np.empty((len(use), 6))
-    for row, k in enumerate(use):
-        e = edges[k]
-        err = invert_transform(e.T_a_b) @ invert_transform(poses[e.a]) @ poses[e.b]
-        out[row, :3] = Rotation.from_matrix(err[:3, :3]).as_rotvec() * length_scale
-        out[row, 3:] = err[:3, 3]
-        out[row] *= np.sqrt(e.weight)
-    return out.ravel()
-
-
-def _poses_from(x: NDArray, fixed: NDArray, free: list[int]) -> dict[int, NDArray]:
-    poses = {0: fixed}
-    for i, node in enumerate(free):
-        rv, t = x[6 * i:6 * i + 3], x[6 * i + 3:6 * i + 6]
-        poses[node] = make_transform(Rotation.from_rotvec(rv).as_matrix(), t)
-    return poses
+def _error(T: NDArray, length_scale: float) -> tuple[float, float]:
+    """(rotation angle in radians times ``length_scale``, translation norm) of a (4, 4) error."""
+    return float(np.linalg.norm(_rotvec(T[:3, :3]))) * length_scale, float(np.linalg.norm(T[:3, 3]))
 
 
 def edge_residuals(poses: list[NDArray | None], edges: list[Edge], length_scale: float) -> NDArray:
-    """Unweighted residual norm of every edge under ``poses`` (NaN where a node is unplaced)."""
+    """Residual of every edge under ``poses`` (rotation angle x ``length_scale`` + translation
+    error; NaN where a node is unplaced)."""
     out = np.full(len(edges), np.nan)
     for k, e in enumerate(edges):
         if poses[e.a] is None or poses[e.b] is None:
             continue
-        err = invert_transform(e.T_a_b) @ invert_transform(poses[e.a]) @ poses[e.b]
-        out[k] = np.linalg.norm(np.concatenate([Rotation.from_matrix(err[:3, :3]).as_rotvec() * length_scale,
-                                                err[:3, 3]]))
+        out[k] = sum(_error(invert_transform(e.T_a_b) @ invert_transform(poses[e.a]) @ poses[e.b], length_scale))
     return out
 
 
-def component_of_zero(n: int, edges: list[Edge], use: list[int]) -> set[int]:
-    """The nodes that the edges ``use`` connect to node 0 (node 0 included)."""
+def triangle_support(n: int, edges: list[Edge], threshold: float, length_scale: float
+                     ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Closed triangles through each edge: (count (E,), weight (E,)), where a triangle i-j-k
+    is closed when T_ki T_ij T_jk is within ``threshold`` of the identity (residual as in
+    :func:`edge_residuals`), and its weight for one edge is the smaller weight of the other two.
+    Of several edges between one pair of nodes, the heaviest takes part."""
+    best: dict[tuple[int, int], int] = {}
+    for k, e in enumerate(edges):
+        key = (min(e.a, e.b), max(e.a, e.b))
+        if e.a != e.b and (key not in best or e.weight > edges[best[key]].weight):
+            best[key] = k
+
+    def T(i, j):  # maps j into i
+        e = edges[best[(min(i, j), max(i, j))]]
+        return e.T_a_b if (e.a, e.b) == (i, j) else invert_transform(e.T_a_b)
+
+    nbrs: dict[int, set[int]] = {i: set() for i in range(n)}
+    for i, j in best:
+        nbrs[i].add(j)
+        nbrs[j].add(i)
+    count = np.zeros(len(edges), dtype=np.int64)
+    weight = np.zeros(len(edges))
+    for (i, j), e_ij in best.items():
+        for k in sorted(nbrs[i] & nbrs[j]):
+            if k <= j:
+                continue  # each triangle once, as i < j < k
+            loop = T(k, i) @ T(i, j) @ T(j, k)
+            if sum(_error(loop, length_scale)) > threshold:
+                continue
+            e_jk, e_ik = best[(j, k)], best[(i, k)]
+            w = {e: edges[e].weight for e in (e_ij, e_jk, e_ik)}
+            for e in w:
+                count[e] += 1
+                weight[e] += min(v for f, v in w.items() if f != e)
+    return count, weight
+
+
+def _components(n: int, pairs: list[tuple[int, int]]) -> NDArray[np.int64]:
     adj = np.zeros((n, n))
-    for k in use:
-        adj[edges[k].a, edges[k].b] = adj[edges[k].b, edges[k].a] = 1
-    _, labels = connected_components(csr_matrix(adj), directed=False)
-    return {i for i in range(n) if labels[i] == labels[0]}
+    for a, b in pairs:
+        adj[a, b] = adj[b, a] = 1
+    return connected_components(csr_matrix(adj), directed=False)[1]
 
 
-def optimise_scipy(n: int, edges: list[Edge], prune_threshold: float, length_scale: float = 1.0,
-                   max_rounds: int = 20, seed: int = 0) -> PoseGraphResult:
-    """Robust pose-graph optimisation with ``scipy.optimize.least_squares``.
+def _spanning_forest(n: int, edges: list[Edge], order: list[int]) -> tuple[list[int], NDArray]:
+    """Kruskal over the edges in ``order`` (best first): the forest's edges and the root
+    (smallest node) of each node's tree."""
+    parent = list(range(n))
 
-    Starts from :func:`consensus_poses` with the edges that agree with them, solves with a
-    Cauchy loss, and drops the worst edge while one exceeds the threshold (solving again).
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
 
-    Args:
-        n: number of nodes (node 0 is the world frame).
-        prune_threshold: an edge whose residual norm (see ``length_scale``) exceeds this
-            after a solve is dropped, worst first, and the graph is solved again.
-        length_scale: metres (data units) per radian of rotation error in the residual.
-        seed: for the random spanning trees of the consensus start.
-    """
-    every = list(range(len(edges)))
-    start = consensus_poses(n, edges, every, prune_threshold, length_scale, seed=seed)
-    res = edge_residuals(start, edges, length_scale)
-    use = [k for k in every if res[k] <= prune_threshold]
-    rejected = [k for k in every if k not in use]
-    for _ in range(max_rounds):
-        keep = component_of_zero(n, edges, use)
-        use = [k for k in use if edges[k].a in keep and edges[k].b in keep]
-        init = spanning_tree_poses(n, edges, use)
-        free = [i for i in range(1, n) if init[i] is not None]
-        poses = init
-        if free:
-            x0 = np.concatenate([np.concatenate([Rotation.from_matrix(init[i][:3, :3]).as_rotvec(), init[i][:3, 3]])
-                                 for i in free])
-            sol = least_squares(_residuals, x0, args=(np.eye(4), free, edges, use, length_scale),
-                                loss="cauchy", f_scale=prune_threshold / 2, method="trf", x_scale="jac")
-            placed = _poses_from(sol.x, np.eye(4), free)
-            poses = [placed.get(i) for i in range(n)]
-        res = edge_residuals(poses, edges, length_scale)
-        worst = max(use, key=lambda k: res[k], default=None)
-        if worst is None or not res[worst] > prune_threshold:
-            return PoseGraphResult(poses, use, rejected, res)
-        use = [k for k in use if k != worst]
-        rejected.append(worst)
-    return PoseGraphResult(poses, use, rejected, res)  # pragma: no cover - round limit
+    chosen = []
+    for k in order:
+        ra, rb = find(edges[k].a), find(edges[k].b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+            chosen.append(k)
+    return chosen, np.array([find(i) for i in range(n)])
 
 
-def optimise_open3d(n: int, edges: list[Edge], prune_threshold: float, length_scale: float = 1.0,
-                    seed: int = 0) -> PoseGraphResult:
-    """The same graph through Open3D's ``global_optimization`` (Levenberg-Marquardt with
-    line-process pruning of uncertain edges), then the same residual test as
-    :func:`optimise_scipy` to report inliers.
+def _chain(root: int, members: list[int], edges: list[Edge], tree: list[int]) -> dict[int, NDArray]:
+    """Poses of a tree's nodes in the frame of ``root``, chained along the tree's edges."""
+    poses = {root: np.eye(4)}
+    todo = [k for k in tree if edges[k].a in members]
+    while todo:
+        rest = []
+        for k in todo:
+            e = edges[k]
+            if e.a in poses and e.b not in poses:
+                poses[e.b] = poses[e.a] @ e.T_a_b
+            elif e.b in poses and e.a not in poses:
+                poses[e.a] = poses[e.b] @ invert_transform(e.T_a_b)
+            elif e.a not in poses and e.b not in poses:
+                rest.append(k)
+        if len(rest) == len(todo):
+            break
+        todo = rest
+    return poses
 
-    It starts from the same :func:`consensus_poses`; the edges of that start's spanning tree
-    are marked certain, the others uncertain (loop closures), as in Open3D's
-    multiway-registration recipe. Raises ImportError without Open3D.
-    """
+
+def _cauchy(residual: NDArray, scale: float) -> NDArray:
+    return 1.0 / (1.0 + (residual / scale) ** 2)
+
+
+def _project_so3(M: NDArray) -> NDArray:
+    u, _, vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def irls(poses: dict[int, NDArray], root: int, edges: list[Edge], use: list[int], threshold: float,
+         length_scale: float, iters: int = 15) -> dict[int, NDArray]:
+    """Refine ``poses`` (node -> (4, 4), ``root`` fixed at its pose) over the edges ``use`` by
+    iteratively reweighted least squares: rotations by weighted chordal averaging
+    (R_b = R_a R_ab, linear in the rotations' rows, then projected onto SO(3)), then
+    translations (t_b - t_a = R_a t_ab, linear). Edge weights: the edge's weight times a Cauchy
+    kernel (scale ``threshold`` / 2) of the mean of its residuals over the iterations so far."""
+    free = [i for i in sorted(poses) if i != root]
+    if not free or not use:
+        return poses
+    col = {node: k for k, node in enumerate(free)}
+    m = len(free)
+    history = np.zeros(len(use))
+    poses = {k: v.copy() for k, v in poses.items()}
+    base = np.array([edges[k].weight for k in use])
+    for it in range(iters):
+        res = np.array([sum(_error(invert_transform(edges[k].T_a_b) @ invert_transform(poses[edges[k].a])
+                                   @ poses[edges[k].b], length_scale)) for k in use])
+        history = (history * it + res) / (it + 1)
+        w = base * _cauchy(history, threshold / 2)
+        # rotations: for each row r, R_ab^T x_a - x_b = 0 with x the r-th row as a column
+        A = np.zeros((3 * m, 3 * m))
+        rhs = np.zeros((3 * m, 3))
+        for wk, k in zip(w, use):
+            e = edges[k]
+            blocks = {e.a: e.T_a_b[:3, :3].T, e.b: -np.eye(3)}
+            for i, Bi in blocks.items():
+                for j, Bj in blocks.items():
+                    if i in col and j in col:
+                        A[3 * col[i]:3 * col[i] + 3, 3 * col[j]:3 * col[j] + 3] += wk * Bi.T @ Bj
+                for j, Bj in blocks.items():
+                    if i in col and j not in col:  # the root's rows are known: to the right side
+                        rhs[3 * col[i]:3 * col[i] + 3] -= wk * Bi.T @ Bj @ poses[j][:3, :3].T
+        A += 1e-9 * np.eye(3 * m)
+        rows = np.linalg.solve(A, rhs)  # (3m, 3): column r holds row r of every rotation
+        for node, c in col.items():
+            poses[node][:3, :3] = _project_so3(rows[3 * c:3 * c + 3].T)
+        # translations: t_b - t_a = R_a t_ab
+        A = np.zeros((3 * m, 3 * m))
+        rhs = np.zeros(3 * m)
+        for wk, k in zip(w, use):
+            e = edges[k]
+            d = poses[e.a][:3, :3] @ e.T_a_b[:3, 3]
+            for i, s in ((e.a, -1.0), (e.b, 1.0)):
+                if i not in col:
+                    continue
+                for j, s2 in ((e.a, -1.0), (e.b, 1.0)):
+                    if j in col:
+                        A[3 * col[i]:3 * col[i] + 3, 3 * col[j]:3 * col[j] + 3] += wk * s * s2 * np.eye(3)
+                    else:
+                        rhs[3 * col[i]:3 * col[i] + 3] -= wk * s * s2 * poses[j][:3, 3]
+                rhs[3 * col[i]:3 * col[i] + 3] += wk * s * d
+        A += 1e-9 * np.eye(3 * m)
+        t = np.linalg.solve(A, rhs)
+        for node, c in col.items():
+            poses[node][:3, 3] = t[3 * c:3 * c + 3]
+    return poses
+
+
+def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: list[int],
+                  threshold: float, length_scale: float) -> dict[int, NDArray]:
+    """The same refinement through Open3D's ``global_optimization`` (Levenberg-Marquardt with
+    line-process pruning): the spanning edges (those the start fits exactly) are certain, the
+    others uncertain loop closures, as in Open3D's multiway-registration recipe. Raises
+    ImportError without Open3D."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    init = consensus_poses(n, edges, list(range(len(edges))), prune_threshold, length_scale, seed=seed)
+    nodes = sorted(poses)
+    index = {i: k for k, i in enumerate(nodes)}
     graph = reg.PoseGraph()
-    index = {}
-    for i in range(n):
-        if init[i] is not None:
-            index[i] = len(graph.nodes)
-            graph.nodes.append(reg.PoseGraphNode(init[i]))
-    res0 = edge_residuals(init, edges, length_scale)
-    for k, e in enumerate(edges):
-        if e.a not in index or e.b not in index:
-            continue
+    for i in nodes:
+        graph.nodes.append(reg.PoseGraphNode(poses[i]))
+    res0 = edge_residuals([poses.get(i) for i in range(max(nodes) + 1)], [edges[k] for k in use], length_scale)
+    for r, k in zip(res0, use):
+        e = edges[k]
         info = np.eye(6) * e.weight
         info[:3, :3] *= length_scale ** 2
-        certain = bool(res0[k] < 1e-9)  # the tree's own edges fit the initial poses exactly
         # Open3D: edge (source, target, T_target_source) with poses T_world_node.
-        graph.edges.append(reg.PoseGraphEdge(index[e.b], index[e.a], e.T_a_b, info, uncertain=not certain))
-    option = reg.GlobalOptimizationOption(max_correspondence_distance=prune_threshold / 2,
-                                          edge_prune_threshold=0.25, reference_node=index[0])
+        graph.edges.append(reg.PoseGraphEdge(index[e.b], index[e.a], e.T_a_b, info, uncertain=not r < 1e-9))
+    option = reg.GlobalOptimizationOption(max_correspondence_distance=threshold / 2,
+                                          edge_prune_threshold=0.25, reference_node=index[root])
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
                                 reg.GlobalOptimizationConvergenceCriteria(), option)
+    origin = invert_transform(np.asarray(graph.nodes[index[root]].pose))
+    out = {i: origin @ np.asarray(graph.nodes[index[i]].pose) for i in nodes}
+    out[root] = np.eye(4)
+    return out
+
+
+def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
+                    solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT) -> PoseGraphResult:
+    """Place ``n`` nodes from ``edges`` by components (see the module docstring).
+
+    Args:
+        threshold: residual (rotation angle x ``length_scale`` + translation, data units) within
+            which an edge agrees with the poses, and a triangle is closed.
+        length_scale: data units per radian of rotation error.
+        solver: "irls" (:func:`irls`) or "open3d" (:func:`refine_open3d`).
+        single_edge_weight: see :data:`SINGLE_EDGE_WEIGHT`.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
+    refine = irls if solver == "irls" else refine_open3d
+    count, tri_weight = triangle_support(n, edges, threshold, length_scale)
+    weights = np.array([e.weight for e in edges])
+    trusted = [k for k, e in enumerate(edges) if e.a != e.b and (count[k] > 0 or e.weight >= single_edge_weight)]
+    order = sorted(trusted, key=lambda k: (-tri_weight[k], -weights[k], k))
+    tree, root_of = _spanning_forest(n, edges, order)
     poses: list[NDArray | None] = [None] * n
-    for i, j in index.items():
-        poses[i] = np.asarray(graph.nodes[j].pose).copy()
-    origin = invert_transform(poses[0])
-    poses = [None if p is None else origin @ p for p in poses]
-    poses[0] = np.eye(4)  # exactly, not up to rounding
+    for root in sorted(set(root_of[[edges[k].a for k in tree]].tolist()) if tree else []):
+        members = [i for i in range(n) if root_of[i] == root]
+        start = _chain(root, members, edges, [k for k in tree if root_of[edges[k].a] == root])
+        inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
+        for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
+            poses[i] = T
     res = edge_residuals(poses, edges, length_scale)
-    inliers = [k for k in range(len(edges)) if res[k] <= prune_threshold]
-    placed = component_of_zero(n, edges, inliers)
-    poses = [p if i in placed else None for i, p in enumerate(poses)]
-    return PoseGraphResult(poses, inliers, [k for k in range(len(edges)) if k not in inliers], res)
+    agree = [k for k in range(len(edges)) if res[k] <= threshold]
+    reasons: dict[int, str] = {}
+    weak = [False] * n
+    changed = True
+    while changed:  # dropping a scan can leave a neighbour with one agreeing edge: repeat
+        changed = False
+        for i in range(n):
+            if poses[i] is None:
+                continue
+            mine = [k for k in agree if i in (edges[k].a, edges[k].b)
+                    and poses[edges[k].a] is not None and poses[edges[k].b] is not None]
+            own = [k for k, e in enumerate(edges) if i in (e.a, e.b) and e.a != e.b]
+            against = [k for k in own if k not in mine and weights[k] >= CONTRADICTING_WEIGHT]
+            if len(mine) >= 2 or (len(mine) == 1 and weights[mine[0]] >= single_edge_weight and not against):
+                weak[i] = len(mine) == 1
+                continue
+            if not mine:
+                reasons[i] = f"none of its {len(own)} registrations agrees with the others' placement"
+            elif against:
+                reasons[i] = (f"its registrations disagree: one agrees with the others' placement, {len(against)} "
+                              f"confident ones do not")
+            else:
+                reasons[i] = (f"held by one registration that no loop checks, of confidence "
+                              f"{weights[mine[0]]:.2f} < {single_edge_weight}")
+            poses[i], changed = None, True
+    for i in range(n):
+        own = [k for k, e in enumerate(edges) if i in (e.a, e.b) and e.a != e.b]
+        if poses[i] is not None or i in reasons:
+            continue
+        if not own:
+            reasons[i] = "no registration with any other scan"
+        else:
+            best = max(own, key=lambda k: weights[k])
+            reasons[i] = (f"no registration of it closes a loop with two others, and none is confident enough "
+                          f"alone (best confidence {weights[best]:.2f} < {single_edge_weight})")
+    # components of the agreeing edges between placed nodes, largest first
+    kept = [k for k in agree if poses[edges[k].a] is not None and poses[edges[k].b] is not None]
+    labels = _components(n, [(edges[k].a, edges[k].b) for k in kept])
+    groups = sorted({int(labels[i]) for i in range(n) if poses[i] is not None},
+                    key=lambda g: (-int(np.sum((labels == g) & np.array([p is not None for p in poses]))),
+                                   int(np.flatnonzero(labels == g)[0])))
+    component: list[int | None] = [None] * n
+    anchors: list[int] = []
+    out: list[NDArray | None] = [None] * n
+    for c, g in enumerate(groups):
+        members = [i for i in range(n) if labels[i] == g and poses[i] is not None]
+        anchor = members[0]
+        anchors.append(anchor)
+        to_anchor = invert_transform(poses[anchor])
+        for i in members:
+            component[i] = c
+            out[i] = to_anchor @ poses[i]
+        out[anchor] = np.eye(4)
+    support = np.zeros(n, dtype=np.int64)
+    for k in kept:
+        support[edges[k].a] += 1
+        support[edges[k].b] += 1
+    uncertainty: list[tuple[float, float] | None] = [None] * n
+    for i in range(n):
+        if out[i] is None:
+            continue
+        errs = [_error(invert_transform(edges[k].T_a_b) @ invert_transform(out[edges[k].a]) @ out[edges[k].b], 1.0)
+                for k in kept if i in (edges[k].a, edges[k].b)]
+        rot = float(np.sqrt(np.mean([np.rad2deg(r) ** 2 for r, _ in errs])))
+        uncertainty[i] = (rot, float(np.sqrt(np.mean([t ** 2 for _, t in errs]))))
+    final = edge_residuals(out, edges, length_scale)
+    final[[k for k, e in enumerate(edges) if component[e.a] != component[e.b]]] = np.nan  # other frames
+    rejected = [k for k in range(len(edges)) if k not in set(kept)]
+    return PoseGraphResult(out, component, anchors, support, [w and c is not None for w, c in zip(weak, component)],
+                           uncertainty, kept, rejected, final, count, reasons)

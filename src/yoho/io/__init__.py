@@ -12,6 +12,7 @@ from yoho.io.logs import (
 from yoho.io.pointclouds import (
     LARGE_CLOUD_POINTS,
     SUPPORTED_SUFFIXES,
+    check_writable,
     count_points,
     iter_point_chunks,
     read_point_cloud,
@@ -23,5 +24,5 @@ from yoho.io.pointclouds import (
 __all__ = [
     "LogRecord", "read_info", "read_log", "read_transform", "write_info", "write_log",
     "write_transform", "SUPPORTED_SUFFIXES", "read_point_cloud", "validate_points", "write_ply",
-    "LARGE_CLOUD_POINTS", "count_points", "iter_point_chunks", "read_voxelised",
+    "LARGE_CLOUD_POINTS", "check_writable", "count_points", "iter_point_chunks", "read_voxelised",
 ]

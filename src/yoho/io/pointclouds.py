@@ -6,6 +6,8 @@ Every reader returns an (N, 3) float64 array of x, y, z (other fields are droppe
 
 from __future__ import annotations
 
+import os
+
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -312,3 +314,17 @@ def validate_points(points: NDArray, name: str = "points", min_points: int = 3) 
     if len(pts) < min_points:
         raise InputError(f"{name}: only {len(pts)} valid points; at least {min_points} are needed")
     return pts
+
+
+def check_writable(path: str | Path, what: str = "output") -> None:
+    """Raise InputError unless ``path`` can be written: its folder exists and is writable, and
+    it is not a folder itself. Called before any work, so that a long run never ends in a
+    failed write."""
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise InputError(f"{what} {p} is a folder; give a file name")
+    if not parent.is_dir():
+        raise InputError(f"{what} {p}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise InputError(f"{what} {p}: not writable")
