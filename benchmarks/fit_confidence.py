@@ -8,8 +8,9 @@ One command refits it after the descriptor weights change:
 
 Examples:
 * every RR pair of the ``--pairs`` files (written by ``benchmarks/compare.py --pairs-out`` with
-  ``--refines icp``, on scenes the descriptor weights did not train on), labelled by the 3DMatch
-  RR test, with the given ``--method`` (default yoho-o);
+  ``--refines icp``, or ``yoho benchmark --refine icp --out``, on scenes the descriptor weights
+  did not train on), labelled by the 3DMatch RR test, with the given ``--method`` (default
+  yoho-o), each with the evidence the harness records (:class:`yoho.confidence.Evidence`);
 * negatives that a user meets: fragments of *different* scenes, and fragments of one scene that
   do not overlap at all (by their world poses), registered here with the weights that scored
   each file (recorded in the pairs' config, passed as ``--pair-weights`` in the same order).
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from yoho.confidence import feature_vector, fit, precision_recall, reliability
+from yoho.confidence import FEATURES, Evidence, feature_vector, fit, precision_recall, reliability
 from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
@@ -48,11 +49,10 @@ def _records(path: str) -> list[dict]:
 def _rows_from_pairs(path: str, method: str) -> list[dict]:
     rows = []
     for r in _records(path):
-        if r["method"] != method or "success" not in r or r.get("icp_fitness") is None:
+        if r["method"] != method or "success" not in r or r.get("icp_fitness") is None or "evidence" not in r:
             continue
         rows.append({"scene": r["scene"], "kind": r["benchmark"], "label": int(r["success"]),
-                     "x": feature_vector(r["n_inliers"], r["n_inliers"] / max(1, r["n_correspondences"]),
-                                         r["icp_fitness"], r["icp_rmse"], VOXEL).tolist()})
+                     "x": feature_vector(Evidence(**r["evidence"]), VOXEL, FEATURES).tolist()})
     return rows
 
 
@@ -107,10 +107,9 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
         fb, cb, _ = load(sb, kb)
         out = method.register(fb, fa, seed=int(rng.integers(1 << 30)))
         icp = refine_icp(cb, ca, out.T_target_source)
-        n_corr = len(out.correspondences)
+        ev = Evidence(out.num_inliers, len(out.correspondences), icp.fitness, icp.rmse, **out.info["evidence"])
         rows.append({"scene": scene_name, "kind": kind, "label": 0,
-                     "x": feature_vector(out.num_inliers, out.num_inliers / max(1, n_corr), icp.fitness,
-                                         icp.rmse, VOXEL).tolist()})
+                     "x": feature_vector(ev, VOXEL, FEATURES).tolist()})
     return rows
 
 

@@ -38,7 +38,7 @@ from fit_confidence import plot_reliability
 from yoho import __version__
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark, score_records
 from yoho.cli_register import positive_int
-from yoho.confidence import ConfidenceModel, assess, precision_recall, reliability
+from yoho.confidence import ConfidenceModel, Evidence, assess, precision_recall, reliability
 from yoho.datasets import find_bunny_scans, load_benchmark, load_bunny_scans
 from yoho.errors import InputError
 from yoho.features import bin_patches, pca_local_frames
@@ -542,9 +542,8 @@ def section_failures(suite: Suite, figures: Path) -> dict:
     probs, labels = [], []
     for bench_name in BENCHMARKS:
         for r in _main_run(suite, "yoho-o", 1000, bench_name)["records"]:
-            if "success" in r and r.get("icp_fitness") is not None:
-                verdict = assess(r["n_inliers"], r["n_correspondences"], r["icp_fitness"], r["icp_rmse"],
-                                 REFERENCE_VOXEL, model=model)
+            if "success" in r and r.get("icp_fitness") is not None and "evidence" in r:
+                verdict = assess(Evidence(**r["evidence"]), REFERENCE_VOXEL, model=model)
                 probs.append(verdict.confidence)
                 labels.append(int(r["success"]))
     p, y = np.array(probs), np.array(labels)

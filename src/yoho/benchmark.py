@@ -24,7 +24,8 @@ from tqdm import tqdm
 
 from yoho import __version__
 from yoho.datasets import BenchmarkScene, RegistrationBenchmark, load_benchmark
-from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud, refine_icp
+from yoho.confidence import Evidence, assess
+from yoho.icp import IcpCloud, alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
 from yoho.methods import PairOutcome, RegistrationMethod
 from yoho.parallel import Runner, one_thread, open_spilled, runner, spill_arrays
 from yoho.metrics import (
@@ -189,6 +190,14 @@ def _summary(ir: list[float], success: list[bool], rre: list[float], rte: list[f
     }
 
 
+def _confidence(outcome: PairOutcome, evidence: dict, fitness: float, rmse: float | None,
+                voxel_size: float) -> dict:
+    """The pair's calibrated confidence (as ``register`` reports it) and the evidence behind it."""
+    ev = Evidence(outcome.num_inliers, len(outcome.correspondences), fitness, rmse, **evidence)
+    verdict = assess(ev, voxel_size)
+    return {"confidence": verdict.confidence, "confident": verdict.confident, "evidence": ev.to_dict()}
+
+
 def _pose_scores(T_est: np.ndarray, T_gt: np.ndarray, info, pair) -> dict:
     """The estimate (4 x 4, as a list), its RRE / RTE and, for pairs that count for RR, its RMSE
     and success."""
@@ -279,10 +288,15 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                               **_pose_scores(outcome.T_target_source, T_gt, info, pair)}
                     if pair_hook is not None:
                         record.update(pair_hook(src, tgt, outcome, T_gt))
-                    if refine == "icp":
+                    evidence = outcome.info.get("evidence")
+                    if refine == "icp" or evidence is not None:
                         for k in (pair.i, pair.j):  # prepared once per fragment, outside the timing
                             if k not in icp_clouds:
                                 icp_clouds[k] = prepare_icp_cloud(bench.load_fragment(scene, k), icp_voxel)
+                    if evidence is not None and refine != "icp":  # the confidence as register gives it
+                        record.update(_confidence(outcome, evidence, *alignment_fitness(
+                            icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source), icp_voxel))
+                    if refine == "icp":
                         t0 = time.perf_counter()
                         icp = one_thread(refine_icp, icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source)
                         icp_seconds.append(time.perf_counter() - t0)
@@ -290,6 +304,8 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                         record = {**record, "unrefined": _pose_scores(outcome.T_target_source, T_gt, info, pair),
                                   **_pose_scores(icp.T_target_source, T_gt, info, pair),
                                   "icp_fitness": icp.fitness, "icp_rmse": icp.rmse}
+                        if evidence is not None:
+                            record.update(_confidence(outcome, evidence, icp.fitness, icp.rmse, icp_voxel))
                     pairs_out.append(record)
     scored = score_records(pairs_out, [s.name for s in chosen])
     if refine == "icp":

@@ -27,8 +27,8 @@ from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
-                           resolve_voxel_size)
+from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, evidence_of, overlap_verifier,
+                           ransac_evidence, resolve_voxel_size)
 from yoho.pointops import voxel_downsample
 from yoho.posegraph import SOLVERS, Edge, PoseGraphResult, solve_multiview
 
@@ -63,16 +63,17 @@ class PairRecord:
     confidence: float  # calibrated probability that T_a_b is right (yoho.confidence)
     confident: bool  # confidence >= the confidence threshold
     icp_rmse: float | None = None
+    evidence: dict = field(default_factory=dict)  # yoho.confidence.Evidence as a dict
 
     def to_dict(self) -> dict:
         return {"a": self.a, "b": self.b, "T_a_b": self.T_a_b.tolist(), "num_inliers": self.num_inliers,
                 "inlier_ratio": self.inlier_ratio, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
-                "confidence": self.confidence, "confident": self.confident}
+                "confidence": self.confidence, "confident": self.confident, "evidence": self.evidence}
 
     @classmethod
     def from_dict(cls, d: dict) -> "PairRecord":
         return cls(d["a"], d["b"], np.array(d["T_a_b"], dtype=np.float64), d["num_inliers"], d["inlier_ratio"],
-                   d["icp_fitness"], d["confidence"], d["confident"], d.get("icp_rmse"))
+                   d["icp_fitness"], d["confidence"], d["confident"], d.get("icp_rmse"), d.get("evidence", {}))
 
 
 @dataclass
@@ -205,12 +206,15 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     """Register scan b onto scan a (``T_a_b``) and assess it."""
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
-    res, _ = estimate(_networks(weights), fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed,
-                      overlap_verifier(fb, fa, cfg))
+    nets = _networks(weights)
+    verify = overlap_verifier(fb, fa, cfg)
+    res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify)
+    extra = ransac_evidence(nets, fb, fa, corr, res, verify)
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
-    verdict = assess(res.num_inliers, len(corr), fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    evidence = evidence_of(res, len(corr), extra, fitness, rmse)
+    verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
-                      verdict.confidence, verdict.confident, rmse)
+                      verdict.confidence, verdict.confident, rmse, evidence.to_dict())
 
 
 def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,

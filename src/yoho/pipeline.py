@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.confidence import assess
+from yoho.confidence import AGREEMENT_DEG, Evidence, assess
 from yoho.errors import InputError
 from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
@@ -221,6 +221,35 @@ def overlap_verifier(source: Features, target: Features, config: YohoConfig) -> 
     return OverlapVerifier(source["cloud"], target["cloud"], config.overlap_distance)
 
 
+AGREEMENT_INLIERS = 256  # inliers whose local rotations are checked against the global one
+
+
+def ransac_evidence(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
+                    res: RansacResult, verify: OverlapVerifier | None) -> dict:
+    """What a RANSAC result offers the confidence besides its inliers (see
+    :class:`yoho.confidence.Evidence`): overlap, inlier spread (data units), runner-up inliers
+    and the rotation agreement of the first ``AGREEMENT_INLIERS`` inliers."""
+    T = res.T_target_source
+    inl = np.flatnonzero(res.inliers)
+    spread = 0.0
+    if len(inl) >= 3:
+        pts = source["keypoints"][corr[inl, 0]].astype(np.float64)
+        spread = float(np.sqrt(max(np.linalg.eigvalsh(np.cov(pts.T))[1], 0.0)))
+    agreement = 0.0
+    if len(inl):
+        R = one_shot_rotations(networks, source, target, corr[inl[:AGREEMENT_INLIERS]])
+        cos = (np.einsum("cij,ij->c", R, T[:3, :3]) - 1.0) / 2.0
+        agreement = float(np.mean(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= AGREEMENT_DEG))
+    return {"overlap": verify(T) if verify is not None else 0.0, "inlier_spread": spread,
+            "runner_up": int(res.runner_up), "rotation_agreement": agreement}
+
+
+def evidence_of(res: RansacResult, n_corr: int, extra: dict, fitness: float, rmse: float | None) -> Evidence:
+    """The :class:`yoho.confidence.Evidence` of a registration from its RANSAC result, the
+    :func:`ransac_evidence` dict and the final alignment's fitness and residual."""
+    return Evidence(res.num_inliers, n_corr, fitness, rmse, **extra)
+
+
 def estimate(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
              method: str, threshold: float, iters: int, seed: int,
              verify: OverlapVerifier | None = None) -> tuple[RansacResult, dict]:
@@ -281,9 +310,10 @@ class YohoMethod:
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
         corr = mutual_nearest_neighbours(source["descriptors"], target["descriptors"])
+        verify = overlap_verifier(source, target, self.config_)
         res, info = estimate(self.extractor.networks, source, target, corr, self.name,
-                             self.config_.inlier_threshold, self.config_.iters, seed,
-                             overlap_verifier(source, target, self.config_))
+                             self.config_.inlier_threshold, self.config_.iters, seed, verify)
+        info["evidence"] = ransac_evidence(self.extractor.networks, source, target, corr, res, verify)
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
 
@@ -369,8 +399,10 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     t1 = time.perf_counter()
     corr = mutual_nearest_neighbours(src_f["descriptors"], tgt_f["descriptors"])
     t2 = time.perf_counter()
+    verify = overlap_verifier(src_f, tgt_f, cfg)
     res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
-                         iters, seed, overlap_verifier(src_f, tgt_f, cfg))
+                         iters, seed, verify)
+    extra = ransac_evidence(extractor.networks, src_f, tgt_f, corr, res, verify)
     t3 = time.perf_counter()
     T = res.T_target_source
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
@@ -381,7 +413,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         timings["icp_s"] = time.perf_counter() - t3
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    verdict = assess(res.num_inliers, n_corr, fitness, rmse, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    evidence = evidence_of(res, n_corr, extra, fitness, rmse)
+    verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
     conditioning = overlap_conditioning(src_icp, tgt_icp, T)
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message

@@ -29,11 +29,17 @@ VERIFY_SOURCE_POINTS = 5000  # source points an OverlapVerifier tests (a seeded 
 
 @dataclass
 class RansacResult:
-    """T_target_source, the inlier mask over correspondences, and search statistics."""
+    """T_target_source, the inlier mask over correspondences, and search statistics.
+
+    ``runner_up`` is the most inliers of a hypothesis far from the result (its rotation more
+    than ``FAR_ROTATION_DEG`` away, or the correspondences' centroid moved more than
+    ``FAR_THRESHOLDS`` inlier thresholds apart): a second, different answer that the data
+    nearly supports as well makes the result ambiguous."""
 
     T_target_source: NDArray[np.float64]
     inliers: NDArray[np.bool_]
     num_hypotheses: int
+    runner_up: int = 0
 
     @property
     def num_inliers(self) -> int:
@@ -100,6 +106,24 @@ def _inlier_mask(T: NDArray, source: NDArray, target: NDArray, threshold: float)
     return d < threshold
 
 
+FAR_ROTATION_DEG = 15.0
+FAR_THRESHOLDS = 5.0
+
+
+def runner_up_inliers(rotations: NDArray, translations: NDArray, counts: NDArray, T: NDArray,
+                      source: NDArray, threshold: float) -> int:
+    """The most inliers (``counts`` (H,)) among hypotheses (H, 3, 3), (H, 3) far from T (see
+    :class:`RansacResult`); 0 when none is far."""
+    if len(rotations) == 0:
+        return 0
+    cos = (np.einsum("hij,ij->h", rotations, T[:3, :3]) - 1.0) / 2.0
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    c = source.mean(axis=0)
+    moved = rotations @ c + translations - (T[:3, :3] @ c + T[:3, 3])
+    far = (angle > FAR_ROTATION_DEG) | (np.linalg.norm(moved, axis=1) > FAR_THRESHOLDS * threshold)
+    return int(counts[far].max()) if far.any() else 0
+
+
 REFIT_WIDEN = 3.0
 """First-refit threshold of the local optimisation, in multiples of the inlier threshold
 (chosen on the validation scene: 1, 2 and 3 were tried; 3 helped YOHO-O on 3DLoMatch most)."""
@@ -151,7 +175,8 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
         score = inliers.sum() * (verify(T) if verify is not None else 1.0)
         if best is None or score > best[2]:
             best = (T, inliers, score)
-    return RansacResult(best[0], best[1], len(rotations))
+    runner_up = runner_up_inliers(rotations, translations, counts, best[0], source, threshold)
+    return RansacResult(best[0], best[1], len(rotations), runner_up)
 
 
 def _empty(n: int) -> RansacResult:
