@@ -15,12 +15,13 @@ $(VENV)/.core: pyproject.toml $(BIN)/python
 	$(BIN)/python -m pip install -q -e .
 	touch $@
 
-# Test install: adds pytest, torch (the CPU wheel, for the numpy-vs-torch checks) and Open3D.
+# Test install: adds pytest, torch (the CPU wheel, for the numpy-vs-torch checks), Open3D, laspy
+# and KISS-Matcher.
 $(VENV)/.test: pyproject.toml $(VENV)/.core
 	@# Open3D needs libusb-1.0; install it where we can (root on Debian/Ubuntu).
 	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0 && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 		apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq libusb-1.0-0) >/dev/null 2>&1 || true; fi
-	$(BIN)/python -m pip install -q -e '.[test,train,baselines,plot,distributed]'
+	$(BIN)/python -m pip install -q -e '.[test,train,baselines,plot,distributed,las,kiss]'
 	touch $@
 
 demo: $(VENV)/.core

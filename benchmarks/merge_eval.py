@@ -5,7 +5,11 @@ For each scene: merge its first ``--first`` fragments (or all with ``--first 0``
 component) with the truth relative to the scene's frame (its first scan): the fraction of all
 fragments but that one placed within 0.2 m and 5 degrees, the count placed wrongly (beyond
 15 degrees or 0.5 m), the absolute trajectory error (RMS translation error over placed
-fragments), further components and the time.
+fragments), further components and the time. Beside them, the ceiling that the fragment poses
+themselves allow: the same solve on only the registrations that are right by the truth (within
+0.2 m and 5 degrees). The poses of some scenes disagree with their fragments' geometry by a
+degree or two (the right registrations agree with each other far better than with them), so
+along a chain of scans the truth drifts away from any consistent solution.
 
     python benchmarks/merge_eval.py --data ../shared/data/3dmatch_test_predator \
         --scenes SCENE --first 20 --weights W.npz --out benchmarks/results/merge.json
@@ -37,6 +41,11 @@ CORRECT = (5.0, 0.2)  # degrees, metres
 WRONG = (15.0, 0.5)
 
 
+def _within(T, T_gt, limits) -> bool:
+    rre, rte = transform_errors(T, T_gt)
+    return bool(rre <= limits[0] and rte <= limits[1])
+
+
 def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str) -> str:
     sha = hashlib.sha1(Path(weights or DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12]
     text = json.dumps([scene, ids, sha, "yoho-o", seed, refine])
@@ -64,6 +73,12 @@ def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, sol
                                           "pairs": [p.to_dict() for p in res.pairs]}) + "\n")
     seconds = time.perf_counter() - t0
     anchor = res.anchors[0] if res.anchors else 0
+    right = [p for p in res.pairs
+             if _within(p.T_a_b, invert_transform(truth[p.a]) @ truth[p.b], CORRECT)]
+    ceiling = place_scans(clouds, right, REFERENCE_VOXEL, solver)
+    c_anchor = ceiling.anchors[0] if ceiling.anchors else 0
+    ceiling_right = sum(_within(ceiling.T_world_scan[n], invert_transform(truth[c_anchor]) @ truth[n], CORRECT)
+                        for n in range(len(ids)) if ceiling.connected[n] and n != c_anchor)
     rows, errs = [], []
     for n, k in enumerate(ids):
         if not res.connected[n]:
@@ -94,6 +109,7 @@ def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, sol
             "correct": sum(r.get("correct", False) for r in others),
             "correct_fraction": float(np.mean([r.get("correct", False) for r in others])) if others else float("nan"),
             "wrongly_placed": sum(r.get("wrong", False) for r in others),
+            "right_registrations": len(right), "ceiling_correct": int(ceiling_right),
             "between": sum(r["placed"] and not r["correct"] and not r["wrong"] for r in others),
             "weak": sum(r.get("weak", False) for r in others),
             "ATE_m": float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan"),
@@ -129,14 +145,18 @@ def main(argv=None) -> int:
         n = r["n_fragments"] - 1
         print(f"{scene.name[:40]:40s} {r['n_fragments']:3d} fragments: {r['placed']} of {n} placed, "
               f"{r['correct']} right ({r['correct_fraction']:.2f}), {r['between']} between, "
-              f"{r['wrongly_placed']} wrong, {r['weak']} weak, ATE {r['ATE_m']:.3f} m, {r['seconds']:.0f} s "
+              f"{r['wrongly_placed']} wrong, {r['weak']} weak, ATE {r['ATE_m']:.3f} m; ceiling {r['ceiling_correct']} "
+              f"right from the {r['right_registrations']} right registrations; {r['seconds']:.0f} s "
               f"({r['n_pairs_registered']} pairs, {r['edges_rejected']} edges rejected, "
               f"{len(r['further_components'])} further components)", flush=True)
     if out["scenes"]:
         tot = sum(r["n_fragments"] - 1 for r in out["scenes"])
         out["total"] = {"fragments_besides_frames": tot, "correct": sum(r["correct"] for r in out["scenes"]),
-                        "wrong": sum(r["wrongly_placed"] for r in out["scenes"])}
-        print(f"all: {out['total']['correct']} of {tot} right, {out['total']['wrong']} wrong")
+                        "wrong": sum(r["wrongly_placed"] for r in out["scenes"]),
+                        "ceiling_correct": sum(r["ceiling_correct"] for r in out["scenes"])}
+        t = out["total"]
+        print(f"all: {t['correct']} of {tot} right ({t['correct'] / tot:.2f}), {t['wrong']} wrong; "
+              f"ceiling {t['ceiling_correct']}")
     write_report(args.out, out)
     return 0
 

@@ -161,3 +161,23 @@ def test_sampled_keypoints_and_pair_hook(tiny):
     for pair in load_benchmark(root).scenes[0].pairs:
         assert np.allclose(bench_gt[(pair.i, pair.j)], pair.T_target_source, atol=1e-6)
     assert full["timing"]["registration_s_total"] > 0 and full["timing"]["feature_s_total"] > 0
+
+
+def test_an_unscorable_information_block_is_warned_and_counted_not_failed(tiny, tmp_path):
+    """A gt.info block of zeros (one held-out 3DLoMatch pair has one) cannot score its pair:
+    the run warns, leaves it out of RR and counts it, instead of a silent NaN failure."""
+    from dataclasses import replace
+
+    from yoho.io import read_info, write_info
+
+    root, by_hash = tiny
+    for path in root.rglob("gt.info"):
+        recs = read_info(path)
+        recs = [replace(r, matrix=np.zeros((6, 6))) if (r.i, r.j) == (0, 2) else r for r in recs]
+        write_info(path, recs)
+    with pytest.warns(UserWarning, match="cannot be scored"):
+        res = run_benchmark(root, "3DMatch", OracleMethod(by_hash), cache_dir=None, progress=False)
+    assert res["n_unscorable_pairs"] == 1 and res["pooled"]["n_unscorable"] == 1
+    rec = next(r for r in res["pairs"] if (r["i"], r["j"]) == (0, 2))
+    assert rec["unscorable"] and "success" not in rec
+    assert res["pooled"]["RR"] == 1.0 and res["pooled"]["n_rr_pairs"] == 2

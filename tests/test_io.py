@@ -183,3 +183,67 @@ def test_large_clouds_are_read_voxelised_by_the_command_line(tmp_path, rng, monk
     with pytest.warns(UserWarning, match="auto"):
         (_, _), auto = _load_clouds([str(tmp_path / "big.npy"), str(tmp_path / "small.npy")], "auto")
     assert isinstance(auto, float) and auto > 0
+
+
+def _write_las(path, xyz, offset, scale=0.001, compressed=False):
+    laspy = pytest.importorskip("laspy")
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.offsets = np.asarray(offset, dtype=np.float64)
+    header.scales = np.array([scale] * 3)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    las.write(str(path))
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+def test_las_and_laz_keep_large_coordinates_in_float64(tmp_path, rng, suffix):
+    """UTM-sized coordinates: the header's scale and offset are applied in float64, so points
+    come back to the file's 1 mm resolution (float32 would round them to decimetres)."""
+    laspy = pytest.importorskip("laspy")
+    if suffix == ".laz" and not laspy.LazBackend.detect_available():
+        pytest.skip("no LAZ backend")
+    from yoho.io import count_points, iter_point_chunks, read_voxelised
+
+    origin = np.array([512345.0, 4123456.0, 250.0])
+    xyz = origin + rng.uniform(0, 20, size=(5000, 3))
+    p = tmp_path / f"scan{suffix}"
+    _write_las(p, xyz, origin)
+    back = read_point_cloud(p)
+    assert back.dtype == np.float64 and back.shape == (5000, 3)
+    np.testing.assert_allclose(back, xyz, atol=6e-4, rtol=0)
+    assert count_points(p) == 5000
+    chunks = list(iter_point_chunks(p, chunk=1200))
+    assert [len(c) for c in chunks] == [1200] * 4 + [200]
+    np.testing.assert_allclose(np.concatenate(chunks), back)
+    assert len(np.concatenate(list(iter_point_chunks(p, chunk=1000, stride=5)))) == 1000
+    vox = read_voxelised(p, 1.0, chunk=700)
+    assert len(vox) < 5000 and np.all(np.abs(vox - origin - 10) <= 10.5)
+
+
+def test_las_without_laspy_names_the_extra(tmp_path, monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_laspy(name, *a, **k):
+        if name == "laspy":
+            raise ImportError("no laspy")
+        return real(name, *a, **k)
+
+    (tmp_path / "a.las").write_bytes(b"LASF" + bytes(300))
+    monkeypatch.setattr(builtins, "__import__", no_laspy)
+    with pytest.raises(InputError, match=r"yoho\[las\]"):
+        read_point_cloud(tmp_path / "a.las")
+
+
+def test_not_a_las_file_is_one_line(tmp_path):
+    pytest.importorskip("laspy")
+    (tmp_path / "bad.las").write_bytes(b"nonsense" * 20)
+    with pytest.raises(InputError, match="bad.las"):
+        read_point_cloud(tmp_path / "bad.las")
+
+
+def test_write_ply_keeps_large_coordinates(tmp_path):
+    pts = np.array([[512345.123, 4123456.789, 250.5], [512346.001, 4123457.002, 251.0]])
+    write_ply(tmp_path / "g.ply", pts)
+    np.testing.assert_allclose(read_point_cloud(tmp_path / "g.ply"), pts, atol=1e-6)

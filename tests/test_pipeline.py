@@ -157,7 +157,7 @@ def test_cli_merge_writes_poses_json_and_names_the_unplaced(tmp_path, capsys, rn
 
 def _true_records(poses, n, rng, wrong=()):
     """PairRecords of every pair of ``n`` scans from the true poses, with small noise and
-    confidence 0.6; the pairs in ``wrong`` get a gross error and confidence 0.95."""
+    confidence 0.85; the pairs in ``wrong`` get a gross error and confidence 0.95."""
     from yoho.geometry import invert_transform, make_transform, random_rotations
     from yoho.multiway import PairRecord
 
@@ -165,7 +165,7 @@ def _true_records(poses, n, rng, wrong=()):
     for a in range(n):
         for b in range(a + 1, n):
             T = invert_transform(poses[a]) @ poses[b] @ make_transform(np.eye(3), rng.normal(size=3) * 0.005)
-            conf = 0.6
+            conf = 0.85
             if (a, b) in wrong:
                 T, conf = make_transform(random_rotations(1, rng)[0], rng.uniform(-1, 1, 3)) @ T, 0.95
             out.append(PairRecord(a, b, T, 60, 0.1, 0.5, conf, conf >= 0.5, 0.01))
@@ -269,3 +269,18 @@ def test_refined_rotations_feed_the_regressor_the_coarsely_aligned_source(rng):
                          G.permute_group_feature(src["f0"][i:i + 1].astype(np.float32), g),
                          G.permute_group_feature(src["fl"][i:i + 1].astype(np.float32), g))
         np.testing.assert_allclose(rot, quaternion_to_matrix(q)[0] @ G.ROTATIONS[g], atol=1e-6)
+
+
+def test_georeferenced_coordinates_register_as_well_as_local_ones():
+    """UTM-sized coordinates (float32 would round them to decimetres) give the transform of the
+    clouds near the origin, moved into the georeferenced frames. Compared on the points, since
+    far from the origin a tiny rotation difference is a large translation difference."""
+    ex = example_pair(seed=0)
+    offset = np.array([512345.0, 4123456.0, 250.0])
+    local = register(ex.source, ex.target, seed=0)
+    geo = register(ex.source + offset, ex.target + offset, seed=0)
+    assert geo.confident
+    moved_geo = apply_transform(geo.T_target_source, ex.source + offset) - offset
+    np.testing.assert_allclose(moved_geo, apply_transform(local.T_target_source, ex.source), atol=0.01)
+    err = np.linalg.norm(moved_geo - apply_transform(ex.T_target_source, ex.source), axis=1)
+    assert np.sqrt(np.mean(err ** 2)) < 0.05

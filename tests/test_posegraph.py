@@ -24,7 +24,7 @@ def _noisy(T, rng, noise_deg, noise_m):
 
 
 def scene_graph(n=8, steps=(1, 2), noise_deg=0.5, noise_m=0.01, wrong=(), wrong_weight=0.95, seed=0):
-    """Scans on a ring; edges between neighbours ``steps`` apart, noisy, weight 0.7; the edges
+    """Scans on a ring; edges between neighbours ``steps`` apart, noisy, weight 0.85; the edges
     listed in ``wrong`` get a gross error and a *higher* weight than the right ones."""
     rng = np.random.default_rng(seed)
     rots = random_rotations(n, rng)
@@ -33,7 +33,7 @@ def scene_graph(n=8, steps=(1, 2), noise_deg=0.5, noise_m=0.01, wrong=(), wrong_
     for a in range(n):
         for step in steps:
             b = (a + step) % n
-            edges.append(Edge(a, b, _noisy(invert_transform(truth[a]) @ truth[b], rng, noise_deg, noise_m), 0.7))
+            edges.append(Edge(a, b, _noisy(invert_transform(truth[a]) @ truth[b], rng, noise_deg, noise_m), 0.85))
     for k in wrong:
         e = edges[k]
         edges[k] = Edge(e.a, e.b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)) @ e.T_a_b,
@@ -73,7 +73,8 @@ def test_wrong_edges_are_rejected_by_cycle_consistency(solver):
 
 
 def test_many_wrong_edges_among_all_pairs():
-    """All pairs of 10 scans, a third of them wrong and more trusted: every scan placed right."""
+    """All pairs of 10 scans, a third of them wrong (with confidences above one half): every
+    scan placed right, every wrong edge rejected."""
     rng = np.random.default_rng(4)
     n = 10
     truth = [np.eye(4)] + [make_transform(r, rng.uniform(-3, 3, 3)) for r in random_rotations(n - 1, rng)]
@@ -82,14 +83,28 @@ def test_many_wrong_edges_among_all_pairs():
         for b in range(a + 1, n):
             T = _noisy(invert_transform(truth[a]) @ truth[b], rng, 0.5, 0.01)
             if rng.random() < 1 / 3:
-                edges.append(Edge(a, b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.9))
+                edges.append(Edge(a, b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.6))
             else:
-                edges.append(Edge(a, b, T, 0.6))
+                edges.append(Edge(a, b, T, 0.85))
     res = solve_multiview(n, edges, threshold=0.3)
     assert res.component == [0] * n and not res.reasons
     _check_poses(res, truth, range(n))
-    wrong = {k for k, e in enumerate(edges) if e.weight == 0.9}
+    wrong = {k for k, e in enumerate(edges) if e.weight == 0.6}
     assert wrong <= set(res.rejected_edges)
+
+
+def test_a_scan_whose_confident_registrations_mostly_disagree_is_not_placed():
+    """Scan 5's four registrations: one right, three wrong and more confident. It is left out
+    with the reason, rather than placed on either."""
+    truth, edges = scene_graph(n=8, steps=(1, 2))
+    rng = np.random.default_rng(2)
+    keep = [e for e in edges if 5 not in (e.a, e.b)]
+    right = next(e for e in edges if (e.a, e.b) == (4, 5))
+    wrong = [Edge(e.a, e.b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)) @ e.T_a_b, 0.9)
+             for e in edges if 5 in (e.a, e.b) and (e.a, e.b) != (4, 5)]
+    res = solve_multiview(8, keep + [right] + wrong, threshold=0.3)
+    assert res.component[5] is None and ("disagree" in res.reasons[5] or "agrees" in res.reasons[5])
+    assert all(res.component[k] == 0 for k in range(8) if k != 5)
 
 
 def test_scan_zero_cut_off_does_not_sink_the_scene():
@@ -98,7 +113,7 @@ def test_scan_zero_cut_off_does_not_sink_the_scene():
     edges = [e for e in edges if 0 not in (e.a, e.b)]
     edges.append(Edge(0, 1, invert_transform(truth[0]) @ truth[1], 0.5))
     res = solve_multiview(len(truth), edges, threshold=0.3)
-    assert res.component[0] is None and "closes a loop" in res.reasons[0]
+    assert res.component[0] is None and "confident enough" in res.reasons[0]
     assert res.anchors == [1] and all(c == 0 for c in res.component[1:])
     _check_poses(res, truth, range(1, 7), anchor=1)
     assert res.T_world_scan[0] is None and np.allclose(res.T_world_scan[1], np.eye(4))

@@ -12,6 +12,7 @@ import json
 import resource
 import tempfile
 import time
+import warnings
 import zlib
 from collections import OrderedDict
 from pathlib import Path
@@ -31,6 +32,7 @@ from yoho.parallel import Runner, one_thread, open_spilled, runner, spill_arrays
 from yoho.metrics import (
     counts_for_registration_recall,
     feature_match_recall,
+    information_is_scorable,
     inlier_ratio,
     rre_rte,
     transformation_rmse_sq,
@@ -204,6 +206,9 @@ def _pose_scores(T_est: np.ndarray, T_gt: np.ndarray, info, pair) -> dict:
     rre, rte = rre_rte(T_est, T_gt)
     out = {"RRE_deg": rre, "RTE_m": rte, "T_target_source": np.asarray(T_est).round(9).tolist()}
     if counts_for_registration_recall(pair.i, pair.j) and info is not None:
+        if not information_is_scorable(info):
+            out["unscorable"] = True  # left out of RR, counted, and warned about
+            return out
         rmse_sq = transformation_rmse_sq(T_est, T_gt, info)
         out.update(rmse=float(np.sqrt(max(rmse_sq, 0.0))), success=bool(rmse_sq <= RMSE_THRESHOLD_M ** 2))
     return out
@@ -213,8 +218,9 @@ def score_records(records: list[dict], scene_names: list[str]) -> dict:
     """{"mean", "pooled", "scenes"} from per-pair records (RRE/RTE over successful pairs)."""
     def summary(rows):
         ok = [r for r in rows if r.get("success")]
-        return _summary([r["IR"] for r in rows], [r["success"] for r in rows if "success" in r],
-                        [r["RRE_deg"] for r in ok], [r["RTE_m"] for r in ok])
+        return {**_summary([r["IR"] for r in rows], [r["success"] for r in rows if "success" in r],
+                           [r["RRE_deg"] for r in ok], [r["RTE_m"] for r in ok]),
+                "n_unscorable": sum(bool(r.get("unscorable")) for r in rows)}
 
     per_scene = {name: summary([r for r in records if r["scene"] == name]) for name in scene_names}
     keys = ("FMR", "IR", "RR", "RRE_deg", "RTE_m")
@@ -308,12 +314,18 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                             record.update(_confidence(outcome, evidence, icp.fitness, icp.rmse, icp_voxel))
                     pairs_out.append(record)
     scored = score_records(pairs_out, [s.name for s in chosen])
+    unscorable = [f"{r['scene']} {r['i']}-{r['j']}" for r in pairs_out if r.get("unscorable")]
+    if unscorable:
+        warnings.warn(f"{bench.name}: {len(unscorable)} pair(s) with a ground-truth information block that cannot "
+                      f"be scored (e.g. all zeros): {', '.join(unscorable)}; left out of RR and counted as "
+                      "n_unscorable_pairs")
     if refine == "icp":
         unrefined = [{**p, **p["unrefined"]} for p in pairs_out]
         scored["unrefined"] = score_records(unrefined, [s.name for s in chosen])
     return {
         "benchmark": bench.name,
         "method": method.name,
+        "n_unscorable_pairs": len(unscorable),
         **scored,
         "timing": {
             "feature_s_per_fragment_median": median(feature_seconds) if feature_seconds else None,

@@ -21,7 +21,7 @@ EXAMPLES = """examples:
 
 
 def _add_benchmark(sub) -> None:
-    from yoho.cli_register import add_parallel_options, add_refine_option, positive_int
+    from yoho.cli_register import add_parallel_options, add_refine_option, positive_float, positive_int
 
     p = sub.add_parser(
         "benchmark", help="run a method on a 3DMatch-style benchmark",
@@ -31,7 +31,14 @@ def _add_benchmark(sub) -> None:
                     "DATA/<scene>-evaluation/gt.log.")
     p.add_argument("--data", required=True, help="dataset root folder")
     p.add_argument("--benchmark", default="3DMatch", help="3DMatch or 3DLoMatch")
-    p.add_argument("--method", default="yoho-o", help="yoho-o, yoho-c, ransac or fpfh-ransac")
+    from yoho.methods import available_methods
+
+    p.add_argument("--method", default="yoho-o", choices=available_methods(),
+                   help="yoho-o, yoho-c, ransac; the peers fpfh-ransac (baselines extra) and kiss-matcher "
+                        "(kiss extra); default yoho-o")
+    p.add_argument("--voxel-size", type=positive_float, default=None,
+                   help="the method's voxel size in metres (default: its own, 0.025 for yoho methods, "
+                        "0.05 for fpfh-ransac and kiss-matcher)")
     p.add_argument("--keypoints", type=positive_int, default=5000, help="keypoints per fragment (yoho methods)")
     p.add_argument("--iters", type=positive_int, default=None,
                    help="RANSAC iterations (default: 1000 for yoho methods, 50000 for fpfh-ransac)")
@@ -58,7 +65,7 @@ def _cmd_benchmark(args) -> int:
     from yoho.methods import make_method
 
     method = make_method(args.method, iters=args.iters, num_keypoints=args.keypoints,
-                         weights=args.weights)
+                         weights=args.weights, voxel_size=args.voxel_size)
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE
     results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
                             rotated=args.rotated, seed=args.seed, cache_dir=cache,

@@ -295,6 +295,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def positive_float(text: str) -> float:
+    """argparse type: a finite length > 0 (voxel sizes)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a length, got '{text}'") from None
+    if not np.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive length, got {text}")
+    return value
+
+
 def add_parallel_options(p) -> None:
     p.add_argument("--workers", type=positive_int, default=1,
                    help="local worker processes for features and registrations (default 1); the "

@@ -1,4 +1,4 @@
-"""The interface every registration method implements, and the registry of methods by name.
+"""The interface every registration method implements, and the table of methods by name.
 
 A method turns one point cloud into cacheable features (``extract``) and two feature sets into
 a transform (``register``). The benchmark harness caches ``extract`` per fragment, so all
@@ -7,6 +7,8 @@ arrays it returns must be numpy arrays.
 
 from __future__ import annotations
 
+import importlib
+import inspect
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -46,40 +48,31 @@ class RegistrationMethod(Protocol):
     def register(self, source: Features, target: Features, seed: int) -> PairOutcome: ...
 
 
-_REGISTRY: dict[str, Callable[..., RegistrationMethod]] = {}
-
-
-def register_method(name: str):
-    """Class decorator adding a method factory to the registry under ``name``."""
-
-    def wrap(factory):
-        _REGISTRY[name] = factory
-        return factory
-
-    return wrap
+BUILTIN_METHODS: dict[str, str] = {
+    "yoho-o": "yoho.pipeline:YOHO_O",
+    "yoho-c": "yoho.pipeline:YOHO_C",
+    "ransac": "yoho.pipeline:RANSAC",
+    "fpfh-ransac": "yoho.baselines.fpfh:FpfhRansac",
+    "kiss-matcher": "yoho.baselines.kiss_matcher:KissMatcher",
+}
+"""Every method by name -> "module:factory". The modules are imported only when a method is
+made, so this module imports none of them (no circle with the pipeline that uses it)."""
 
 
 def available_methods() -> list[str]:
-    _load_builtin()
-    return sorted(_REGISTRY)
+    return sorted(BUILTIN_METHODS)
+
+
+def method_factory(name: str) -> Callable[..., RegistrationMethod]:
+    """The factory of a method by name; InputError for an unknown name."""
+    if name not in BUILTIN_METHODS:
+        raise InputError(f"unknown method '{name}'; choose from {', '.join(available_methods())}")
+    module, attr = BUILTIN_METHODS[name].split(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 def make_method(name: str, **options) -> RegistrationMethod:
     """Build a method by name; options the method does not take are ignored."""
-    _load_builtin()
-    if name not in _REGISTRY:
-        raise InputError(f"unknown method '{name}'; choose from {', '.join(sorted(_REGISTRY))}")
-    factory = _REGISTRY[name]
-    import inspect
-
+    factory = method_factory(name)
     params = inspect.signature(factory).parameters
     return factory(**{k: v for k, v in options.items() if k in params and v is not None})
-
-
-def _load_builtin() -> None:
-    # Importing the modules runs their @register_method decorators.
-    import yoho.baselines.fpfh  # noqa: F401
-    try:
-        import yoho.pipeline  # noqa: F401
-    except ImportError:  # pragma: no cover - during bootstrap of the package
-        pass

@@ -57,6 +57,16 @@ def transformation_rmse_sq(T_est: NDArray, T_gt: NDArray, information: NDArray) 
     return float(e @ info @ e / info[0, 0])
 
 
+def information_is_scorable(information: NDArray | None) -> bool:
+    """Whether a gt.info block can score a pair: finite, with a positive Info[0, 0] (the
+    normaliser of :func:`transformation_rmse_sq`). A block of zeros, which one 3DLoMatch
+    pair has, cannot: its RMSE would be 0 / 0."""
+    if information is None:
+        return False
+    info = np.asarray(information, dtype=np.float64)
+    return bool(info.shape == (6, 6) and np.isfinite(info).all() and info[0, 0] > 0)
+
+
 def is_registration_success(T_est: NDArray, T_gt: NDArray, information: NDArray,
                             threshold: float = RMSE_THRESHOLD_M) -> bool:
     """True when the RMSE proxy is within ``threshold`` (metres), i.e. <= threshold^2."""

@@ -22,14 +22,15 @@ from tqdm import tqdm
 
 from yoho.confidence import assess
 from yoho.errors import InputError
-from yoho.geometry import apply_transform
+from yoho.geometry import apply_transform, make_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
+from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, evidence_of, overlap_verifier,
                            ransac_evidence, resolve_voxel_size)
-from yoho.pointops import voxel_downsample
+from yoho.pointops import local_origin, voxel_downsample
 from yoho.posegraph import SOLVERS, Edge, PoseGraphResult, solve_multiview
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
@@ -171,13 +172,14 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         jobs = [(weights, cfg, c, seed + k, f"scan {k}", str(Path(spill) / str(k)), run.parallel)
                 for k, c in enumerate(clouds)]
         prepared = run.map(_extract_task, bar(jobs, desc="features", unit=" scans"))
-        feats = [f for f, _ in prepared]
-        icp_clouds = [c for _, c in prepared]
+        feats = [f for f, _, _ in prepared]
+        icp_clouds = [c for _, c, _ in prepared]
+        origins = [o for _, _, o in prepared]
         candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
         refs = [run.share(load_spilled(f) if scheduler else f) for f in feats]
         icp_refs = [run.share(c) for c in icp_clouds]
-        pair_jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed)
-                     for a, b in candidates]
+        pair_jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
+                      origins[a], origins[b]) for a, b in candidates]
         pairs = run.map(_pair_task, bar(pair_jobs, desc="pairs", unit=" pairs"))
         return place_scans(clouds, pairs, voxel_size, solver)
 
@@ -194,16 +196,21 @@ def _networks(weights: str | None) -> YohoNetworks:
 
 
 def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str, spill_stem: str,
-                  by_path: bool) -> tuple[dict, IcpCloud]:
+                  by_path: bool) -> tuple[dict, IcpCloud, NDArray]:
     """Features of one scan, its group features spilled to ``spill_stem`` (referenced by path
-    when ``by_path``, for other processes), and the scan prepared for ICP."""
-    feats = YohoExtractor(_networks(weights), cfg).extract(cloud, seed, name)
-    return spill_arrays(feats, Path(spill_stem), by_path), prepare_icp_cloud(cloud, cfg.voxel_size)
+    when ``by_path``, for other processes), and the scan prepared for ICP, both computed with
+    the scan moved to its local origin (:func:`yoho.pointops.local_origin`), and that origin."""
+    pts = validate_points(cloud, name)
+    origin = local_origin(pts, cfg.voxel_size)
+    pts = pts - origin
+    feats = YohoExtractor(_networks(weights), cfg).extract(pts, seed, name)
+    return spill_arrays(feats, Path(spill_stem), by_path), prepare_icp_cloud(pts, cfg.voxel_size), origin
 
 
 def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,
-               a: int, b: int, seed: int) -> PairRecord:
-    """Register scan b onto scan a (``T_a_b``) and assess it."""
+               a: int, b: int, seed: int, origin_a: NDArray, origin_b: NDArray) -> PairRecord:
+    """Register scan b onto scan a (``T_a_b``, between the scans' own frames, computed between
+    their local origins) and assess it."""
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
     nets = _networks(weights)
@@ -213,6 +220,7 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
     evidence = evidence_of(res, len(corr), extra, fitness, rmse)
     verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    T = make_transform(np.eye(3), origin_a) @ T @ make_transform(np.eye(3), -origin_b)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
                       verdict.confidence, verdict.confident, rmse, evidence.to_dict())
 

@@ -20,14 +20,14 @@ from yoho.confidence import AGREEMENT_DEG, Evidence, assess
 from yoho.errors import InputError
 from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
-from yoho.geometry import quaternion_to_matrix
+from yoho.geometry import make_transform, quaternion_to_matrix
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
                       prepare_icp_cloud)
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
-from yoho.methods import Features, PairOutcome, register_method
+from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
-from yoho.pointops import auto_voxel_size, bounding_extent, voxel_downsample
+from yoho.pointops import auto_voxel_size, bounding_extent, local_origin, voxel_downsample
 from yoho.ransac import (OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
                          ransac_triplets)
 
@@ -317,8 +317,9 @@ class YohoMethod:
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
 
-for _variant in METHODS:
-    register_method(_variant)(functools.partial(YohoMethod, _variant))
+YOHO_O = functools.partial(YohoMethod, "yoho-o")
+YOHO_C = functools.partial(YohoMethod, "yoho-c")
+RANSAC = functools.partial(YohoMethod, "ransac")  # the benchmark methods (yoho.methods.BUILTIN_METHODS)
 
 
 @dataclass
@@ -389,10 +390,14 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     for name, count in (("iters", iters), ("num_keypoints", num_keypoints)):
         if int(count) < 1:
             raise InputError(f"{name} must be at least 1, got {count}")
+    source, target = validate_points(source, "source"), validate_points(target, "target")
     voxel_size = resolve_voxel_size(voxel_size, [source, target])
     extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
         voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
     cfg = extractor.config
+    # Work near the origin (large georeferenced coordinates), and move T back at the end.
+    o_src, o_tgt = local_origin(source, voxel_size), local_origin(target, voxel_size)
+    source, target = source - o_src, target - o_tgt
     t0 = time.perf_counter()
     src_f = extractor.extract(source, seed, "source")
     tgt_f = extractor.extract(target, seed + 1, "target")
@@ -406,8 +411,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     t3 = time.perf_counter()
     T = res.T_target_source
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
-    src_icp = prepare_icp_cloud(validate_points(source, "source"), cfg.voxel_size)
-    tgt_icp = prepare_icp_cloud(validate_points(target, "target"), cfg.voxel_size)
+    src_icp = prepare_icp_cloud(source, cfg.voxel_size)
+    tgt_icp = prepare_icp_cloud(target, cfg.voxel_size)
     T, fitness, rmse = final_alignment(src_icp, tgt_icp, T, refine)
     if refine == "icp":
         timings["icp_s"] = time.perf_counter() - t3
@@ -422,5 +427,6 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         message = "; ".join(m for m in (message, (
             f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): planar "
             "or sliding geometry leaves the transform loosely constrained along some direction")) if m)
+    T = make_transform(np.eye(3), o_tgt) @ T @ make_transform(np.eye(3), -o_src)
     return RegistrationResult(T, res.num_inliers, n_corr, ratio, verdict.confidence, verdict.confident,
                               method, seed, timings, message, refine, fitness, rmse, conditioning, degenerate)

@@ -139,3 +139,18 @@ def auto_voxel_size(clouds: list[NDArray]) -> float:
     if not np.isfinite(voxel) or voxel <= 0:
         raise ValueError("auto voxel size: the clouds have no extent")
     return float(f"{voxel:.2g}")
+
+
+ORIGIN_GRID_VOXELS = 40
+"""Local origins lie on a grid of this many voxels, a multiple of every voxel grid the
+pipeline uses (1, 2, 4 and 8 voxels), so that moving a cloud there leaves its voxelisations as
+they were."""
+
+
+def local_origin(points: NDArray, voxel_size: float) -> NDArray[np.float64]:
+    """(3,) float64: the centroid of ``points`` rounded to a multiple of ``ORIGIN_GRID_VOXELS``
+    voxels. Clouds are moved there before anything is computed in float32, since georeferenced
+    coordinates (LiDAR, UTM) are far too large for float32; the transforms are moved back."""
+    step = ORIGIN_GRID_VOXELS * float(voxel_size)
+    centre = np.asarray(points, dtype=np.float64).mean(axis=0)
+    return np.round(centre / step) * step

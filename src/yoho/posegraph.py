@@ -4,12 +4,13 @@ Nodes are scans. An edge (a, b) carries a measured ``T_a_b`` (maps scan b into s
 and a weight in (0, 1] (its calibrated confidence). Some edges are wrong, often many of them;
 nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et al., CVPR 2023):
 
-1. **Cycle consistency.** Every triangle of edges is closed (T_ij T_jk T_ki = I for right
-   edges); an edge in a closed triangle is verified by two others. Its triangle support is
-   the number of such triangles (weighted by the other two edges' weights).
-2. **A reliable sparse graph.** The trusted edges (triangle-verified, or confident enough on
-   their own) span a forest, most-supported edges first; each tree is a component, placed in
-   the frame of its first scan.
+1. **Cycle consistency.** Every triangle of confident edges is closed (T_ij T_jk T_ki = I for
+   right edges); an edge in a closed triangle is verified by two others. Its triangle support
+   is the number of such triangles (weighted by the other two edges' weights).
+2. **Clusters joined on independent evidence** (:func:`grow_clusters`). The trusted edges
+   (triangle-verified, or confident enough on their own), most-supported first, join scans
+   and clusters into rigid clusters; a join needs the cross edges that agree with it to
+   outweigh those against it, and to come from more than one scan on each side.
 3. **Iteratively reweighted least squares over every edge** of the component: rotations
    first (chordal averaging, linear in the rotations, then projected onto SO(3)), then
    translations (linear given the rotations). Each edge's weight is its own weight times a
@@ -42,6 +43,16 @@ SOLVERS = ("irls", "open3d")
 SINGLE_EDGE_WEIGHT = 0.8
 """A scan held by one agreeing edge only (no loop checks it) is placed, flagged weakly
 supported, when that edge's weight (confidence) reaches this."""
+
+TRIANGLE_EDGE_WEIGHT = 0.5
+"""Only edges of at least this weight (more likely right than wrong, for a calibrated
+confidence) close the triangles that verify an edge: two doubtful edges that agree often share
+one mistake (a symmetric room taken 180 degrees turned) and verify nothing."""
+
+TRUSTED_TRIANGLE_WEIGHT = 0.5
+"""An edge builds the spanning forest when the closed triangles through it weigh this much (each
+the smaller weight of its other two edges; :func:`triangle_support`), or when its own weight
+reaches ``single_edge_weight``."""
 
 CONTRADICTING_WEIGHT = 0.5
 """A single agreeing edge does not place a scan that has a disagreeing edge of at least this
@@ -116,16 +127,17 @@ def edge_residuals(poses: list[NDArray | None], edges: list[Edge], length_scale:
     return out
 
 
-def triangle_support(n: int, edges: list[Edge], threshold: float, length_scale: float
-                     ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Closed triangles through each edge: (count (E,), weight (E,)), where a triangle i-j-k
-    is closed when T_ki T_ij T_jk is within ``threshold`` of the identity (residual as in
-    :func:`edge_residuals`), and its weight for one edge is the smaller weight of the other two.
-    Of several edges between one pair of nodes, the heaviest takes part."""
+def triangle_support(n: int, edges: list[Edge], threshold: float, length_scale: float,
+                     min_weight: float = 0.0) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Closed triangles through each edge: (count (E,), weight (E,)), where a triangle i-j-k of
+    edges of at least ``min_weight`` is closed when T_ki T_ij T_jk is within ``threshold`` of
+    the identity (residual as in :func:`edge_residuals`), and its weight for one edge is the
+    smaller weight of the other two. Of several edges between one pair of nodes, the heaviest
+    takes part."""
     best: dict[tuple[int, int], int] = {}
     for k, e in enumerate(edges):
         key = (min(e.a, e.b), max(e.a, e.b))
-        if e.a != e.b and (key not in best or e.weight > edges[best[key]].weight):
+        if e.a != e.b and e.weight >= min_weight and (key not in best or e.weight > edges[best[key]].weight):
             best[key] = k
 
     def T(i, j):  # maps j into i
@@ -160,44 +172,64 @@ def _components(n: int, pairs: list[tuple[int, int]]) -> NDArray[np.int64]:
     return connected_components(csr_matrix(adj), directed=False)[1]
 
 
-def _spanning_forest(n: int, edges: list[Edge], order: list[int]) -> tuple[list[int], NDArray]:
-    """Kruskal over the edges in ``order`` (best first): the forest's edges and the root
-    (smallest node) of each node's tree."""
-    parent = list(range(n))
+def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
+                  single_edge_weight: float = SINGLE_EDGE_WEIGHT) -> list[dict[int, NDArray]]:
+    """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
+    verified by independent evidence.
 
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
+    An edge between two clusters proposes where one lies in the other's frame. The cross edges
+    between them that agree with it are its evidence, those of at least
+    ``CONTRADICTING_WEIGHT`` that do not are against it. A join needs agreeing weight of at
+    least ``single_edge_weight``, more than the weight against it, and independence: between
+    two single scans a verified edge (it is in ``order``), a single scan joins a cluster by
+    edges to two of its scans or by one edge of weight ``single_edge_weight``, and two
+    clusters join by agreeing edges that touch at least two scans on each side (one scan seen
+    wrongly, say 180 degrees turned in a symmetric room, agrees with every scan of a cluster
+    at once, so edges from one scan are one piece of evidence) or by one edge of weight
+    ``single_edge_weight``.
 
-    chosen = []
+    Returns:
+        The clusters of two or more nodes: node -> (4, 4) pose in the frame of the cluster's
+        smallest node.
+    """
+    cluster = list(range(n))
+    members: dict[int, list[int]] = {i: [i] for i in range(n)}
+    pose = [np.eye(4) for _ in range(n)]
+    weights = np.array([e.weight for e in edges])
     for k in order:
-        ra, rb = find(edges[k].a), find(edges[k].b)
-        if ra != rb:
-            parent[max(ra, rb)] = min(ra, rb)
-            chosen.append(k)
-    return chosen, np.array([find(i) for i in range(n)])
-
-
-def _chain(root: int, members: list[int], edges: list[Edge], tree: list[int]) -> dict[int, NDArray]:
-    """Poses of a tree's nodes in the frame of ``root``, chained along the tree's edges."""
-    poses = {root: np.eye(4)}
-    todo = [k for k in tree if edges[k].a in members]
-    while todo:
-        rest = []
-        for k in todo:
-            e = edges[k]
-            if e.a in poses and e.b not in poses:
-                poses[e.b] = poses[e.a] @ e.T_a_b
-            elif e.b in poses and e.a not in poses:
-                poses[e.a] = poses[e.b] @ invert_transform(e.T_a_b)
-            elif e.a not in poses and e.b not in poses:
-                rest.append(k)
-        if len(rest) == len(todo):
-            break
-        todo = rest
-    return poses
+        e = edges[k]
+        A, B = cluster[e.a], cluster[e.b]
+        if A == B:
+            continue
+        T_AB = pose[e.a] @ e.T_a_b @ invert_transform(pose[e.b])  # frame of B into frame of A
+        agree, against = [], 0.0
+        for f, g in enumerate(edges):
+            ends = {cluster[g.a], cluster[g.b]}
+            if ends != {A, B} or g.a == g.b:
+                continue
+            pa, pb = (g.a, g.b) if cluster[g.a] == A else (g.b, g.a)
+            T = g.T_a_b if pa == g.a else invert_transform(g.T_a_b)  # maps pb into pa
+            err = invert_transform(T) @ invert_transform(pose[pa]) @ T_AB @ pose[pb]
+            if sum(_error(err, length_scale)) <= threshold:
+                agree.append((pa, pb, f))
+            elif g.weight >= CONTRADICTING_WEIGHT:
+                against += g.weight
+        held = float(sum(weights[f] for _, _, f in agree))
+        strongest = max((weights[f] for _, _, f in agree), default=0.0)
+        if not (strongest >= single_edge_weight and held > against):
+            continue
+        for m in members[B]:
+            pose[m] = T_AB @ pose[m]
+            cluster[m] = A
+        members[A] += members.pop(B)
+    out = []
+    for root in sorted(members):
+        if len(members[root]) < 2:
+            continue
+        anchor = min(members[root])
+        to_anchor = invert_transform(pose[anchor])
+        out.append({m: to_anchor @ pose[m] for m in sorted(members[root])})
+    return out
 
 
 def _cauchy(residual: NDArray, scale: float) -> NDArray:
@@ -315,15 +347,14 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
     refine = irls if solver == "irls" else refine_open3d
-    count, tri_weight = triangle_support(n, edges, threshold, length_scale)
+    count, tri_weight = triangle_support(n, edges, threshold, length_scale, TRIANGLE_EDGE_WEIGHT)
     weights = np.array([e.weight for e in edges])
-    trusted = [k for k, e in enumerate(edges) if e.a != e.b and (count[k] > 0 or e.weight >= single_edge_weight)]
+    trusted = [k for k, e in enumerate(edges)
+               if e.a != e.b and (tri_weight[k] >= TRUSTED_TRIANGLE_WEIGHT or e.weight >= single_edge_weight)]
     order = sorted(trusted, key=lambda k: (-tri_weight[k], -weights[k], k))
-    tree, root_of = _spanning_forest(n, edges, order)
     poses: list[NDArray | None] = [None] * n
-    for root in sorted(set(root_of[[edges[k].a for k in tree]].tolist()) if tree else []):
-        members = [i for i in range(n) if root_of[i] == root]
-        start = _chain(root, members, edges, [k for k in tree if root_of[edges[k].a] == root])
+    for start in grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight):
+        root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
             poses[i] = T
@@ -341,7 +372,9 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                     and poses[edges[k].a] is not None and poses[edges[k].b] is not None]
             own = [k for k, e in enumerate(edges) if i in (e.a, e.b) and e.a != e.b]
             against = [k for k in own if k not in mine and weights[k] >= CONTRADICTING_WEIGHT]
-            if len(mine) >= 2 or (len(mine) == 1 and weights[mine[0]] >= single_edge_weight and not against):
+            held = float(weights[mine].sum()) if mine else 0.0
+            if (len(mine) >= 2 and held >= single_edge_weight) or (
+                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and not against):
                 weak[i] = len(mine) == 1
                 continue
             if not mine:
@@ -359,10 +392,12 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
             continue
         if not own:
             reasons[i] = "no registration with any other scan"
+        elif weights[own].max() < single_edge_weight:
+            reasons[i] = (f"none of its {len(own)} registrations is confident enough to place it (best confidence "
+                          f"{weights[own].max():.2f} < {single_edge_weight})")
         else:
-            best = max(own, key=lambda k: weights[k])
-            reasons[i] = (f"no registration of it closes a loop with two others, and none is confident enough "
-                          f"alone (best confidence {weights[best]:.2f} < {single_edge_weight})")
+            reasons[i] = (f"its registrations contradict each other: its confident ones are outweighed by others "
+                          f"that disagree (best confidence {weights[own].max():.2f})")
     # components of the agreeing edges between placed nodes, largest first
     kept = [k for k in agree if poses[edges[k].a] is not None and poses[edges[k].b] is not None]
     labels = _components(n, [(edges[k].a, edges[k].b) for k in kept])

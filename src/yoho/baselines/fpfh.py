@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from yoho.errors import YohoError
 from yoho.matching import mutual_nearest_neighbours
-from yoho.methods import Features, PairOutcome, register_method
+from yoho.methods import Features, PairOutcome
 
 
 def _open3d():
@@ -26,7 +26,6 @@ def _open3d():
     return o3d
 
 
-@register_method("fpfh-ransac")
 class FpfhRansac:
     """Open3D FPFH features + RANSAC on feature matches."""
 

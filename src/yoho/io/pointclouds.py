@@ -1,7 +1,9 @@
-"""Read and write point clouds: .ply, .pcd, .npy, .npz, .xyz/.txt/.csv and KITTI .bin.
+"""Read and write point clouds: .ply, .pcd, .npy, .npz, .xyz/.txt/.csv, KITTI .bin and LAS/LAZ.
 
 Every reader returns an (N, 3) float64 array of x, y, z (other fields are dropped). Errors are
 :class:`yoho.errors.InputError` with a message that names the file and says what is wrong.
+``.las`` / ``.laz`` go through laspy (the ``las`` extra; LAZ through its lazrs backend), with
+the header's scale and offset applied in float64, since LiDAR coordinates are large.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ from numpy.typing import NDArray
 
 from yoho.errors import InputError
 
-SUPPORTED_SUFFIXES = (".ply", ".pcd", ".npy", ".npz", ".xyz", ".txt", ".csv", ".pts", ".bin")
+SUPPORTED_SUFFIXES = (".ply", ".pcd", ".npy", ".npz", ".xyz", ".txt", ".csv", ".pts", ".bin", ".las", ".laz")
+LAS_SUFFIXES = (".las", ".laz")
 LARGE_CLOUD_POINTS = 5_000_000
 """From this many points on, the command line reads a cloud in chunks, voxelised as it goes."""
 CHUNK_POINTS = 2_000_000
@@ -49,6 +52,8 @@ def read_point_cloud(path: str | Path) -> NDArray[np.float64]:
         ".csv": _read_text,
         ".pts": _read_text,
         ".bin": _read_kitti_bin,
+        ".las": _read_las,
+        ".laz": _read_las,
     }
     if suffix not in readers:
         raise InputError(
@@ -91,11 +96,54 @@ def _mapped_xyz(path: Path):
     return None
 
 
+def _laspy(path: Path):
+    """laspy, or a one-line error naming the extra."""
+    try:
+        import laspy
+    except ImportError:
+        raise InputError(f"{path}: reading {path.suffix} needs laspy: pip install 'yoho[las]'") from None
+    return laspy
+
+
+def _open_las(path: Path):
+    laspy = _laspy(path)
+    try:
+        return laspy.open(str(path))
+    except laspy.errors.LaspyException as exc:
+        if path.suffix.lower() == ".laz" and "backend" in str(exc).lower():
+            raise InputError(f"{path}: reading .laz needs the lazrs backend: pip install 'yoho[las]'") from None
+        raise InputError(f"{path}: not a readable LAS/LAZ file ({exc})") from None
+
+
+def _las_chunks(path: Path, chunk: int, stride: int = 1) -> Iterator[NDArray[np.float64]]:
+    """(n, 3) float64 chunks of a LAS/LAZ file, scale and offset applied; every ``stride``-th point."""
+    laspy = _laspy(path)
+    with _open_las(path) as reader:
+        try:
+            for pts in reader.chunk_iterator(max(1, chunk)):
+                xyz = np.stack([np.asarray(pts.x, np.float64), np.asarray(pts.y, np.float64),
+                                np.asarray(pts.z, np.float64)], axis=1)
+                yield xyz[::stride] if stride > 1 else xyz
+        except laspy.errors.LaspyException as exc:
+            if "backend" in str(exc).lower():
+                raise InputError(f"{path}: reading .laz needs the lazrs backend: pip install 'yoho[las]'") from None
+            raise InputError(f"{path}: could not read LAS points ({exc})") from None
+
+
+def _read_las(path: Path) -> NDArray:
+    chunks = list(_las_chunks(path, CHUNK_POINTS))
+    return np.concatenate(chunks) if chunks else np.zeros((0, 3))
+
+
 def count_points(path: str | Path) -> int | None:
-    """The number of points of a .npy or binary .ply file, from its header (None for others)."""
+    """The number of points of a .npy, binary .ply or LAS/LAZ file, from its header (None for
+    others)."""
     p = Path(path)
     if not p.is_file():
         return None
+    if p.suffix.lower() in LAS_SUFFIXES:
+        with _open_las(p) as reader:
+            return int(reader.header.point_count)
     try:
         mapped = _mapped_xyz(p)
     except InputError:
@@ -107,9 +155,12 @@ def count_points(path: str | Path) -> int | None:
 
 def iter_point_chunks(path: str | Path, chunk: int = CHUNK_POINTS, stride: int = 1) -> Iterator[NDArray[np.float64]]:
     """The cloud's points as (n, 3) float64 chunks of at most ``chunk`` rows, every ``stride``-th
-    point. A .npy or binary .ply file is memory-mapped, so only one chunk is ever copied;
-    other formats are read whole (and yielded as one chunk)."""
+    point. A .npy or binary .ply file is memory-mapped and a LAS/LAZ file read chunk by chunk,
+    so only one chunk is ever held; other formats are read whole (and yielded as one chunk)."""
     p = Path(path)
+    if p.is_file() and p.suffix.lower() in LAS_SUFFIXES:
+        yield from _las_chunks(p, chunk * stride, stride)
+        return
     mapped = _mapped_xyz(p) if p.is_file() else None
     if mapped is None:
         yield read_point_cloud(p)[::stride]
@@ -275,15 +326,22 @@ def _read_kitti_bin(path: Path) -> NDArray:
     return np.fromfile(path, dtype="<f4").reshape(-1, 4)[:, :3]
 
 
+FLOAT64_FROM = 1e4
+"""write_ply stores coordinates as float64 from this magnitude on (float32 keeps ~1 mm there)."""
+
+
 def write_ply(path: str | Path, points: NDArray, colors: NDArray | None = None,
               binary: bool = True) -> None:
-    """Write (N, 3) points, optionally with (N, 3) uint8 colours, to a PLY file."""
+    """Write (N, 3) points, optionally with (N, 3) uint8 colours, to a PLY file: float32
+    coordinates, or float64 where they reach ``FLOAT64_FROM`` (georeferenced scans, where
+    float32 would round to decimetres)."""
     from plyfile import PlyData, PlyElement
 
-    pts = np.asarray(points, dtype=np.float32)
+    pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InputError(f"{path}: write_ply expects N x 3 points, got shape {pts.shape}")
-    fields = [("x", "f4"), ("y", "f4"), ("z", "f4")]
+    kind = "f8" if len(pts) and np.abs(pts).max() >= FLOAT64_FROM else "f4"
+    fields = [("x", kind), ("y", kind), ("z", kind)]
     if colors is not None:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     vertex = np.empty(len(pts), dtype=fields)

@@ -1,0 +1,61 @@
+"""The peers in the harness: fpfh-ransac (Open3D) and kiss-matcher, each behind its extra."""
+
+import builtins
+
+import numpy as np
+import pytest
+
+from yoho.errors import YohoError
+from yoho.geometry import transform_errors
+from yoho.methods import available_methods, make_method
+from yoho.synthetic import example_pair
+
+
+def test_kiss_matcher_registers_the_builtin_example():
+    pytest.importorskip("kiss_matcher")
+    ex = example_pair(seed=0)
+    method = make_method("kiss-matcher")
+    out = method.register(method.extract(ex.source, 0), method.extract(ex.target, 1), seed=0)
+    rre, rte = transform_errors(out.T_target_source, ex.T_target_source)
+    assert rre < 5.0 and rte < 0.1
+    assert out.num_inliers > 0 and out.correspondences.ndim == 2 and out.correspondences.shape[1] == 2
+    # its correspondences index the voxelised keypoints the harness scores IR on
+    assert out.correspondences[:, 0].max() < len(method.extract(ex.source, 0)["keypoints"])
+
+
+def test_fpfh_ransac_returns_a_rigid_transform():
+    # Not checked for accuracy on this small synthetic pair (FPFH at 5 cm often fails on it),
+    # nor for determinism (Open3D's parallel RANSAC is not deterministic).
+    pytest.importorskip("open3d")
+    ex = example_pair(seed=0)
+    method = make_method("fpfh-ransac", iters=2000)
+    out = method.register(method.extract(ex.source, 0), method.extract(ex.target, 1), seed=3)
+    R = out.T_target_source[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+
+
+def test_kiss_matcher_takes_its_voxel_size_and_is_deterministic():
+    pytest.importorskip("kiss_matcher")
+    ex = example_pair(seed=0)
+    method = make_method("kiss-matcher", voxel_size=0.075, iters=5)  # iters: not its option, ignored
+    assert method.config()["voxel_size"] == 0.075
+    fs, ft = method.extract(ex.source, 0), method.extract(ex.target, 1)
+    a, b = method.register(fs, ft), method.register(fs, ft)
+    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+
+
+def test_kiss_matcher_without_its_package_names_the_extra(monkeypatch):
+    real = builtins.__import__
+
+    def missing(name, *a, **k):
+        if name == "kiss_matcher":
+            raise ImportError("no kiss_matcher")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", missing)
+    with pytest.raises(YohoError, match=r"yoho\[kiss\]"):
+        make_method("kiss-matcher")
+
+
+def test_the_table_lists_every_method():
+    assert available_methods() == ["fpfh-ransac", "kiss-matcher", "ransac", "yoho-c", "yoho-o"]
