@@ -3,7 +3,9 @@ fragments (default 6):
 
 * ``chunked``: the shipped weights as ``yoho`` runs them (backbone + embedder 512 patches a pass);
 * ``one-pass``: the same weights, backbone + embedder over all patches at once (before session 6);
-* ``density``: the old density-only encoding (fold 1's before-weights), chunked.
+* ``density``: the old density-only encoding (fold 1's before-weights), chunked;
+* every ``--candidate NAME=WEIGHTS`` (a candidate encoding, e.g. the two-scale patch), chunked,
+  so that each candidate's time stands beside the shipped one's in the same run.
 
 Prints the median per fragment and its split, checks that chunked and one-pass features are
 equal, and writes benchmarks/results/feature_time.json.
@@ -33,6 +35,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data/3dmatch_test_predator")
     ap.add_argument("--fragments", type=int, default=6)
+    ap.add_argument("--candidate", action="append", default=[], help="NAME=WEIGHTS, timed beside the shipped")
     ap.add_argument("--out", default="benchmarks/results/feature_time.json")
     args = ap.parse_args()
     bench = load_benchmark(args.data, "3DMatch")
@@ -42,6 +45,9 @@ def main() -> None:
     extractors = {"chunked": YohoExtractor(YohoNetworks.load(shipped)),
                   "one-pass": YohoExtractor(OnePass.load(shipped)),
                   "density": YohoExtractor(YohoNetworks.load("benchmarks/weights/density/yoho_pn_val_mit_lab.npz"))}
+    for spec in args.candidate:
+        name, path = spec.split("=", 1)
+        extractors[name] = YohoExtractor(YohoNetworks.load(path))
     for e in extractors.values():  # warm-up: caches, derived kernels
         e.extract(frags[0])
     rows = {name: [] for name in extractors}
@@ -57,12 +63,13 @@ def main() -> None:
     for name, v in rows.items():
         med = np.median(np.array(v), axis=0)
         summary[name] = {"total_s": med[0], "patches_s": med[1], "binning_s": med[2], "networks_s": med[3]}
-        print(f"{name:9s} median {med[0]:.2f} s per fragment (patches {med[1]:.2f}, binning {med[2]:.2f}, "
+        print(f"{name:12s} median {med[0]:.2f} s per fragment (patches {med[1]:.2f}, binning {med[2]:.2f}, "
               f"backbone + embedder {med[3]:.2f})")
     ratio = summary["chunked"]["total_s"] / summary["one-pass"]["total_s"]
     print(f"chunked / one-pass: x{ratio:.2f}; features equal: {equal}")
     result = {"scene": scene.name, "fragments": args.fragments, "keypoints": 5000, "median": summary,
-              "chunked_over_one_pass": ratio, "chunked_equals_one_pass": bool(equal)}
+              "chunked_over_one_pass": ratio, "chunked_equals_one_pass": bool(equal),
+              "candidates": dict(s.split("=", 1) for s in args.candidate)}
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
 
 

@@ -42,7 +42,7 @@ class Evidence:
             (data units): small when the inliers crowd into one patch.
         runner_up: inliers of the best hypothesis far from the result (:class:`yoho.ransac.RansacResult`).
         rotation_agreement: fraction of the inliers whose own refined rotation lies within
-            ``AGREEMENT_DEG`` of the global one, in [0, 1].
+            ``yoho.ransac.AGREEMENT_DEG`` of the global one, in [0, 1].
     """
 
     num_inliers: int
@@ -56,9 +56,6 @@ class Evidence:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-AGREEMENT_DEG = 20.0
 
 
 def feature_vector(evidence: Evidence, voxel_size: float, names: tuple[str, ...] = FEATURES

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.confidence import AGREEMENT_DEG, Evidence, assess
+from yoho.confidence import Evidence, assess
 from yoho.errors import InputError
 from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
@@ -28,8 +28,8 @@ from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
 from yoho.pointops import auto_voxel_size, bounding_extent, local_origin, voxel_downsample
-from yoho.ransac import (OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
-                         ransac_triplets)
+from yoho.ransac import (AGREEMENT_DEG, OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
+                         ransac_triplets, rotation_angles_deg)
 
 REFERENCE_VOXEL = 0.025
 METHODS = ("yoho-o", "yoho-c", "ransac")
@@ -228,18 +228,20 @@ def ransac_evidence(networks: YohoNetworks, source: Features, target: Features, 
                     res: RansacResult, verify: OverlapVerifier | None) -> dict:
     """What a RANSAC result offers the confidence besides its inliers (see
     :class:`yoho.confidence.Evidence`): overlap, inlier spread (data units), runner-up inliers
-    and the rotation agreement of the first ``AGREEMENT_INLIERS`` inliers."""
+    and the rotation agreement (YOHO-O's own, from its hypotheses; for the other estimators,
+    that of the first ``AGREEMENT_INLIERS`` inliers' refined rotations)."""
     T = res.T_target_source
     inl = np.flatnonzero(res.inliers)
     spread = 0.0
     if len(inl) >= 3:
         pts = source["keypoints"][corr[inl, 0]].astype(np.float64)
         spread = float(np.sqrt(max(np.linalg.eigvalsh(np.cov(pts.T))[1], 0.0)))
-    agreement = 0.0
-    if len(inl):
-        R = one_shot_rotations(networks, source, target, corr[inl[:AGREEMENT_INLIERS]])
-        cos = (np.einsum("cij,ij->c", R, T[:3, :3]) - 1.0) / 2.0
-        agreement = float(np.mean(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= AGREEMENT_DEG))
+    agreement = res.rotation_agreement  # YOHO-O has it from its own hypotheses
+    if agreement is None:
+        agreement = 0.0
+        if len(inl):
+            R = one_shot_rotations(networks, source, target, corr[inl[:AGREEMENT_INLIERS]])
+            agreement = float(np.mean(rotation_angles_deg(R, T[:3, :3]) <= AGREEMENT_DEG))
     return {"overlap": verify(T) if verify is not None else 0.0, "inlier_spread": spread,
             "runner_up": int(res.runner_up), "rotation_agreement": agreement}
 
