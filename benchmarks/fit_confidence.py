@@ -35,6 +35,7 @@ from yoho.icp import prepare_icp_cloud, refine_icp
 from yoho.methods import make_method
 
 VOXEL = 0.025
+BASE_FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels")
 
 
 def _records(path: str) -> list[dict]:
@@ -141,7 +142,7 @@ def main(argv=None) -> int:
                     help="the weights that scored each --pairs file (for the negatives)")
     ap.add_argument("--weights-for", required=True, help="the shipped weights this model goes with")
     ap.add_argument("--method", default="yoho-o")
-    ap.add_argument("--negatives", type=int, default=30, help="of each kind, per pairs file")
+    ap.add_argument("--negatives", type=int, default=30, help="of each kind, per scene")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache-dir", default=None, help="the benchmark feature cache the pairs files used")
     ap.add_argument("--out", required=True, help="model JSON")
@@ -155,22 +156,37 @@ def main(argv=None) -> int:
     for path in args.pairs:
         for r in _records(path):
             used.setdefault(r["scene"], set()).update((r["i"], r["j"]))
+    negatives_for: set[str] = set()
     for path, weights in zip(args.pairs, args.pair_weights):
         own = _rows_from_pairs(path, args.method)
         rows += own
-        for scene in sorted({r["scene"] for r in own}):
+        for scene in sorted({r["scene"] for r in own} - negatives_for):  # once per scene
+            negatives_for.add(scene)
             rows += _negatives(args.data, weights, scene, used, args.negatives, args.seed, args.method,
                                args.cache_dir)
     scenes = sorted({r["scene"] for r in rows})
     x = np.array([r["x"] for r in rows])
     y = np.array([r["label"] for r in rows])
     scene_of = np.array([r["scene"] for r in rows])
-    held_p = np.full(len(rows), np.nan)
-    for s in scenes:  # leave one scene out
-        m = scene_of == s
-        held_p[m] = fit(x[~m], y[~m]).predict(x[m]) if len(np.unique(y[~m])) == 2 else np.nan
+    def held_out(columns: list[int]) -> np.ndarray:
+        p = np.full(len(rows), np.nan)
+        for s in scenes:  # leave one scene out
+            m = scene_of == s
+            if len(np.unique(y[~m])) == 2:
+                p[m] = fit(x[~m][:, columns], y[~m], features=tuple(FEATURES[c] for c in columns)).predict(x[m][:, columns])
+        return p
+
+    held_p = held_out(list(range(len(FEATURES))))
     ok = np.isfinite(held_p)
     precision, recall = precision_recall(held_p[ok], y[ok])
+    # the same protocol with the first four features only (the model before the evidence grew)
+    base_p = held_out([FEATURES.index(f) for f in BASE_FEATURES])
+    base_precision, base_recall = precision_recall(base_p[ok], y[ok])
+    # the threshold at which the held-out precision reaches the target, and its recall there
+    sweep = []
+    for t in np.round(np.arange(0.3, 0.96, 0.05), 2):
+        pr, rc = precision_recall(held_p[ok], y[ok], t)
+        sweep.append({"threshold": float(t), "precision": pr, "recall": rc})
     kinds = sorted({r["kind"] for r in rows})
     by_kind = {k: {"n": int(sum(r["kind"] == k for r in rows)),
                    "called_confident": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= 0.5))}
@@ -182,6 +198,9 @@ def main(argv=None) -> int:
         by_scene[sc] = {"n": int(m.sum()), "n_positive": int(y[m].sum()), "precision": pr, "recall": rc}
     report = {"held_out_scenes": scenes, "by_scene": by_scene, "n_pairs": int(ok.sum()), "n_positive": int(y[ok].sum()),
               "precision_at_0.5": precision, "recall_at_0.5": recall, "by_kind": by_kind,
+              "features": list(FEATURES), "base_features": list(BASE_FEATURES),
+              "base_precision_at_0.5": base_precision, "base_recall_at_0.5": base_recall,
+              "threshold_sweep": sweep,
               "reliability": reliability(held_p[ok], y[ok]), "target": "precision >= 0.95 at recall >= 0.8"}
     from hashlib import sha1
 
@@ -194,7 +213,9 @@ def main(argv=None) -> int:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
     plot_reliability(Path(args.plot), held_p[ok], y[ok])
-    print(json.dumps({k: v for k, v in report.items() if k != "reliability"}, indent=1))
+    print(json.dumps({k: v for k, v in report.items() if k not in ("reliability", "threshold_sweep")}, indent=1))
+    for row in sweep:
+        print(f"threshold {row['threshold']:.2f}: held-out precision {row['precision']:.3f}, recall {row['recall']:.3f}")
     print(f"wrote {args.out}, {args.report}, {args.plot}")
     return 0
 

@@ -16,7 +16,8 @@ along a chain of scans the truth drifts away from any consistent solution.
 
 ``--pairs-dir`` keeps each scene's pairwise registrations (the costly part) as JSON, so that a
 change of the pose-graph solve can be measured again in seconds; an entry is reused only for
-the same fragments, weights (sha1), method, seed and refinement.
+the same fragments, weights (sha1), method, seed and refinement, and its confidences are
+recomputed from the evidence it kept with the confidence model installed now.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from common import write_report
+from yoho.confidence import Evidence, assess
 from yoho.datasets import load_benchmark
 from yoho.geometry import invert_transform, transform_errors
 from yoho.multiway import PairRecord, merge_scans, place_scans
@@ -62,6 +64,10 @@ def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, sol
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
         pairs = [PairRecord.from_dict(d) for d in json.loads(cached.read_text())["pairs"]]
+        for p in pairs:  # the confidence of today's model, from the evidence the registration kept
+            if p.evidence:
+                verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL)
+                p.confidence, p.confident = verdict.confidence, verdict.confident
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         registered = False
     else:
