@@ -234,6 +234,8 @@ def test_merge_fails_fast_on_unwritable_outputs_and_missing_extras(tmp_path, mon
     assert main(["merge", *scans, "--out", out, "--plot", str(tmp_path / "p.png")]) == 2
     assert "matplotlib" in capsys.readouterr().err
     assert main(["register", *scans, "--out", str(tmp_path / "x" / "T.txt")]) == 2
+    assert main(["benchmark", "--data", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
 
 
 def test_candidate_pairs_grow_about_linearly_for_large_sets(rng):

@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 
 from yoho import __version__
-from yoho.errors import YohoError
+from yoho.errors import InputError, YohoError
 
 EXAMPLES = """examples:
   yoho demo                                    register the built-in synthetic example pair
@@ -64,6 +64,14 @@ def _cmd_benchmark(args) -> int:
     from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
     from yoho.methods import make_method
 
+    if args.out:  # before any work: a long run must not end in a failed write
+        from yoho.io import check_writable
+
+        try:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--out {args.out}: cannot create its folder ({exc})") from None
+        check_writable(args.out, "--out")
     method = make_method(args.method, iters=args.iters, num_keypoints=args.keypoints,
                          weights=args.weights, voxel_size=args.voxel_size)
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE

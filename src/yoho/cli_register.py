@@ -91,7 +91,7 @@ def _cmd_register(args) -> int:
     from yoho.io import write_transform
     from yoho.pipeline import register
 
-    check_outputs(args, "out", "save_merged")
+    check_outputs(args, "out", "save_merged", "plot")
     (source, target), voxel_size = _load_clouds([args.source, args.target], args.voxel_size)
     res = register(source, target, method=args.method, voxel_size=voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
@@ -176,7 +176,7 @@ def _cmd_merge(args) -> int:
     from yoho.io import write_ply
     from yoho.multiway import check_solver, merge_scans
 
-    check_outputs(args, "out", "poses")
+    check_outputs(args, "out", "poses", "plot")
     check_solver(args.solver)
     clouds, voxel_size = _load_clouds(args.scans, args.voxel_size)
     merged = merge_scans(clouds, method=args.method, voxel_size=voxel_size, iters=args.iters,
