@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 from fit_confidence import plot_reliability
 from yoho import __version__
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark, score_records
-from yoho.cli_register import positive_int
+from yoho.cli.options import positive_int
 from yoho.confidence import ConfidenceModel, Evidence, assess, precision_recall, reliability
 from yoho.datasets import find_bunny_scans, load_benchmark, load_bunny_scans
 from yoho.errors import InputError

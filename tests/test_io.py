@@ -169,7 +169,7 @@ def test_chunked_reading_drops_nan_points_and_rejects_all_nan(tmp_path):
 
 def test_large_clouds_are_read_voxelised_by_the_command_line(tmp_path, rng, monkeypatch):
     import yoho.io
-    from yoho.cli_register import _load_clouds
+    from yoho.cli.options import load_clouds as _load_clouds
 
     pts = rng.uniform(0, 3, size=(20_000, 3))
     np.save(tmp_path / "big.npy", pts)

@@ -35,7 +35,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial.transform import Rotation
 
-from yoho.geometry import invert_transform, make_transform
+from yoho.geometry import invert_transform
 
 SOLVERS = ("irls", "open3d")
 """Refinements of the multiview solve by name (``--solver``)."""

@@ -1,0 +1,106 @@
+"""``yoho merge``: many scans into one scene, and the poses.json it writes."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from yoho.cli.options import (add_method_options, add_parallel_options, add_picture_options, add_refine_option,
+                               add_voxel_option, check_outputs, json_rows, load_clouds, show)
+
+
+def poses_document(merged, names: list[str]) -> dict:
+    """The poses.json of a merge: the scene's poses with each scan's component, support,
+    weak flag and rough uncertainty, the further components, and the reason for every scan
+    left out."""
+    scans = {}
+    for k, name in enumerate(names):
+        c = merged.component[k]
+        if c is None:
+            continue
+        rot, trans = merged.uncertainty[k]
+        scans[name] = {"component": c, "T_component_scan": merged.T_component_scan[k].tolist(),
+                       "support": merged.support[k], "weakly_supported": merged.weak[k],
+                       "uncertainty": {"rotation_deg": round(rot, 3), "translation": round(trans, 4)}}
+    anchors = merged.anchors
+    return {"frame": (f"{names[anchors[0]]} (the first scan of the largest consistent component) is the world "
+                      "frame" if anchors else "no scan could be placed"),
+            "T_world_scan": {names[k]: T.tolist() for k, T in enumerate(merged.T_world_scan) if T is not None},
+            "scans": scans,
+            "components": [{"frame": names[a], "scans": [names[k] for k, c in enumerate(merged.component) if c == i]}
+                           for i, a in enumerate(anchors)],
+            "unplaced": {names[k]: why for k, why in merged.unplaced.items()},
+            "pairs_registered": len(merged.pairs), "edges_used": len(merged.edges_used),
+            "edges_rejected": len(merged.edges_rejected)}
+
+
+def _cmd_merge(args) -> int:
+    from yoho.io import write_ply
+    from yoho.multiway import check_solver, merge_scans
+
+    check_outputs(args, "out", "poses", "plot")
+    check_solver(args.solver)
+    clouds, voxel_size = load_clouds(args.scans, args.voxel_size)
+    merged = merge_scans(clouds, method=args.method, voxel_size=voxel_size, iters=args.iters,
+                         seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver,
+                         progress=True, workers=args.workers, scheduler=args.scheduler)
+    names = [Path(p).name for p in args.scans]
+    if len(set(names)) < len(names):
+        names = [str(p) for p in args.scans]  # base names collide: key by the path as given
+    poses = poses_document(merged, names)
+    say = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
+    outside = merged.not_in_scene()
+    for k, name in enumerate(names):
+        if k in outside:
+            say(f"{name}: NOT IN THE SCENE: {outside[k]}")
+        else:
+            say(f"{name}: placed ({merged.support[k]} agreeing registrations"
+                + (", weakly supported" if merged.weak[k] else "") + ")")
+    if args.json:
+        print(json_rows(poses))
+    if args.poses:
+        Path(args.poses).write_text(json_rows(poses) + "\n")
+        say(f"wrote {args.poses}")
+    write_ply(args.out, merged.points)
+    if args.plot:
+        from yoho.plots import plot_merge
+
+        plot_merge(args.plot, clouds, merged.T_world_scan, names)
+        say(f"wrote {args.plot}")
+    if args.show:
+        placed = [k for k, T in enumerate(merged.T_world_scan) if T is not None]
+        show([merged.T_world_scan[k] for k in placed], [clouds[k] for k in placed])
+    placed = sum(merged.connected)
+    say(f"wrote {args.out} ({len(merged.points)} points; {placed} of {len(clouds)} scans in the scene; "
+        f"{len(merged.pairs)} pairs registered, {len(merged.edges_used)} agree, "
+        f"{len(merged.edges_rejected)} rejected)")
+    return 0 if not outside else 3
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("merge", help="register many scans into one cloud",
+                       description="Extract descriptors once per scan, register candidate pairs "
+                                   "(all pairs for up to 40 scans, else each scan's most similar ones), "
+                                   "solve a multiview pose graph over every registration, weighted by its "
+                                   "confidence, that rejects wrong ones by cycle consistency, and write the "
+                                   "largest consistent component as the merged cloud. Exit code 3: some "
+                                   "scans are not in it.")
+    p.add_argument("scans", nargs="+")
+    add_method_options(p)
+    add_voxel_option(p)
+    p.add_argument("--out", required=True, help="merged .ply")
+    p.add_argument("--poses", default=None,
+                   help="write poses.json: each input's base name -> its 4x4 T_world_scan (the first "
+                        "scan of the largest consistent component is the world frame), each placed "
+                        "scan's component, support and uncertainty, and the unplaced scans with the reason")
+    p.add_argument("--json", action="store_true", help="print the poses JSON on stdout (messages go to stderr)")
+    add_parallel_options(p)
+    from yoho.posegraph import SOLVERS
+
+    p.add_argument("--solver", default="irls", choices=SOLVERS,
+                   help="refinement of the multiview pose graph: irls (iteratively reweighted least "
+                        "squares, numpy) or open3d (Open3D's global optimisation, baselines extra); "
+                        "default irls")
+    add_picture_options(p)
+    add_refine_option(p, "icp")
+    p.set_defaults(handler=_cmd_merge)
