@@ -241,7 +241,8 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
         max_pairs: keep only the first K GT pairs of each scene (None: all).
         rotated: apply a seeded random rotation to every fragment (the "Rotated" variant).
         seed: seeds the rotations and every pair's RANSAC.
-        cache_dir: feature cache folder, or None to disable caching.
+        cache_dir: feature cache folder, or None for no cache (the features then spill to a
+            temporary folder, deleted at the end, under the same memory budget).
         scenes: restrict to these scene names (default: every scene found).
         feature_memory_mb: with a cache, hold at most this much of a scene's features in
             memory and re-read the rest from the cache when a pair needs them.
@@ -263,7 +264,11 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
     check_refine(refine)
     bench = load_benchmark(data_root, benchmark, rotation_seed=seed if rotated else None)
     chosen = [s for s in bench.scenes if scenes is None or s.name in scenes]
-    cache = FeatureCache(cache_dir, method, {"rotation_seed": bench.rotation_seed, "seed": seed})
+    # Without a cache the features still spill to a temporary folder, so that at most
+    # feature_memory_mb of them stay in memory (a scene's group features can pass 4 GB).
+    spill_dir = tempfile.TemporaryDirectory(prefix="yoho-features-") if cache_dir is None else None
+    cache = FeatureCache(Path(spill_dir.name) if spill_dir else cache_dir, method,
+                         {"rotation_seed": bench.rotation_seed, "seed": seed})
     pairs_out: list[dict] = []
     feature_seconds: list[float] = []
     pair_seconds: list[float] = []
@@ -313,6 +318,8 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                         if evidence is not None:
                             record.update(_confidence(outcome, evidence, icp.fitness, icp.rmse, icp_voxel))
                     pairs_out.append(record)
+    if spill_dir is not None:
+        spill_dir.cleanup()
     scored = score_records(pairs_out, [s.name for s in chosen])
     unscorable = [f"{r['scene']} {r['i']}-{r['j']}" for r in pairs_out if r.get("unscorable")]
     if unscorable:
