@@ -1,6 +1,9 @@
 """A very large scan registers within 4 GB: fuse development fragments into one ~50M-point scene
-(.npy and binary .ply), register one fragment onto it with ``yoho register``, and report the time,
-the peak memory and the error against the fragment's known world pose.
+(.npy, binary .ply, and a georeferenced .las with the scene moved to UTM-sized coordinates),
+register one fragment onto it with ``yoho register``, and report the time, the peak memory and
+the error against the fragment's known world pose (for the LAS file, the RMS distance between
+the fragment's points moved by the estimate and by the truth, since far from the origin a
+transform's translation says little).
 
     python benchmarks/large_scan.py --data ../shared/data/3dmatch_test_predator --points 50000000 \
         --out benchmarks/results/large_scan.json
@@ -28,10 +31,30 @@ from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, transform_errors
 
 
-def fuse(data: str, n_points: int, out_dir: Path, span: int = 2, seed: int = 0
+GEO_OFFSET = np.array([512000.0, 4123000.0, 250.0])
+"""Where the LAS copy of the scene lies: UTM-sized coordinates, far beyond float32's reach."""
+
+
+def _write_las(path: Path, points: np.ndarray, chunk: int = 2_000_000) -> None:
+    """The scene moved by GEO_OFFSET as LAS 1.2 (point format 3, 1 mm scale), written in chunks."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.offsets = GEO_OFFSET
+    header.scales = np.array([0.001, 0.001, 0.001])
+    with laspy.open(str(path), mode="w", header=header) as writer:
+        for s in range(0, len(points), chunk):
+            block = np.asarray(points[s:s + chunk], dtype=np.float64) + GEO_OFFSET
+            rec = laspy.ScaleAwarePointRecord.zeros(len(block), header=header)
+            rec.x, rec.y, rec.z = block[:, 0], block[:, 1], block[:, 2]
+            writer.write_points(rec)
+
+
+def fuse(data: str, n_points: int, out_dir: Path, span: int = 2, seed: int = 0, with_las: bool = True
          ) -> tuple[Path, Path, Path, np.ndarray, str]:
-    """Write the fused scene as .npy and binary .ply, and the source fragment as .npy.
-    Returns (npy, ply, fragment, T_world_fragment, scene name)."""
+    """Write the fused scene as .npy and binary .ply (and, ``with_las``, as georeferenced .las
+    beside them), and the source fragment as .npy. Returns (npy, ply, fragment,
+    T_world_fragment, scene name)."""
     bench = load_benchmark(data, "3DMatch")
     scene = bench.scenes[0]
     all_ids = scene.fragment_ids()
@@ -55,6 +78,8 @@ def fuse(data: str, n_points: int, out_dir: Path, span: int = 2, seed: int = 0
             fh.write(block.astype("<f4").tobytes())
     arr.flush()
     del arr
+    if with_las:
+        _write_las(out_dir / "large_scene.las", np.load(npy, mmap_mode="r"))
     frag = out_dir / "large_scene_fragment.npy"
     np.save(frag, bench.load_fragment(scene, k))
     return npy, ply, frag, bench.fragment_pose(scene, k), scene.name
@@ -88,22 +113,32 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=50_000_000)
     ap.add_argument("--span", type=int, default=2, help="fragments either side of the registered one")
     ap.add_argument("--work-dir", default="/tmp/yoho_large_scan")
+    ap.add_argument("--no-las", action="store_true", help="skip the georeferenced LAS copy (no las extra)")
     ap.add_argument("--out", default="benchmarks/results/large_scan.json")
     args = ap.parse_args(argv)
     work = Path(args.work_dir)
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    npy, ply, frag, T_world_frag, scene = fuse(args.data, args.points, work, args.span)
+    npy, ply, frag, T_world_frag, scene = fuse(args.data, args.points, work, args.span, with_las=not args.no_las)
     report = {"scene": scene, "points": args.points, "span": args.span, "fuse_s": time.perf_counter() - t0,
               "target_limits": {"peak_rss_mb": 4096}, "runs": {}}
     print(f"fused {args.points} points of {scene} in {report['fuse_s']:.0f} s", flush=True)
-    for name, big in (("ply", ply), ("npy", npy)):
+    frag_points = np.load(frag)
+    targets = [("ply", ply, np.zeros(3)), ("npy", npy, np.zeros(3))]
+    if not args.no_las:
+        targets.append(("las", work / "large_scene.las", GEO_OFFSET))
+    for name, big, offset in targets:
         run = register(frag, big)
         T = np.array(run["result"]["T_target_source"])
-        run["RRE_deg"], run["RTE_m"] = transform_errors(T, T_world_frag)
+        T_gt = np.eye(4)
+        T_gt[:3, 3] = offset
+        T_gt = T_gt @ T_world_frag
+        run["RRE_deg"], run["RTE_m"] = transform_errors(T, T_gt)
+        moved = apply_transform(T, frag_points) - apply_transform(T_gt, frag_points)
+        run["point_rms_m"] = float(np.sqrt(np.mean(np.sum(moved ** 2, axis=1))))
         report["runs"][name] = run
         print(f"{name}: {run['wall_s']:.0f} s, peak RSS {run['peak_rss_mb']:.0f} MB, RRE {run['RRE_deg']:.2f} deg, "
-              f"RTE {run['RTE_m']:.3f} m, confidence {run['result']['confidence']:.2f}", flush=True)
+              f"point RMS {run['point_rms_m']:.3f} m, confidence {run['result']['confidence']:.2f}", flush=True)
     write_report(args.out, report)
     return 0
 
