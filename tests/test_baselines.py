@@ -19,7 +19,7 @@ def test_kiss_matcher_registers_the_builtin_example():
     rre, rte = transform_errors(out.T_target_source, ex.T_target_source)
     assert rre < 5.0 and rte < 0.1
     assert out.num_inliers > 0 and out.correspondences.ndim == 2 and out.correspondences.shape[1] == 2
-    # its correspondences index the voxelised keypoints the harness scores IR on
+    # its correspondences index the keypoints the harness scores IR on
     assert out.correspondences[:, 0].max() < len(method.extract(ex.source, 0)["keypoints"])
 
 
@@ -34,14 +34,16 @@ def test_fpfh_ransac_returns_a_rigid_transform():
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
 
 
-def test_kiss_matcher_takes_its_voxel_size_and_is_deterministic():
+def test_kiss_matcher_takes_its_voxel_size():
+    # Not checked for bit-for-bit repeatability: KISS-Matcher's own threads make runs differ
+    # slightly (seen here in about one run of four).
     pytest.importorskip("kiss_matcher")
     ex = example_pair(seed=0)
     method = make_method("kiss-matcher", voxel_size=0.075, iters=5)  # iters: not its option, ignored
     assert method.config()["voxel_size"] == 0.075
-    fs, ft = method.extract(ex.source, 0), method.extract(ex.target, 1)
-    a, b = method.register(fs, ft), method.register(fs, ft)
-    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+    out = method.register(method.extract(ex.source, 0), method.extract(ex.target, 1))
+    rre, rte = transform_errors(out.T_target_source, ex.T_target_source)
+    assert rre < 5.0 and rte < 0.1
 
 
 def test_kiss_matcher_without_its_package_names_the_extra(monkeypatch):

@@ -2,9 +2,11 @@
 robust global registration on the CPU, a peer users compare yoho with.
 
 Its own pipeline runs whole inside :meth:`KissMatcher.register` (voxelisation, Faster-PFH
-features, graph-based outlier pruning, GNC-TLS solver); ``extract`` only voxelises the cloud at
-the same voxel size, so that the harness can score the initial correspondences KISS-Matcher
-reports (mapped to the nearest voxelised point) for FMR and IR. It is deterministic.
+features, graph-based outlier pruning, GNC-TLS solver) on the points as given: ``extract`` only
+keeps them (float32, as the package takes them; voxelising them first, then again inside the
+package, cost 6 points of RR on the development scenes). The harness scores the initial
+correspondences KISS-Matcher reports, mapped to the nearest input point, for FMR and IR. Its
+own threads make repeated runs differ slightly (it takes no seed).
 """
 
 from __future__ import annotations
@@ -15,10 +17,10 @@ from scipy.spatial import cKDTree
 
 from yoho.errors import YohoError
 from yoho.methods import Features, PairOutcome
-from yoho.pointops import voxel_downsample
 
 DEFAULT_VOXEL = 0.05
-"""Chosen on the development scenes among 0.025, 0.05 and 0.075 (benchmarks/RESULTS.md)."""
+"""Chosen on the development scenes among 0.025, 0.05 and 0.075: 3DMatch RR 0.503 / 0.512 /
+0.398, 1.9 / 0.19 / 0.08 s a pair (benchmarks/RESULTS.md, session 7)."""
 
 
 def _kiss():
@@ -44,8 +46,8 @@ class KissMatcher:
                 "version": getattr(km, "__version__", "unknown")}
 
     def extract(self, points: NDArray, seed: int = 0) -> Features:
-        """The cloud voxelised at the method's voxel size, (M, 3) float32 'keypoints'."""
-        return {"keypoints": voxel_downsample(np.asarray(points, np.float64), self.voxel_size).astype(np.float32)}
+        """The points themselves, (N, 3) float32 'keypoints' (KISS-Matcher voxelises them)."""
+        return {"keypoints": np.ascontiguousarray(points, dtype=np.float32)}
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
         km = _kiss()
