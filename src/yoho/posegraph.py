@@ -7,18 +7,19 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
 1. **Cycle consistency.** Every triangle of confident edges is closed (T_ij T_jk T_ki = I for
    right edges); an edge in a closed triangle is verified by two others. Its triangle support
    is the number of such triangles (weighted by the other two edges' weights).
-2. **Clusters joined on independent evidence** (:func:`grow_clusters`). The trusted edges
+2. **Clusters joined on confident evidence** (:func:`grow_clusters`). The trusted edges
    (triangle-verified, or confident enough on their own), most-supported first, join scans
-   and clusters into rigid clusters; a join needs the cross edges that agree with it to
-   outweigh those against it, and to come from more than one scan on each side.
+   and clusters into rigid clusters; a join needs a confident agreeing edge among the cross
+   edges, and more agreeing weight than weight against it.
 3. **Iteratively reweighted least squares over every edge** of the component: rotations
    first (chordal averaging, linear in the rotations, then projected onto SO(3)), then
    translations (linear given the rotations). Each edge's weight is its own weight times a
    Cauchy kernel of the mean of its residuals so far (the residual history).
 4. **Classification.** Edges with a final residual within the threshold agree. A scan is
-   placed when at least two agreeing edges hold it (a loop), or one agreeing edge whose
-   weight reaches ``single_edge_weight`` and that no other confident edge contradicts (flagged
-   weakly supported); the others are left unplaced with the reason. The largest component is the scene; the rest are listed.
+   placed when two or more agreeing edges hold it (a loop) with a total weight of at least
+   ``single_edge_weight``, or one agreeing edge of that weight that no other confident edge
+   contradicts (flagged weakly supported); the others are left unplaced with the reason. The
+   largest component is the scene; the rest are listed.
 
 Residuals combine rotation and translation: the rotation angle (radians) times
 ``length_scale`` plus the translation error (data units). Open3D's ``global_optimization``
@@ -175,18 +176,15 @@ def _components(n: int, pairs: list[tuple[int, int]]) -> NDArray[np.int64]:
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
-    verified by independent evidence.
+    checked against every edge between the two clusters.
 
     An edge between two clusters proposes where one lies in the other's frame. The cross edges
-    between them that agree with it are its evidence, those of at least
-    ``CONTRADICTING_WEIGHT`` that do not are against it. A join needs agreeing weight of at
-    least ``single_edge_weight``, more than the weight against it, and independence: between
-    two single scans a verified edge (it is in ``order``), a single scan joins a cluster by
-    edges to two of its scans or by one edge of weight ``single_edge_weight``, and two
-    clusters join by agreeing edges that touch at least two scans on each side (one scan seen
-    wrongly, say 180 degrees turned in a symmetric room, agrees with every scan of a cluster
-    at once, so edges from one scan are one piece of evidence) or by one edge of weight
-    ``single_edge_weight``.
+    that agree with it are its evidence; those of at least ``CONTRADICTING_WEIGHT`` that do not
+    are against it. A join needs an agreeing edge of weight ``single_edge_weight`` or more, and
+    more agreeing weight than weight against it. Many agreeing doubtful edges are not enough:
+    a cluster registered 180 degrees turned in a nearly symmetric room agrees with itself
+    across all its scans at once (mit_lab's first 20 fragments), so only a confident
+    registration vouches for a join.
 
     Returns:
         The clusters of two or more nodes: node -> (4, 4) pose in the frame of the cluster's
@@ -379,6 +377,9 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                 continue
             if not mine:
                 reasons[i] = f"none of its {len(own)} registrations agrees with the others' placement"
+            elif len(mine) >= 2:
+                reasons[i] = (f"the {len(mine)} registrations that agree with its placement are too doubtful "
+                              f"together (confidence {held:.2f} < {single_edge_weight})")
             elif against:
                 reasons[i] = (f"its registrations disagree: one agrees with the others' placement, {len(against)} "
                               f"confident ones do not")
