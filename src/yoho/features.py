@@ -113,11 +113,6 @@ class Support:
     tree: cKDTree
     context: "Support | None" = None
 
-    @classmethod
-    def of(cls, points: NDArray, normals: NDArray | None = None) -> "Support":
-        """A single-scale support cloud from given points (and normals)."""
-        return cls(points, normals, cKDTree(points))
-
 
 def support_cloud(points: NDArray, cfg: PatchConfig) -> Support:
     """The support cloud of ``points`` (M0, 3) for ``cfg``: voxelised at ``cfg.support_voxel``,

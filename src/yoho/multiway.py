@@ -20,17 +20,17 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from yoho.confidence import assess
+from yoho.confidence import Evidence, assess
 from yoho.errors import InputError
-from yoho.geometry import apply_transform, make_transform
+from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, evidence_of, overlap_verifier,
-                           ransac_evidence, resolve_voxel_size)
-from yoho.pointops import local_origin, voxel_downsample
+from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier, ransac_evidence,
+                           resolve_voxel_size)
+from yoho.pointops import from_local_origins, local_origin, voxel_downsample
 from yoho.posegraph import SOLVERS, Edge, PoseGraphResult, solve_multiview
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
@@ -218,9 +218,9 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify)
     extra = ransac_evidence(nets, fb, fa, corr, res, verify)
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
-    evidence = evidence_of(res, len(corr), extra, fitness, rmse)
+    evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra)
     verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
-    T = make_transform(np.eye(3), origin_a) @ T @ make_transform(np.eye(3), -origin_b)
+    T = from_local_origins(T, origin_b, origin_a)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
                       verdict.confidence, verdict.confident, rmse, evidence.to_dict())
 

@@ -20,16 +20,16 @@ from yoho.confidence import Evidence, assess
 from yoho.errors import InputError
 from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
-from yoho.geometry import make_transform, quaternion_to_matrix
+from yoho.geometry import quaternion_to_matrix, rotation_error_deg
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
                       prepare_icp_cloud)
 from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
-from yoho.pointops import auto_voxel_size, bounding_extent, local_origin, voxel_downsample
+from yoho.pointops import auto_voxel_size, bounding_extent, from_local_origins, local_origin, voxel_downsample
 from yoho.ransac import (AGREEMENT_DEG, OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
-                         ransac_triplets, rotation_angles_deg)
+                         ransac_triplets)
 
 REFERENCE_VOXEL = 0.025
 METHODS = ("yoho-o", "yoho-c", "ransac")
@@ -241,15 +241,9 @@ def ransac_evidence(networks: YohoNetworks, source: Features, target: Features, 
         agreement = 0.0
         if len(inl):
             R = one_shot_rotations(networks, source, target, corr[inl[:AGREEMENT_INLIERS]])
-            agreement = float(np.mean(rotation_angles_deg(R, T[:3, :3]) <= AGREEMENT_DEG))
+            agreement = float(np.mean(rotation_error_deg(R, T[:3, :3]) <= AGREEMENT_DEG))
     return {"overlap": verify(T) if verify is not None else 0.0, "inlier_spread": spread,
             "runner_up": int(res.runner_up), "rotation_agreement": agreement}
-
-
-def evidence_of(res: RansacResult, n_corr: int, extra: dict, fitness: float, rmse: float | None) -> Evidence:
-    """The :class:`yoho.confidence.Evidence` of a registration from its RANSAC result, the
-    :func:`ransac_evidence` dict and the final alignment's fitness and residual."""
-    return Evidence(res.num_inliers, n_corr, fitness, rmse, **extra)
 
 
 def estimate(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
@@ -420,8 +414,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         timings["icp_s"] = time.perf_counter() - t3
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    evidence = evidence_of(res, n_corr, extra, fitness, rmse)
-    verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra), cfg.voxel_size,
+                     min_inliers=cfg.min_inliers)
     conditioning = overlap_conditioning(src_icp, tgt_icp, T)
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message
@@ -429,6 +423,6 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         message = "; ".join(m for m in (message, (
             f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): planar "
             "or sliding geometry leaves the transform loosely constrained along some direction")) if m)
-    T = make_transform(np.eye(3), o_tgt) @ T @ make_transform(np.eye(3), -o_src)
+    T = from_local_origins(T, o_src, o_tgt)
     return RegistrationResult(T, res.num_inliers, n_corr, ratio, verdict.confidence, verdict.confident,
                               method, seed, timings, message, refine, fitness, rmse, conditioning, degenerate)

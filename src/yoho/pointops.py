@@ -154,3 +154,11 @@ def local_origin(points: NDArray, voxel_size: float) -> NDArray[np.float64]:
     step = ORIGIN_GRID_VOXELS * float(voxel_size)
     centre = np.asarray(points, dtype=np.float64).mean(axis=0)
     return np.round(centre / step) * step
+
+
+def from_local_origins(T_local: NDArray, origin_source: NDArray, origin_target: NDArray) -> NDArray[np.float64]:
+    """The (4, 4) transform between the clouds' own frames, from ``T_local`` between the clouds
+    moved to their local origins (:func:`local_origin`): x_t = T_local (x_s - o_s) + o_t."""
+    T = np.array(T_local, dtype=np.float64)
+    T[:3, 3] += np.asarray(origin_target, np.float64) - T[:3, :3] @ np.asarray(origin_source, np.float64)
+    return T

@@ -117,6 +117,11 @@ def _error(T: NDArray, length_scale: float) -> tuple[float, float]:
     return float(np.linalg.norm(_rotvec(T[:3, :3]))) * length_scale, float(np.linalg.norm(T[:3, 3]))
 
 
+def _edge_error(e: Edge, poses) -> NDArray:
+    """(4, 4) disagreement of edge ``e`` with the poses of its nodes (identity when it fits)."""
+    return invert_transform(e.T_a_b) @ invert_transform(poses[e.a]) @ poses[e.b]
+
+
 def edge_residuals(poses: list[NDArray | None], edges: list[Edge], length_scale: float) -> NDArray:
     """Residual of every edge under ``poses`` (rotation angle x ``length_scale`` + translation
     error; NaN where a node is unplaced)."""
@@ -124,7 +129,7 @@ def edge_residuals(poses: list[NDArray | None], edges: list[Edge], length_scale:
     for k, e in enumerate(edges):
         if poses[e.a] is None or poses[e.b] is None:
             continue
-        out[k] = sum(_error(invert_transform(e.T_a_b) @ invert_transform(poses[e.a]) @ poses[e.b], length_scale))
+        out[k] = sum(_error(_edge_error(e, poses), length_scale))
     return out
 
 
@@ -256,8 +261,7 @@ def irls(poses: dict[int, NDArray], root: int, edges: list[Edge], use: list[int]
     poses = {k: v.copy() for k, v in poses.items()}
     base = np.array([edges[k].weight for k in use])
     for it in range(iters):
-        res = np.array([sum(_error(invert_transform(edges[k].T_a_b) @ invert_transform(poses[edges[k].a])
-                                   @ poses[edges[k].b], length_scale)) for k in use])
+        res = np.array([sum(_error(_edge_error(edges[k], poses), length_scale)) for k in use])
         history = (history * it + res) / (it + 1)
         w = base * _cauchy(history, threshold / 2)
         # rotations: for each row r, R_ab^T x_a - x_b = 0 with x the r-th row as a column
@@ -425,12 +429,12 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
     for i in range(n):
         if out[i] is None:
             continue
-        errs = [_error(invert_transform(edges[k].T_a_b) @ invert_transform(out[edges[k].a]) @ out[edges[k].b], 1.0)
-                for k in kept if i in (edges[k].a, edges[k].b)]
+        errs = [_error(_edge_error(edges[k], out), 1.0) for k in kept if i in (edges[k].a, edges[k].b)]
         rot = float(np.sqrt(np.mean([np.rad2deg(r) ** 2 for r, _ in errs])))
         uncertainty[i] = (rot, float(np.sqrt(np.mean([t ** 2 for _, t in errs]))))
     final = edge_residuals(out, edges, length_scale)
     final[[k for k, e in enumerate(edges) if component[e.a] != component[e.b]]] = np.nan  # other frames
-    rejected = [k for k in range(len(edges)) if k not in set(kept)]
+    kept_set = set(kept)
+    rejected = [k for k in range(len(edges)) if k not in kept_set]
     return PoseGraphResult(out, component, anchors, support, [w and c is not None for w, c in zip(weak, component)],
                            uncertainty, kept, rejected, final, count, reasons)

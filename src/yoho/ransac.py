@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from yoho.geometry import kabsch, make_transform
+from yoho.geometry import kabsch, make_transform, rotation_error_deg
 from yoho.pointops import capped_subset
 
 VERIFY_SOURCE_POINTS = 5000  # source points an OverlapVerifier tests (a seeded subset)
@@ -117,7 +117,7 @@ def runner_up_inliers(rotations: NDArray, translations: NDArray, counts: NDArray
     :class:`RansacResult`); 0 when none is far."""
     if len(rotations) == 0:
         return 0
-    angle = rotation_angles_deg(rotations, T[:3, :3])
+    angle = rotation_error_deg(rotations, T[:3, :3])
     c = source.mean(axis=0)
     moved = rotations @ c + translations - (T[:3, :3] @ c + T[:3, 3])
     far = (angle > FAR_ROTATION_DEG) | (np.linalg.norm(moved, axis=1) > FAR_THRESHOLDS * threshold)
@@ -260,13 +260,6 @@ def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArr
                  source, target, threshold, verify=verify)
 
 
-def _one_shot_pick(c: int, iters: int, seed: int) -> NDArray[np.int64]:
-    """The correspondences YOHO-O tries, in order: all ``c`` of them, or a seeded ``iters``."""
-    if c <= iters:
-        return np.arange(c)
-    return np.sort(np.random.default_rng(seed).choice(c, size=iters, replace=False))
-
-
 def one_shot_hypotheses(source: NDArray, target: NDArray,
                         rotations: NDArray | Callable[[NDArray], NDArray], iters: int,
                         seed: int = 0) -> tuple[NDArray, NDArray]:
@@ -278,12 +271,19 @@ def one_shot_hypotheses(source: NDArray, target: NDArray,
             a function from (H,) correspondence indices to their (H, 3, 3) rotations, so that
             only the sampled correspondences pay for the rotation regressor.
     """
+    _, rot, trans = _one_shot(source, target, rotations, iters, seed)
+    return rot, trans
+
+
+def _one_shot(source, target, rotations, iters: int, seed: int) -> tuple[NDArray, NDArray, NDArray]:
+    """(tried correspondence indices (H,): all of them, or a seeded ``iters``; rotations
+    (H, 3, 3); translations (H, 3))."""
     c = len(source)
-    if c == 0:
-        return np.zeros((0, 3, 3)), np.zeros((0, 3))
-    pick = _one_shot_pick(c, iters, seed)
+    pick = np.arange(c) if c <= iters else np.sort(np.random.default_rng(seed).choice(c, size=iters, replace=False))
+    if len(pick) == 0:
+        return pick, np.zeros((0, 3, 3)), np.zeros((0, 3))
     rot = rotations(pick) if callable(rotations) else rotations[pick]
-    return rot, target[pick] - np.einsum("hij,hj->hi", rot, source[pick])
+    return pick, rot, target[pick] - np.einsum("hij,hj->hi", rot, source[pick])
 
 
 def ransac_one_shot(source: NDArray, target: NDArray,
@@ -293,13 +293,13 @@ def ransac_one_shot(source: NDArray, target: NDArray,
     (:func:`one_shot_hypotheses`); at most ``iters`` correspondences are tried."""
     if len(source) == 0:
         return _empty(0)
-    rot, trans = one_shot_hypotheses(source, target, rotations, iters, seed)
+    pick, rot, trans = _one_shot(source, target, rotations, iters, seed)
     res = _best(rot, trans, source, target, threshold, verify=verify)
     # Its own signal, free here: of the sampled correspondences that are inliers of the result,
     # the fraction whose own rotation (their hypothesis') agrees with the result's.
-    own = res.inliers[_one_shot_pick(len(source), iters, seed)]
+    own = res.inliers[pick]
     if own.any():
-        res.rotation_agreement = float(np.mean(rotation_angles_deg(rot[own], res.T_target_source[:3, :3])
+        res.rotation_agreement = float(np.mean(rotation_error_deg(rot[own], res.T_target_source[:3, :3])
                                                <= AGREEMENT_DEG))
     else:
         res.rotation_agreement = 0.0
@@ -308,9 +308,3 @@ def ransac_one_shot(source: NDArray, target: NDArray,
 
 AGREEMENT_DEG = 20.0
 """A correspondence's own rotation agrees with a transform's when within this angle."""
-
-
-def rotation_angles_deg(rotations: NDArray, R: NDArray) -> NDArray[np.float64]:
-    """Angles (degrees) between each of the rotations (H, 3, 3) and R (3, 3)."""
-    cos = (np.einsum("hij,ij->h", rotations, R) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

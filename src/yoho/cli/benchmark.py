@@ -34,8 +34,7 @@ def _cmd_benchmark(args) -> int:
         print(json.dumps({k: v for k, v in results.items() if k != "pairs"}, indent=1))
     else:
         print(format_table(results))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    if args.out:  # its folder was made before the run
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
         print(f"wrote {args.out}", file=sys.stderr if args.json else sys.stdout)
     return 0

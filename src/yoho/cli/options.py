@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from yoho.errors import InputError, YohoError
+from yoho.errors import InputError
 
 
 def positive_int(text: str) -> int:
@@ -97,15 +97,18 @@ def check_outputs(args, *names: str) -> None:
     if getattr(args, "plot", None):
         from yoho.plots import pyplot
 
-        try:
-            pyplot()
-        except YohoError as exc:
-            raise InputError(str(exc)) from None
+        pyplot()  # a YohoError naming the extra when matplotlib is missing
     if getattr(args, "show", False):
-        try:
-            import open3d  # noqa: F401
-        except ImportError as exc:
-            raise InputError(f"--show needs Open3D: pip install 'yoho[baselines]' ({exc})") from None
+        _open3d_for_show()
+
+
+def _open3d_for_show():
+    """Open3D, or the one-line error that ``--show`` needs it."""
+    try:
+        import open3d
+    except ImportError as exc:
+        raise InputError(f"--show needs Open3D: pip install 'yoho[baselines]' ({exc})") from None
+    return open3d
 
 
 def load_clouds(paths: list[str], voxel_size: float | str) -> tuple[list[np.ndarray], float | str]:
@@ -137,10 +140,7 @@ def load_clouds(paths: list[str], voxel_size: float | str) -> tuple[list[np.ndar
 
 def show(transforms, clouds) -> None:
     """Open Open3D's viewer on the clouds moved by their transforms, one colour each."""
-    try:
-        import open3d as o3d
-    except ImportError as exc:
-        raise InputError(f"--show needs Open3D: pip install 'yoho[baselines]' ({exc})") from exc
+    o3d = _open3d_for_show()
     palette = np.array([[0.9, 0.47, 0.12], [0.16, 0.47, 0.9], [0.2, 0.7, 0.3], [0.7, 0.2, 0.7]])
     geoms = []
     for k, (T, pts) in enumerate(zip(transforms, clouds)):

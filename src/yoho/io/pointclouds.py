@@ -105,14 +105,19 @@ def _laspy(path: Path):
     return laspy
 
 
+def _las_error(path: Path, exc: Exception, what: str) -> InputError:
+    """The one-line error for a laspy failure: the missing LAZ backend, or ``what`` failed."""
+    if "backend" in str(exc).lower():
+        return InputError(f"{path}: reading .laz needs the lazrs backend: pip install 'yoho[las]'")
+    return InputError(f"{path}: {what} ({exc})")
+
+
 def _open_las(path: Path):
     laspy = _laspy(path)
     try:
         return laspy.open(str(path))
     except laspy.errors.LaspyException as exc:
-        if path.suffix.lower() == ".laz" and "backend" in str(exc).lower():
-            raise InputError(f"{path}: reading .laz needs the lazrs backend: pip install 'yoho[las]'") from None
-        raise InputError(f"{path}: not a readable LAS/LAZ file ({exc})") from None
+        raise _las_error(path, exc, "not a readable LAS/LAZ file") from None
 
 
 def _las_chunks(path: Path, chunk: int, stride: int = 1) -> Iterator[NDArray[np.float64]]:
@@ -125,9 +130,7 @@ def _las_chunks(path: Path, chunk: int, stride: int = 1) -> Iterator[NDArray[np.
                                 np.asarray(pts.z, np.float64)], axis=1)
                 yield xyz[::stride] if stride > 1 else xyz
         except laspy.errors.LaspyException as exc:
-            if "backend" in str(exc).lower():
-                raise InputError(f"{path}: reading .laz needs the lazrs backend: pip install 'yoho[las]'") from None
-            raise InputError(f"{path}: could not read LAS points ({exc})") from None
+            raise _las_error(path, exc, "could not read LAS points") from None
 
 
 def _read_las(path: Path) -> NDArray:
