@@ -24,3 +24,45 @@ def test_quick_training_exports_working_weights(tmp_path):
     fl, d = nets.embed(nets.backbone(hist))
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-5)
     assert nets.config["n_train_patch_pairs"] > 0
+
+
+def test_default_batches_are_the_plain_random_permutation():
+    from yoho.train.trainer import batch_order
+
+    pair = np.repeat(np.arange(10), 30)
+    batches = batch_order(pair, 64, 0, np.random.default_rng([0, 1, 2]))
+    perm = np.random.default_rng([0, 1, 2]).permutation(len(pair))
+    assert len(batches) == len(pair) // 64
+    np.testing.assert_array_equal(np.concatenate(batches), perm[: len(batches) * 64])
+
+
+def test_pair_batches_hold_whole_chunks_of_single_fragment_pairs():
+    from yoho.train.trainer import batch_order
+
+    pair = np.repeat(np.arange(12), [40] * 6 + [15] * 6)  # six pairs hold fewer than a chunk
+    batches = batch_order(pair, 64, 4, np.random.default_rng(0))
+    assert batches and all(len(b) == 64 for b in batches)
+    used = np.concatenate(batches)
+    assert len(np.unique(used)) == len(used)  # no patch pair twice in an epoch
+    assert set(pair[used]) <= set(range(6))  # pairs with fewer than 16 patch pairs give no chunk
+    for b in batches:
+        chunks = pair[b].reshape(4, 16)
+        assert (chunks == chunks[:, :1]).all()  # each chunk from one fragment pair
+
+
+def test_near_patch_pairs_of_one_fragment_pair_are_no_negatives():
+    import torch
+
+    from yoho.train.trainer import batch_hard_loss, near_in_same_pair
+
+    batch = {"pair": torch.tensor([0, 0, 1, 0]),
+             "position": torch.tensor([[0.0, 0, 0], [0.05, 0, 0], [0.05, 0, 0], [1.0, 0, 0]])}
+    near = near_in_same_pair(batch, 0.1)
+    expected = torch.tensor([[1, 1, 0, 0], [1, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.bool)
+    assert torch.equal(near, expected)  # the same position in another fragment pair is no neighbour
+    assert near_in_same_pair(batch, 0.0) is None
+    # Row 1 duplicates row 0: as a negative it makes the loss of rows 0 and 1 high; excluded, it does not.
+    d = torch.nn.functional.normalize(torch.tensor([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]), dim=1)
+    plain, masked = batch_hard_loss(d, d), batch_hard_loss(d, d, near)
+    assert masked < plain
+    assert torch.isclose(batch_hard_loss(d, d, torch.zeros(4, 4, dtype=torch.bool)), plain)

@@ -40,6 +40,14 @@ class TrainConfig:
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
     patches_per_pair: int = 128
     keypoint_jitter: float = 0.0  # metres: q is any target grid point this close to the aligned p
+    # Fragment pairs per batch. 0: a batch is drawn from all patch pairs at random, so nearly every
+    # negative is another scene or scan. k > 0: each batch holds batch_size / k patch pairs of each
+    # of k fragment pairs, so most negatives are other places of the same two scans, as at test
+    # time (harder negatives).
+    batch_pairs: int = 0
+    # Metres: two patch pairs of one fragment pair whose keypoints are closer than this are not
+    # each other's negatives (a match that near counts as correct at test time). 0: no exclusion.
+    negative_radius: float = 0.0
     val_patches_per_pair: int = 48
     epochs: tuple[int, int, int] = (3, 3, 3)
     batch_size: int = 128
@@ -67,12 +75,13 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
     of the aligned p, drawn at random among those (the nearest one when ``jitter`` is 0), so
     that, as at test time, the two keypoints need not be the same surface point.
 
-    Returns arrays: hist_p, hist_q (P, 60, F) float32 and R_gt (P, 3, 3) with
-    q-patch = R_gt p-patch.
+    Returns arrays: hist_p, hist_q (P, 60, F) float32, R_gt (P, 3, 3) with
+    q-patch = R_gt p-patch, pair (P,) int64 (the index of each patch pair's fragment pair in
+    ``pairs``) and position (P, 3) float32 (its source keypoint in the target frame, metres).
     """
     prepared: dict[int, tuple] = {}
-    hp, hq, rots = [], [], []
-    for pair in pairs:
+    hp, hq, rots, pair_ids, positions = [], [], [], [], []
+    for pair_index, pair in enumerate(pairs):
         for arr in (pair.source, pair.target):
             if id(arr) not in prepared:
                 prepared[id(arr)] = _prepare(arr, cfg)
@@ -104,17 +113,27 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
         hp.append(bin_patches(pat_p.take(keep).rotated(r_a), cfg=cfg.patch))
         hq.append(bin_patches(pat_q.take(keep).rotated(r_b), cfg=cfg.patch))
         rots.append(r_b @ pair.T_target_source[:3, :3] @ np.transpose(r_a, (0, 2, 1)))
+        pair_ids.append(np.full(n, pair_index, np.int64))
+        positions.append(aligned[ok][keep].astype(np.float32))
     return {"hist_p": np.concatenate(hp), "hist_q": np.concatenate(hq),
-            "R_gt": np.concatenate(rots)}
+            "R_gt": np.concatenate(rots), "pair": np.concatenate(pair_ids),
+            "position": np.concatenate(positions)}
 
 
 # ---------------------------------------------------------------- losses
 
-def batch_hard_loss(d: torch.Tensor, d_pos: torch.Tensor) -> torch.Tensor:
-    """Paper eq. (l1): (e^{|d-d+|} - min_neg e^{|d-d-|}) / (e^{|d-d+|} + sum_neg e^{|d-d-|})."""
+def batch_hard_loss(d: torch.Tensor, d_pos: torch.Tensor, not_negative: torch.Tensor | None = None) -> torch.Tensor:
+    """Paper eq. (l1): (e^{|d-d+|} - min_neg e^{|d-d-|}) / (e^{|d-d+|} + sum_neg e^{|d-d-|}).
+
+    d, d_pos: (B, D) descriptors of the two sides, row i of each a positive pair.
+    not_negative: optional (B, B) bool, True where column j is no negative of row i (besides
+    the diagonal, which never is).
+    """
     dist = torch.cdist(d, d_pos)  # (B, B); diagonal are positives
     pos = torch.diagonal(dist)
     eye = torch.eye(len(d), dtype=torch.bool)
+    if not_negative is not None:
+        eye = eye | not_negative
     e_pos = torch.exp(pos)
     e_neg = torch.exp(dist.masked_fill(eye, float("inf")))
     e_neg_sum = torch.exp(dist).masked_fill(eye, 0.0).sum(dim=1)
@@ -139,7 +158,45 @@ def _tensors(data: dict) -> dict[str, torch.Tensor]:
     g = G.nearest_element(data["R_gt"])
     residual = data["R_gt"] @ np.transpose(G.ROTATIONS[g], (0, 2, 1))
     return {"hist_p": torch.as_tensor(data["hist_p"]), "hist_q": torch.as_tensor(data["hist_q"]),
-            "g": torch.as_tensor(g), "q_res": torch.as_tensor(matrix_to_quaternion(residual), dtype=torch.float32)}
+            "g": torch.as_tensor(g), "q_res": torch.as_tensor(matrix_to_quaternion(residual), dtype=torch.float32),
+            "pair": torch.as_tensor(data["pair"]), "position": torch.as_tensor(data["position"])}
+
+
+def batch_order(pair: np.ndarray, batch_size: int, batch_pairs: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """The index batches of one epoch.
+
+    Args:
+        pair: (P,) fragment-pair index of every patch pair.
+        batch_size: patch pairs per batch (a last, incomplete batch is dropped).
+        batch_pairs: 0 for batches drawn from all patch pairs at random; k > 0 for batches made
+            of k chunks of batch_size // k patch pairs, each chunk from one fragment pair (a
+            fragment pair's patch pairs are cut into chunks, the chunks shuffled over all pairs).
+
+    Returns:
+        A list of (batch_size,) int64 index arrays (with k > 0, patch pairs left over after a
+        fragment pair's last whole chunk are not used this epoch).
+    """
+    if batch_pairs <= 0:
+        perm = rng.permutation(len(pair))
+        return [perm[s:s + batch_size] for s in range(0, len(pair) - batch_size + 1, batch_size)]
+    chunk = max(1, batch_size // batch_pairs)
+    chunks = []
+    for p in np.unique(pair):
+        members = rng.permutation(np.flatnonzero(pair == p))
+        chunks += [members[s:s + chunk] for s in range(0, len(members) - chunk + 1, chunk)]
+    order = rng.permutation(len(chunks))
+    per_batch = batch_size // chunk
+    return [np.concatenate([chunks[c] for c in order[s:s + per_batch]])
+            for s in range(0, len(order) - per_batch + 1, per_batch)]
+
+
+def near_in_same_pair(batch: dict, radius: float) -> torch.Tensor | None:
+    """(B, B) bool: patch pairs of one fragment pair whose keypoints lie within ``radius``
+    (metres) of each other; None for radius 0."""
+    if radius <= 0:
+        return None
+    same = batch["pair"][:, None] == batch["pair"][None, :]
+    return same & (torch.cdist(batch["position"], batch["position"]) < radius)
 
 
 def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
@@ -155,20 +212,22 @@ def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
     return torch.cat([f0_q, fl_q, f0_pa, fl_pa], dim=-1)
 
 
-def _stage_loss(stage: int, model: YohoModel, batch: dict) -> torch.Tensor:
+def _stage_loss(stage: int, model: YohoModel, batch: dict, negative_radius: float = 0.0) -> torch.Tensor:
+    near = near_in_same_pair(batch, negative_radius) if stage < 2 else None
     if stage == 0:
         f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
         d_p = torch.nn.functional.normalize(f0_p.mean(1), dim=-1)
         d_q = torch.nn.functional.normalize(f0_q.mean(1), dim=-1)
         fn = torch.nn.functional.normalize
-        return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p) + rotation_loss(fn(f0_q, dim=-1), fn(f0_p, dim=-1), batch["g"])
+        return (LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p, near)
+                + rotation_loss(fn(f0_q, dim=-1), fn(f0_p, dim=-1), batch["g"]))
     if stage == 1:
         with torch.no_grad():
             f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
         fl, d = model.embedder(torch.cat([f0_p, f0_q]))  # one pass for both sides
         b = len(f0_p)
         fl_p, fl_q, d_p, d_q = fl[:b], fl[b:], d[:b], d[b:]
-        return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p) + rotation_loss(fl_q, fl_p, batch["g"])
+        return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p, near) + rotation_loss(fl_q, fl_p, batch["g"])
     q = model.regressor(_aligned_inputs(model, batch))
     return torch.linalg.norm(q - batch["q_res"], dim=-1).mean()
 
@@ -269,12 +328,12 @@ def train(cfg: TrainConfig, log=print) -> dict:
             for other in parts:  # frozen stages keep their BatchNorm statistics
                 if other is not module:
                     other.eval()
-            perm = torch.as_tensor(np.random.default_rng([cfg.seed, stage, epoch]).permutation(n))
+            batches = batch_order(train_data["pair"].numpy(), cfg.batch_size, cfg.batch_pairs,
+                                  np.random.default_rng([cfg.seed, stage, epoch]))
             losses = []
-            for s in range(0, n - cfg.batch_size + 1, cfg.batch_size):
-                idx = perm[s:s + cfg.batch_size]
-                batch = {k: v[idx] for k, v in train_data.items()}
-                loss = _stage_loss(stage, model, batch)
+            for idx in batches:
+                batch = {k: v[torch.as_tensor(idx)] for k, v in train_data.items()}
+                loss = _stage_loss(stage, model, batch, cfg.negative_radius)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
