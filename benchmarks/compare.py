@@ -24,6 +24,12 @@ TARGETS = {"feature_s_per_fragment": 2.0, "registration_time_ratio_vs_fpfh": 0.3
            "icp_s_per_pair": 0.3, "peak_rss_mb": 4096}
 
 
+def correct_matches_median(pairs: list[dict]) -> float:
+    """Median number of correct matches (IR x matches) over the RR pairs: RR follows it."""
+    counts = [r["IR"] * r["n_correspondences"] for r in pairs if "success" in r]
+    return float(median(counts)) if counts else float("nan")
+
+
 def _summarise(per_seed: list[dict]) -> dict:
     """Mean over seeds of the scene-mean figures, and the median timings over all seeds' runs."""
     def mean(values):
@@ -33,6 +39,7 @@ def _summarise(per_seed: list[dict]) -> dict:
             "RR_per_seed": [r["mean"]["RR"] for r in per_seed],
             "FMR": mean([r["mean"]["FMR"] for r in per_seed]),
             "IR": mean([r["mean"]["IR"] for r in per_seed]),
+            "correct_matches_median": mean([r["correct_matches_median"] for r in per_seed]),
             "feature_s_per_fragment": median([r["timing"]["feature_s_per_fragment_median"] for r in per_seed]),
             "registration_s_per_pair": median([r["timing"]["registration_s_per_pair_median"] for r in per_seed]),
             "icp_s_per_pair": (median([r["timing"]["icp_s_per_pair_median"] for r in per_seed])
@@ -58,6 +65,7 @@ def _report(report: dict, key: str, runs: dict[str, list[dict]], args) -> None:
             f"  registration x{s['registration_time_ratio_vs_fpfh']:.2f}")
         per_seed = " ".join(f"{v:.3f}" for v in s["RR_per_seed"])
         print(f"  {name:12s} RR {s['RR']:.3f} ({per_seed})  FMR {s['FMR']:.3f}  IR {s['IR']:.3f}  "
+              f"correct matches {s['correct_matches_median']:.0f}  "
               f"feat {s['feature_s_per_fragment']:.3f} s  reg {s['registration_s_per_pair']:.3f} s"
               + (f"  icp {s['icp_s_per_pair']:.3f} s" if s["icp_s_per_pair"] is not None else "")
               + extra, flush=True)
@@ -102,6 +110,7 @@ def main(argv=None) -> int:
                                         cache_dir=Path(args.cache_dir), progress=False,
                                         refine=refine_run)
                     print(f"seed {seed}\n{format_table(res)}", flush=True)
+                    res["correct_matches_median"] = correct_matches_median(res["pairs"])
                     for record in res.pop("pairs"):
                         if pairs_file:
                             pairs_file.write(json.dumps({"method": name, "benchmark": bench, "variant": variant,
