@@ -31,7 +31,7 @@ test: $(VENV)/.test
 	$(BIN)/python -m pytest
 
 # The evidence suite (benchmarks/suite.py): every table and figure of benchmarks/RESULTS.md's
-# generated part, from the data under $(DATA). 54 minutes on 2 cores with cached features (a few more from an empty cache); the quick subset ~4.
+# generated part, from the data under $(DATA). 54-85 minutes on 2 cores (RESULTS.md); the quick subset ~10.
 results: $(VENV)/.test
 	$(BIN)/python benchmarks/suite.py --data $(DATA)
 
