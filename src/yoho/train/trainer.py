@@ -330,6 +330,10 @@ def train(cfg: TrainConfig, log=print) -> dict:
                     other.eval()
             batches = batch_order(train_data["pair"].numpy(), cfg.batch_size, cfg.batch_pairs,
                                   np.random.default_rng([cfg.seed, stage, epoch]))
+            if not batches:
+                raise SystemExit(f"yoho train: {n} patch pairs make no batch of {cfg.batch_size} "
+                                 f"(batch_pairs={cfg.batch_pairs} needs {cfg.batch_size // max(1, cfg.batch_pairs)} "
+                                 "patch pairs from each of that many fragment pairs)")
             losses = []
             for idx in batches:
                 batch = {k: v[torch.as_tensor(idx)] for k, v in train_data.items()}
