@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from yoho import group as G
-from yoho.features import (BIN_DIRECTIONS, BIN_PERMUTATIONS, CHANNELS, PatchConfig, bin_patches,
-                           extract_patches, patch_offsets, patch_planarity, support_cloud)
+from yoho.features import (BIN_DIRECTIONS, BIN_PERMUTATIONS, CHANNELS, POINT_INVARIANTS, PatchConfig, bin_patches,
+                           extract_patches, patch_offsets, patch_planarity, point_invariants, support_cloud)
 from yoho.geometry import quaternion_to_matrix
 from yoho.nn import YohoNetworks
 
@@ -272,3 +272,70 @@ def test_pca_local_frames_are_rotations_and_make_patches_invariant(rng):
     canon = np.einsum("nij,nkj->nki", R, patches.offsets)
     canon2 = np.einsum("nij,nkj->nki", R2, turned.offsets)
     np.testing.assert_allclose(canon2, canon, atol=1e-5)
+
+
+LEARNED = PatchConfig(radius=0.3, support_voxel=0.02, channels=CHANNELS[:3], learned_channels=3)
+
+
+def random_point_channels(rng, hidden=6, c=LEARNED.learned_channels):
+    """A random numpy point network of the learned channels (invariants -> c values)."""
+    params = {"point_mlp.0.weight": rng.normal(size=(len(POINT_INVARIANTS), hidden)).astype(np.float32),
+              "point_mlp.0.bias": rng.normal(size=hidden).astype(np.float32),
+              "point_mlp.1.weight": rng.normal(size=(hidden, c)).astype(np.float32),
+              "point_mlp.1.bias": rng.normal(size=c).astype(np.float32)}
+    return YohoNetworks(params, {}).point_channels
+
+
+@pytest.fixture
+def learned_patches(rng):
+    """Random patches with normals and surface variation, read from a support cloud."""
+    support = rng.uniform(-0.3, 0.3, size=(900, 3))
+    keypoints = rng.uniform(-0.05, 0.05, size=(4, 3))
+    return extract_patches(support_cloud(support, LEARNED), keypoints, LEARNED)
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_learned_channels_rotating_patch_permutes_bins(learned_patches, rng, m):
+    """Learned channels are functions of invariants: all 60 rotations permute the bins exactly."""
+    point_channels = random_point_channels(np.random.default_rng(7))
+    R = np.broadcast_to(G.ROTATIONS[m], (len(learned_patches), 3, 3))
+    rotated = bin_patches(learned_patches.rotated(R), cfg=LEARNED, point_channels=point_channels)
+    base = bin_patches(learned_patches, cfg=LEARNED, point_channels=point_channels)
+    np.testing.assert_allclose(rotated, base[:, BIN_PERMUTATIONS[m]], atol=1e-6)
+
+
+def test_point_invariants_ignore_rotation_and_the_normals_sign(learned_patches, rng):
+    inv = point_invariants(learned_patches, LEARNED)
+    assert inv.shape == (*learned_patches.valid.shape, len(POINT_INVARIANTS))
+    R = quaternion_to_matrix(rng.normal(size=(len(learned_patches), 4)))
+    np.testing.assert_allclose(point_invariants(learned_patches.rotated(R), LEARNED), inv, atol=1e-5)
+    flipped = dataclasses.replace(learned_patches, normals=-learned_patches.normals,
+                                  centre_normals=-learned_patches.centre_normals)
+    np.testing.assert_allclose(point_invariants(flipped, LEARNED), inv, atol=1e-6)
+    v = learned_patches.valid
+    assert np.all((inv[v][:, 0] > 0) & (inv[v][:, 0] <= 1.0 + 1e-6))  # r / R
+    assert np.all((inv[v][:, 1:3] >= 0) & (inv[v][:, 1:3] <= 1.0 + 1e-6))
+    assert np.all(np.where(v, inv[..., 3], 0).sum(axis=1) >= 0)  # heights: non-negative mean
+    assert np.all((inv[v][:, 4] >= 0) & (inv[v][:, 4] <= 1.0 + 1e-6))
+
+
+def test_learned_channels_follow_the_fixed_ones(learned_patches, rng):
+    point_channels = random_point_channels(rng)
+    full = bin_patches(learned_patches, cfg=LEARNED, point_channels=point_channels)
+    s, fixed = LEARNED.n_shells, len(LEARNED.channels)
+    assert full.shape[2] == LEARNED.bin_features == s * (fixed + LEARNED.learned_channels)
+    np.testing.assert_allclose(full[..., :s * fixed],
+                               bin_patches(learned_patches, cfg=dataclasses.replace(LEARNED, learned_channels=0)),
+                               atol=1e-7)
+    # a point network that outputs 1 everywhere makes every learned channel the density
+    ones = bin_patches(learned_patches, cfg=LEARNED, point_channels=lambda inv: np.ones((*inv.shape[:2], 3)))
+    np.testing.assert_allclose(ones[..., s * fixed:], np.tile(full[..., :s], 3), atol=1e-6)
+
+
+def test_learned_channels_need_their_network_and_a_single_scale(learned_patches):
+    with pytest.raises(ValueError, match="point_channels"):
+        bin_patches(learned_patches, cfg=LEARNED)
+    with pytest.raises(ValueError, match="context"):
+        PatchConfig(learned_channels=2, context_radius=0.6)
+    with pytest.raises(ValueError, match="variation"):
+        point_invariants(dataclasses.replace(learned_patches, variation=None), LEARNED)

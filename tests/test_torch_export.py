@@ -85,3 +85,31 @@ def test_torch_backbone_is_the_mlp_of_every_permuted_histogram(rng):
     with torch.no_grad():
         literal = torch.stack([net.mlp(hist[:, BIN_PERMUTATIONS[g]].reshape(3, -1)) for g in range(60)], dim=1)
         np.testing.assert_allclose(net(hist).numpy(), literal.numpy(), atol=1e-5)
+
+
+def test_learned_channels_numpy_equal_torch(tmp_path, rng):
+    """The training path bins the learned channels in torch from the rotated offsets; the
+    exported weights give the same histograms and backbone features in numpy."""
+    import dataclasses
+
+    from yoho.features import PatchConfig, bin_patches, extract_patches, point_invariants, support_cloud
+
+    cfg = PatchConfig(support_voxel=0.02, channels=("density", "normal_incidence"), learned_channels=3)
+    torch.manual_seed(1)
+    model = YohoModel({**DEFAULT_ARCH, "bin_features": cfg.bin_features, "patch": dataclasses.asdict(cfg),
+                       "point_mlp": [8]}).eval()
+    path = tmp_path / "w.npz"
+    export_weights(model, path, {"tag": "test"})
+    nets = YohoNetworks.load(path)
+    assert nets.patch_config == cfg
+    patches = extract_patches(support_cloud(rng.uniform(-0.3, 0.3, size=(900, 3)), cfg),
+                              rng.uniform(-0.05, 0.05, size=(5, 3)), cfg)
+    hist_n = bin_patches(patches, cfg=cfg, point_channels=nets.point_channels)
+    fixed = bin_patches(patches, cfg=dataclasses.replace(cfg, learned_channels=0))
+    with torch.no_grad():
+        hist_t = model.histograms(torch.as_tensor(fixed), torch.as_tensor(patches.offsets),
+                                  torch.as_tensor(patches.valid), torch.as_tensor(point_invariants(patches, cfg)))
+        f0_t = model.backbone(hist_t)
+    np.testing.assert_allclose(hist_n, hist_t.numpy(), atol=1e-6)
+    np.testing.assert_allclose(nets.backbone(hist_n), f0_t.numpy(), atol=1e-5)
+    assert not np.allclose(hist_n[..., fixed.shape[2]:], 0.0)

@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from evidence.harness import Suite, fmt
 from yoho.datasets import load_benchmark
-from yoho.features import bin_patches, pca_local_frames
+from yoho.features import pca_local_frames
 from yoho.geometry import apply_transform, invert_transform, random_rotations
 from yoho.nn import YohoNetworks
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig, YohoExtractor
@@ -42,7 +42,7 @@ def _descriptor_sets(extractor: YohoExtractor, points: np.ndarray, keypoints: np
     patches = extractor.patches_at(points, keypoints)
     _, _, d = extractor.encode(patches)
     canon = patches.rotated(pca_local_frames(patches))
-    f0 = extractor.networks.backbone(bin_patches(canon, cfg=extractor.config.patch))[:, 0, :]
+    f0 = extractor.networks.backbone(extractor.histograms(canon))[:, 0, :]
     return {"yoho": d, "pca-lrf backbone": f0 / np.maximum(np.linalg.norm(f0, axis=1, keepdims=True), 1e-12),
             "fpfh": _fpfh_at(points, keypoints)}
 

@@ -47,6 +47,24 @@ CHANNELS = ("density", "normal_incidence", "normal_alignment", "normal_direction
 
 The invariant scalars leave the binning by direction untouched, and the normals rotate with
 the patch, so for every channel rotating the patch by R_g permutes the direction bins.
+
+``PatchConfig.learned_channels`` adds C learned channels after these: a small network maps the
+rotation-invariant scalars of each point (:data:`POINT_INVARIANTS`) to C values, and each value
+weights the point's vote in the histogram like ``normal_incidence`` does. Being functions of
+invariants, they keep the encoding exactly equivariant.
+"""
+
+POINT_INVARIANTS = ("radius", "incidence", "alignment", "height", "variation")
+"""Rotation-invariant scalars of each patch point, the inputs of the learned channels
+(:func:`point_invariants`):
+
+* ``radius``: r / R, its distance from the keypoint over the patch radius;
+* ``incidence``: |n · d|, its normal against the unit direction d from the keypoint;
+* ``alignment``: |n · n_p|, its normal against the keypoint's normal;
+* ``height``: (x - p) · n_p / R along the keypoint's normal, whose sign is made the one that
+  gives the patch a non-negative mean height (so a normal's arbitrary sign does not matter);
+* ``variation``: 3 l0 / (l0 + l1 + l2) of the PCA eigenvalues around the point (0 on a plane,
+  1 for an isotropic spread), from the same neighbourhood as its normal.
 """
 
 
@@ -65,22 +83,28 @@ class PatchConfig:
     # shells with the same channels and concatenated per direction bin after the fine one.
     context_radius: float = 0.0
     context_voxel: float = 0.1
+    # Learned channels per bin after the fixed ones (0: none); their per-point network comes
+    # with the weights (YohoNetworks.point_channels). Single-scale patches only.
+    learned_channels: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(self.channels))  # a list from JSON
         unknown = set(self.channels) - set(CHANNELS)
         if unknown or not self.channels:
             raise ValueError(f"patch channels must be a non-empty subset of {CHANNELS}, got {self.channels}")
+        if self.learned_channels < 0 or (self.learned_channels and self.context_radius > 0):
+            raise ValueError("learned_channels must be >= 0, and a patch with a context scale has none")
 
     @property
     def needs_normals(self) -> bool:
-        return self.channels != ("density",)
+        return self.channels != ("density",) or self.learned_channels > 0
 
     @property
     def bin_features(self) -> int:
-        """Values per direction bin: shells x channels, times 2 with a context scale (the last
-        axis of a histogram)."""
-        return self.n_shells * len(self.channels) * (2 if self.context_radius > 0 else 1)
+        """Values per direction bin: shells x (fixed + learned channels), times 2 with a
+        context scale (the last axis of a histogram)."""
+        per_scale = self.n_shells * (len(self.channels) + self.learned_channels)
+        return per_scale * (2 if self.context_radius > 0 else 1)
 
     def context(self) -> "PatchConfig | None":
         """The wider patch as a single-scale config of its own, or None without one."""
@@ -106,26 +130,33 @@ class Support:
         normals: (M, 3) float32 unit normals (sign arbitrary), or None when the channels need none.
         tree: KD-tree of ``points``.
         context: the support cloud of the context scale (:meth:`PatchConfig.context`), or None.
+        variation: (M,) float32 surface variation 3 l0 / sum(l) of each point's PCA (see
+            :data:`POINT_INVARIANTS`), or None when the config has no learned channels.
     """
 
     points: NDArray
     normals: NDArray[np.float32] | None
     tree: cKDTree
     context: "Support | None" = None
+    variation: NDArray[np.float32] | None = None
 
 
 def support_cloud(points: NDArray, cfg: PatchConfig) -> Support:
     """The support cloud of ``points`` (M0, 3) for ``cfg``: voxelised at ``cfg.support_voxel``,
     unit normals by local PCA over 2.5 support voxels when the channels need them, and the
-    same at ``cfg.context_voxel`` for a context scale. Training and inference share this."""
+    same at ``cfg.context_voxel`` for a context scale, and the surface variation of the same
+    PCA for learned channels. Training and inference share this."""
     def level(voxel: float) -> Support:
         support = voxel_downsample(points, voxel)
         tree = cKDTree(support)
-        normals = None
+        normals = variation = None
         if cfg.needs_normals:
-            _, evecs = local_pca(support, support, 2.5 * voxel, 32, tree)
+            evals, evecs = local_pca(support, support, 2.5 * voxel, 32, tree)
             normals = evecs[:, :, 0].astype(np.float32)
-        return Support(support, normals, tree)
+            if cfg.learned_channels:
+                ev = np.clip(evals, 0.0, None)
+                variation = (3.0 * ev[:, 0] / np.maximum(ev.sum(axis=1), 1e-12)).astype(np.float32)
+        return Support(support, normals, tree, variation=variation)
 
     out = level(cfg.support_voxel)
     if cfg.context() is not None:
@@ -143,6 +174,7 @@ class Patches:
         normals: (N, K, 3) float32 unit normals of the neighbours, or None.
         centre_normals: (N, 3) float32 normal at each keypoint (its nearest support point), or None.
         context: the same keypoints' patches at the context scale, or None.
+        variation: (N, K) float32 surface variation of the neighbours (``Support.variation``), or None.
     """
 
     offsets: NDArray[np.float32]
@@ -150,6 +182,7 @@ class Patches:
     normals: NDArray[np.float32] | None = None
     centre_normals: NDArray[np.float32] | None = None
     context: "Patches | None" = None
+    variation: NDArray[np.float32] | None = None
 
     def __len__(self) -> int:
         return len(self.offsets)
@@ -158,7 +191,8 @@ class Patches:
         """The patches at ``idx`` (an index array or a mask)."""
         pick = (lambda a: None if a is None else a[idx])
         ctx = None if self.context is None else self.context.take(idx)
-        return Patches(self.offsets[idx], self.valid[idx], pick(self.normals), pick(self.centre_normals), ctx)
+        return Patches(self.offsets[idx], self.valid[idx], pick(self.normals), pick(self.centre_normals), ctx,
+                       pick(self.variation))
 
     def rotated(self, R: NDArray) -> "Patches":
         """Every patch n rotated about its keypoint by R[n] (N, 3, 3)."""
@@ -166,7 +200,8 @@ class Patches:
             return None if a is None else np.einsum("nij,n...j->n...i", R, a).astype(np.float32)
 
         ctx = None if self.context is None else self.context.rotated(R)
-        return Patches(rot(self.offsets), self.valid, rot(self.normals), rot(self.centre_normals), ctx)
+        return Patches(rot(self.offsets), self.valid, rot(self.normals), rot(self.centre_normals), ctx,
+                       self.variation)
 
 
 def _patches_one_scale(support: Support, keypoints: NDArray, cfg: PatchConfig) -> Patches:
@@ -182,7 +217,9 @@ def _patches_one_scale(support: Support, keypoints: NDArray, cfg: PatchConfig) -
     if support.normals is None:
         return Patches(offsets, valid)
     nrm = support.normals
-    return Patches(offsets, valid, nrm[idx].astype(np.float32), nrm[nearest].astype(np.float32))
+    variation = None if support.variation is None else support.variation[idx]
+    return Patches(offsets, valid, nrm[idx].astype(np.float32), nrm[nearest].astype(np.float32),
+                   variation=variation)
 
 
 def extract_patches(support: Support, keypoints: NDArray, cfg: PatchConfig) -> Patches:
@@ -216,24 +253,48 @@ def _direction_weights(unit: NDArray, kappa: float, dirs: NDArray) -> NDArray[np
     return ang
 
 
+def point_invariants(patches: Patches, cfg: PatchConfig) -> NDArray[np.float32]:
+    """(N, K, 5) float32 rotation-invariant scalars of every patch point, in the order of
+    :data:`POINT_INVARIANTS` (the patches need normals and the support's variation)."""
+    if patches.normals is None or patches.variation is None:
+        raise ValueError("learned channels need the patches' normals and variation "
+                         "(read them from support_cloud(points, cfg) of a config with learned_channels)")
+    off = patches.offsets
+    r = np.linalg.norm(off, axis=-1)
+    unit = off / np.maximum(r, 1e-9)[..., None]
+    nrm, n_p = patches.normals, patches.centre_normals
+    height = np.einsum("nki,ni->nk", off, n_p) / np.float32(cfg.radius)
+    mean_height = np.where(patches.valid, height, 0.0).sum(axis=1, keepdims=True)
+    height = height * np.where(mean_height < 0, -1.0, 1.0).astype(np.float32)
+    out = np.stack([r / np.float32(cfg.radius), np.abs(np.einsum("nki,nki->nk", nrm, unit)),
+                    np.abs(np.einsum("nki,ni->nk", nrm, n_p)), height, patches.variation], axis=-1)
+    return out.astype(np.float32)
+
+
 def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: PatchConfig = PatchConfig(),
-                chunk: int = 1024) -> NDArray[np.float32]:
+                chunk: int = 1024, point_channels=None) -> NDArray[np.float32]:
     """Soft spherical histograms of patches over the 60 orbit directions, radial shells and
-    the channels of ``cfg`` (see :data:`CHANNELS`).
+    the channels of ``cfg`` (see :data:`CHANNELS`), then its learned channels.
 
     Args:
         patches: a :class:`Patches` (normals needed for any channel but density, the context
             patches for a config with a context scale), or the (N, K, 3) offsets alone with
             ``valid`` (N, K).
+        point_channels: for a config with ``learned_channels`` C, the function from point
+            invariants (n, K, 5) (:func:`point_invariants`) to the points' C values (n, K, C),
+            e.g. :meth:`yoho.nn.YohoNetworks.point_channels`.
     Returns:
         (N, 60, cfg.bin_features) float32: per scale (fine, then context), channel-major on
-        the last axis; the density channel of each scale sums to 1 (0 for an empty patch).
-        Rotating a patch by R_g permutes axis 1 by BIN_PERMUTATIONS[g].
+        the last axis (fixed channels, then learned ones); the density channel of each scale
+        sums to 1 (0 for an empty patch). Rotating a patch by R_g permutes axis 1 by
+        BIN_PERMUTATIONS[g].
     """
     if not isinstance(patches, Patches):
         patches = Patches(patches, valid)
     if cfg.needs_normals and patches.normals is None:
         raise ValueError(f"channels {cfg.channels} need the patches' normals")
+    if cfg.learned_channels and point_channels is None:
+        raise ValueError("this config has learned channels: pass point_channels (from the weights)")
     ctx = cfg.context()
     if ctx is not None:
         if patches.context is None:
@@ -274,6 +335,10 @@ def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: P
                 cos = np.einsum("nki,ni->nk", patches.normals[sl], patches.centre_normals[sl])
                 weight = shell * np.abs(cos)[..., None]
             blocks.append(np.matmul(ang_t, weight))
+        if cfg.learned_channels:  # (n, K, C) values, each a weight like normal_incidence's
+            values = np.asarray(point_channels(point_invariants(patches.take(sl), cfg)), dtype=np.float32)
+            weight = (values[..., :, None] * shell[..., None, :]).reshape(*shell.shape[:2], -1)
+            blocks.append(np.matmul(ang_t, weight))  # (n, 60, C S), channel-major
         out[sl] = np.concatenate(blocks, axis=-1)
     return out
 

@@ -2,7 +2,7 @@
 
 Three networks, trained in this order by ``yoho train`` (see :mod:`yoho.train`):
 
-* backbone phi: an MLP applied to each of the 60 rotated histograms -> f0 (N, 60, n0);
+* backbone phi (with the per-point network of the learned channels, when the patch has some): an MLP applied to each of the 60 rotated histograms -> f0 (N, 60, n0);
 * group feature embedder: 4 group convolutions over the 13-element neighbourhood (BatchNorm
   folded into the weights at export, ReLU between layers) plus a residual from f0 -> f_l;
   the invariant descriptor d is the mean of f_l over G, L2-normalised, and f_l is
@@ -178,6 +178,22 @@ class YohoNetworks:
             kernels = spectral_group_conv_kernels(w_h, np.arange(60))
             self._derived["backbone_spectral"] = (kernels, self.params["backbone.0.bias"])
         return self._derived["backbone_spectral"]
+
+    def point_channels(self, invariants: NDArray) -> NDArray[np.float32]:
+        """The learned per-point channels: (n, K, 5) point invariants
+        (:func:`yoho.features.point_invariants`) -> (n, K, C) values in (0, 1), an MLP with ReLU
+        between its layers and a sigmoid after the last (``point_mlp.*`` weights)."""
+        layers = self._layers("point_mlp")
+        if not layers:
+            raise YohoError("these weights have no learned point channels (no point_mlp layers)")
+        x = np.asarray(invariants, dtype=np.float32)
+        shape = x.shape[:-1]
+        x = x.reshape(-1, x.shape[-1])
+        for k, (w, b) in enumerate(layers):
+            x = x @ w + b
+            if k < len(layers) - 1:
+                np.maximum(x, 0.0, out=x)
+        return (1.0 / (1.0 + np.exp(-x))).reshape(*shape, -1)
 
     def backbone(self, hist: NDArray) -> NDArray[np.float32]:
         """(N, 60, S) histograms of the unrotated patches -> f0 (N, 60, n0).

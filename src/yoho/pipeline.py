@@ -129,7 +129,11 @@ class YohoExtractor:
 
     def encode(self, patches: Patches) -> tuple[NDArray, NDArray, NDArray]:
         """Group features f0 (N, 60, n0), fl (N, 60, n) and invariant descriptors d (N, n) of patches."""
-        return self.networks.describe(bin_patches(patches, cfg=self.config.patch))
+        return self.networks.describe(self.histograms(patches))
+
+    def histograms(self, patches: Patches) -> NDArray[np.float32]:
+        """The (N, 60, S) histograms of patches the weights read (their learned channels included)."""
+        return bin_patches(patches, cfg=self.config.patch, point_channels=self.networks.point_channels)
 
     def extract(self, points: NDArray, seed: int = 0, name: str = "points") -> Features:
         """Features of one cloud.
@@ -154,7 +158,7 @@ class YohoExtractor:
                 f"{name}: only {len(keep_idx)} keypoints have non-planar neighbourhoods; the "
                 "geometry is degenerate (planar or too sparse) for rotation estimation")
         t1 = time.perf_counter()
-        hist = bin_patches(patches.take(keep_idx), cfg=cfg.patch)
+        hist = self.histograms(patches.take(keep_idx))
         t2 = time.perf_counter()
         f0, fl, d = self.networks.describe(hist, group_dtype=np.float16)
         t3 = time.perf_counter()

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from yoho import group as G
+from yoho.features import BIN_DIRECTIONS, POINT_INVARIANTS, PatchConfig
 from yoho.nn import CONJUGATION
 
 MULTIPLICATION_T = torch.as_tensor(G.MULTIPLICATION)
@@ -147,17 +148,55 @@ class Regressor(nn.Module):
         return nn.functional.normalize(q, dim=-1)
 
 
+BIN_DIRECTIONS_T = torch.as_tensor(BIN_DIRECTIONS, dtype=torch.float32)
+
+
+def learned_histogram(offsets: torch.Tensor, valid: torch.Tensor, values: torch.Tensor,
+                      cfg: PatchConfig) -> torch.Tensor:
+    """The learned channels' block of :func:`yoho.features.bin_patches`, differentiable in the
+    point values: offsets (B, K, 3) metres, valid (B, K) bool, values (B, K, C) ->
+    (B, 60, C S), channel-major, the same soft direction and shell weights as the numpy binning."""
+    r = torch.linalg.norm(offsets, dim=-1)
+    unit = offsets / r.clamp(min=1e-9)[..., None]
+    ang = torch.exp(unit @ (cfg.kappa * BIN_DIRECTIONS_T.T) - cfg.kappa)  # (B, K, 60)
+    ang = ang / ang.sum(dim=-1, keepdim=True).clamp(min=1e-30)
+    s_count = cfg.n_shells
+    centres = (torch.arange(s_count, dtype=torch.float32) + 0.5) / s_count
+    shell = (1.0 - (r[..., None] / cfg.radius - centres).abs() * s_count).clamp(min=0.0)  # (B, K, S)
+    w = valid.float()
+    total = w.sum(dim=1).clamp(min=1.0)
+    shell = shell * (w / shell.sum(dim=-1).clamp(min=1e-9) / total[:, None])[..., None]
+    weight = (values[..., :, None] * shell[..., None, :]).reshape(*shell.shape[:2], -1)
+    return ang.transpose(1, 2) @ weight
+
+
 class YohoModel(nn.Module):
-    """All three networks with the architecture hyper-parameters in ``arch``."""
+    """All three networks with the architecture hyper-parameters in ``arch``, and the per-point
+    network of the learned channels when ``arch["patch"]`` has some."""
 
     def __init__(self, arch: dict):
         super().__init__()
         self.arch = arch
         n0 = arch["n0"]
+        self.patch = PatchConfig(**arch["patch"]) if "patch" in arch else PatchConfig()
+        c = self.patch.learned_channels
+        self.point_mlp = (MLP([len(POINT_INVARIANTS)] + arch.get("point_mlp", [16]) + [c], batch_norm=False)
+                          if c else None)
         self.backbone = Backbone(60 * arch["bin_features"], arch["backbone"] + [n0])
         self.embedder = Embedder(n0, arch["embedder_layers"])
         self.regressor = Regressor(4 * n0, arch["regressor_channels"], arch["regressor_mlp"],
                                    arch.get("regressor_projection", 0))
+
+    def histograms(self, hist: torch.Tensor, offsets: torch.Tensor | None = None,
+                   valid: torch.Tensor | None = None, invariants: torch.Tensor | None = None) -> torch.Tensor:
+        """The backbone's input: the fixed channels' histograms (B, 60, F) with the learned
+        channels' block appended from the patches' offsets (B, K, 3), valid (B, K) and point
+        invariants (B, K, 5); ``hist`` alone without learned channels."""
+        if self.point_mlp is None:
+            return hist
+        b, k, m = invariants.shape
+        values = torch.sigmoid(self.point_mlp(invariants.reshape(b * k, m))).reshape(b, k, -1)
+        return torch.cat([hist, learned_histogram(offsets, valid, values, self.patch)], dim=-1)
 
 
 DEFAULT_ARCH = {"bin_features": 4, "n0": 64, "backbone": [128], "embedder_layers": 4,
@@ -183,6 +222,9 @@ def export_weights(model: YohoModel, path, extra_config: dict) -> None:
 
     for k, lin in enumerate(model.backbone.mlp.linears):
         put("backbone", k, _fold(lin, None))
+    if model.point_mlp is not None:
+        for k, lin in enumerate(model.point_mlp.linears):
+            put("point_mlp", k, _fold(lin, None))
     for k, conv in enumerate(model.embedder.convs):
         put("embedder", k, _fold(conv.linear, conv.bn))
     if model.regressor.project is not None:

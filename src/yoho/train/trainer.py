@@ -12,6 +12,7 @@ Every patch pair gets independent uniform random rotations of its two patches.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -23,7 +24,8 @@ from scipy.spatial import cKDTree
 
 from yoho import group as G
 from yoho.datasets import find_bunny_scans
-from yoho.features import PatchConfig, bin_patches, extract_patches, support_cloud, usable_patches
+from yoho.features import (PatchConfig, bin_patches, extract_patches, point_invariants, support_cloud,
+                           usable_patches)
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
@@ -78,9 +80,19 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
     Returns arrays: hist_p, hist_q (P, 60, F) float32, R_gt (P, 3, 3) with
     q-patch = R_gt p-patch, pair (P,) int64 (the index of each patch pair's fragment pair in
     ``pairs``) and position (P, 3) float32 (its source keypoint in the target frame, metres).
+    With learned channels, hist_* hold the fixed channels only, and for each side s the
+    rotated patches' offsets_s (P, K, 3) float32, valid_s (P, K) and point invariants
+    invariants_s (P, K, 5) float32 let the model bin the learned ones
+    (:meth:`yoho.train.models.YohoModel.histograms`).
     """
     prepared: dict[int, tuple] = {}
-    hp, hq, rots, pair_ids, positions = [], [], [], [], []
+    learned = cfg.patch.learned_channels > 0
+    fixed = dataclasses.replace(cfg.patch, learned_channels=0)
+    out: dict[str, list] = {}
+
+    def add(key, value):
+        out.setdefault(key, []).append(value)
+
     for pair_index, pair in enumerate(pairs):
         for arr in (pair.source, pair.target):
             if id(arr) not in prepared:
@@ -110,14 +122,17 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
         n = len(keep)
         r_a = random_rotations(n, rng)
         r_b = random_rotations(n, rng)
-        hp.append(bin_patches(pat_p.take(keep).rotated(r_a), cfg=cfg.patch))
-        hq.append(bin_patches(pat_q.take(keep).rotated(r_b), cfg=cfg.patch))
-        rots.append(r_b @ pair.T_target_source[:3, :3] @ np.transpose(r_a, (0, 2, 1)))
-        pair_ids.append(np.full(n, pair_index, np.int64))
-        positions.append(aligned[ok][keep].astype(np.float32))
-    return {"hist_p": np.concatenate(hp), "hist_q": np.concatenate(hq),
-            "R_gt": np.concatenate(rots), "pair": np.concatenate(pair_ids),
-            "position": np.concatenate(positions)}
+        for side, pat, rot in (("p", pat_p, r_a), ("q", pat_q, r_b)):
+            rotated = pat.take(keep).rotated(rot)
+            add(f"hist_{side}", bin_patches(rotated, cfg=fixed))
+            if learned:
+                add(f"offsets_{side}", rotated.offsets)
+                add(f"valid_{side}", rotated.valid)
+                add(f"invariants_{side}", point_invariants(rotated, cfg.patch))
+        add("R_gt", r_b @ pair.T_target_source[:3, :3] @ np.transpose(r_a, (0, 2, 1)))
+        add("pair", np.full(n, pair_index, np.int64))
+        add("position", aligned[ok][keep].astype(np.float32))
+    return {k: np.concatenate(v) for k, v in out.items()}
 
 
 # ---------------------------------------------------------------- losses
@@ -157,9 +172,33 @@ def rotation_loss(f_q: torch.Tensor, f_p: torch.Tensor, g_true: torch.Tensor) ->
 def _tensors(data: dict) -> dict[str, torch.Tensor]:
     g = G.nearest_element(data["R_gt"])
     residual = data["R_gt"] @ np.transpose(G.ROTATIONS[g], (0, 2, 1))
-    return {"hist_p": torch.as_tensor(data["hist_p"]), "hist_q": torch.as_tensor(data["hist_q"]),
-            "g": torch.as_tensor(g), "q_res": torch.as_tensor(matrix_to_quaternion(residual), dtype=torch.float32),
-            "pair": torch.as_tensor(data["pair"]), "position": torch.as_tensor(data["position"])}
+    out = {k: torch.as_tensor(v) for k, v in data.items() if k != "R_gt"}
+    out["g"] = torch.as_tensor(g)
+    out["q_res"] = torch.as_tensor(matrix_to_quaternion(residual), dtype=torch.float32)
+    return out
+
+
+def _hist(model: YohoModel, batch: dict, side: str) -> torch.Tensor:
+    """The backbone input of side "p" or "q": the stored histograms, with the learned channels
+    binned here while the point network still trains (see :func:`_bin_learned_channels`)."""
+    if f"offsets_{side}" not in batch:
+        return batch[f"hist_{side}"]
+    return model.histograms(batch[f"hist_{side}"], batch[f"offsets_{side}"], batch[f"valid_{side}"],
+                            batch[f"invariants_{side}"])
+
+
+@torch.no_grad()
+def _bin_learned_channels(model: YohoModel, data: dict, chunk: int = 2048) -> None:
+    """Once the point network is frozen (after the backbone stage), store the full histograms
+    in ``data`` in place and drop the per-point arrays, so later stages read them as before."""
+    for side in "pq":
+        if f"offsets_{side}" not in data:
+            continue
+        n = len(data[f"hist_{side}"])
+        parts = [_hist(model, {k: v[s:s + chunk] for k, v in data.items()}, side) for s in range(0, n, chunk)]
+        data[f"hist_{side}"] = torch.cat(parts)
+        for key in ("offsets", "valid", "invariants"):
+            del data[f"{key}_{side}"]
 
 
 def batch_order(pair: np.ndarray, batch_size: int, batch_pairs: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -202,7 +241,7 @@ def near_in_same_pair(batch: dict, radius: float) -> torch.Tensor | None:
 def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
     with torch.no_grad():
         b = len(batch["hist_p"])
-        f0 = model.backbone(torch.cat([batch["hist_p"], batch["hist_q"]]))
+        f0 = model.backbone(torch.cat([_hist(model, batch, "p"), _hist(model, batch, "q")]))
         fl, _ = model.embedder(f0)
         f0_p, f0_q, fl_p, fl_q = f0[:b], f0[b:], fl[:b], fl[b:]
     perm = MULTIPLICATION_T.T[batch["g"]]  # rows of P_g+
@@ -215,7 +254,7 @@ def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
 def _stage_loss(stage: int, model: YohoModel, batch: dict, negative_radius: float = 0.0) -> torch.Tensor:
     near = near_in_same_pair(batch, negative_radius) if stage < 2 else None
     if stage == 0:
-        f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+        f0_p, f0_q = model.backbone(_hist(model, batch, "p")), model.backbone(_hist(model, batch, "q"))
         d_p = torch.nn.functional.normalize(f0_p.mean(1), dim=-1)
         d_q = torch.nn.functional.normalize(f0_q.mean(1), dim=-1)
         fn = torch.nn.functional.normalize
@@ -223,7 +262,7 @@ def _stage_loss(stage: int, model: YohoModel, batch: dict, negative_radius: floa
                 + rotation_loss(fn(f0_q, dim=-1), fn(f0_p, dim=-1), batch["g"]))
     if stage == 1:
         with torch.no_grad():
-            f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+            f0_p, f0_q = model.backbone(_hist(model, batch, "p")), model.backbone(_hist(model, batch, "q"))
         fl, d = model.embedder(torch.cat([f0_p, f0_q]))  # one pass for both sides
         b = len(f0_p)
         fl_p, fl_q, d_p, d_q = fl[:b], fl[b:], d[:b], d[b:]
@@ -242,7 +281,7 @@ def evaluate(model: YohoModel, data: dict[str, torch.Tensor], group_size: int = 
     hits, coarse_ok, rot_err = [], [], []
     for s in range(0, n - group_size + 1, group_size):
         batch = {k: v[s:s + group_size] for k, v in data.items()}
-        f0_p, f0_q = model.backbone(batch["hist_p"]), model.backbone(batch["hist_q"])
+        f0_p, f0_q = model.backbone(_hist(model, batch, "p")), model.backbone(_hist(model, batch, "q"))
         fl_p, d_p = model.embedder(f0_p)
         fl_q, d_q = model.embedder(f0_q)
         nn_idx = torch.cdist(d_q, d_p).argmin(dim=1)
@@ -314,7 +353,9 @@ def train(cfg: TrainConfig, log=print) -> dict:
     model = YohoModel(arch)
     history = []
     epochs = (1, 1, 1) if cfg.quick else cfg.epochs
-    parts = [model.backbone, model.embedder, model.regressor]
+    # the point network of the learned channels trains with the backbone, in stage 1
+    first = [model.backbone] + ([model.point_mlp] if model.point_mlp is not None else [])
+    parts = [torch.nn.ModuleList(first), model.embedder, model.regressor]
     n = len(train_data["g"])
     steps_per_epoch = max(1, n // cfg.batch_size)
     for stage, (name, module) in enumerate(zip(("backbone", "embedder", "regressor"), parts)):
@@ -349,6 +390,9 @@ def train(cfg: TrainConfig, log=print) -> dict:
                      "elapsed_s": round(time.time() - t_start, 1), **val, **on_train}
             history.append(entry)
             log(json.dumps(entry))
+        if stage == 0:
+            for data in (train_data, val_data, seen_data):
+                _bin_learned_channels(model, data)
     model.eval()
     final_val = evaluate(model, val_data)
     final_seen = evaluate(model, seen_data)
