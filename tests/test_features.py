@@ -157,12 +157,18 @@ TWO_SCALES = PatchConfig(radius=0.15, support_voxel=0.02, channels=CHANNELS[:3],
                          context_voxel=0.04)
 
 
+def random_patches(rng, cfg, extent, n_support, n=4):
+    """n patches around keypoints near the origin of a uniform random cloud, read from its
+    support cloud(s) for ``cfg`` as at inference."""
+    support = rng.uniform(-extent, extent, size=(n_support, 3))
+    keypoints = rng.uniform(-0.05, 0.05, size=(n, 3))
+    return extract_patches(support_cloud(support, cfg), keypoints, cfg)
+
+
 @pytest.fixture
 def two_scale_patches(rng):
     """Random patches at a fine and a context scale, read from their support clouds."""
-    support = rng.uniform(-0.4, 0.4, size=(3000, 3))
-    keypoints = rng.uniform(-0.05, 0.05, size=(4, 3))
-    return extract_patches(support_cloud(support, TWO_SCALES), keypoints, TWO_SCALES)
+    return random_patches(rng, TWO_SCALES, 0.4, 3000)
 
 
 @pytest.mark.parametrize("m", range(60))
@@ -289,9 +295,7 @@ def random_point_channels(rng, hidden=6, c=LEARNED.learned_channels):
 @pytest.fixture
 def learned_patches(rng):
     """Random patches with normals and surface variation, read from a support cloud."""
-    support = rng.uniform(-0.3, 0.3, size=(900, 3))
-    keypoints = rng.uniform(-0.05, 0.05, size=(4, 3))
-    return extract_patches(support_cloud(support, LEARNED), keypoints, LEARNED)
+    return random_patches(rng, LEARNED, 0.3, 900)
 
 
 @pytest.mark.parametrize("m", range(60))

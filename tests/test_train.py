@@ -26,6 +26,23 @@ def test_quick_training_exports_working_weights(tmp_path):
     assert nets.config["n_train_patch_pairs"] > 0
 
 
+@pytest.mark.skipif(not (DATA / "3dmatch_test_predator").is_dir(), reason="shared data not present")
+def test_quick_training_with_learned_channels_gives_a_working_extractor(tmp_path):
+    from yoho.nn import YohoNetworks
+    from yoho.pipeline import YohoExtractor
+    from yoho.synthetic import example_pair
+    from yoho.train.trainer import TrainConfig, train
+
+    out = tmp_path / "w.npz"
+    patch = {"channels": ["density", "normal_incidence"], "learned_channels": 2}
+    train(TrainConfig(data_root=str(DATA), out=str(out), quick=True, patch=patch), log=lambda m: None)
+    nets = YohoNetworks.load(out)
+    assert nets.patch_config.learned_channels == 2 and nets.patch_config.bin_features == 4 * 4
+    assert nets.params["point_mlp.1.weight"].shape[1] == 2
+    feats = YohoExtractor(nets).extract(example_pair(0).source, seed=0)
+    np.testing.assert_allclose(np.linalg.norm(feats["descriptors"], axis=1), 1.0, atol=1e-5)
+
+
 def test_default_batches_are_the_plain_random_permutation():
     from yoho.train.trainer import batch_order
 
