@@ -8,7 +8,10 @@ Policies (each gives ``--keypoints`` keypoints per fragment, drawn with seed 0):
 * ``planarity-top``: ``--factor`` x random candidates, planar ones dropped, the keypoints with
   the largest patch planarity score (smallest PCA eigenvalue ratio of the 0.3 m patch) kept;
 * ``planarity-weighted``: the same candidates, keypoints drawn without replacement with
-  probability proportional to that score (so flat regions keep some keypoints).
+  probability proportional to that score (so flat regions keep some keypoints);
+* ``planarity-stratified``: the same candidates binned into ``--cell`` (metres) cubes; each cube
+  keeps its best-scoring share (the candidates of lowest rank / count within their cube), so
+  the keypoints cover the fragment as the uniform draw does.
 
 On the scene's RR pairs, with the descriptor weights given (held out of that scene): the
 median count of correct mutual matches (within ``yoho.metrics.INLIER_DISTANCE_M``), the IR and
@@ -40,7 +43,7 @@ from yoho.metrics import (
 from yoho.methods import make_method
 from yoho.pipeline import estimate, overlap_verifier
 
-POLICIES = ("uniform", "planarity-top", "planarity-weighted")
+POLICIES = ("uniform", "planarity-top", "planarity-weighted", "planarity-stratified")
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
 ap.add_argument("--scene", required=True)
@@ -48,6 +51,7 @@ ap.add_argument("--weights", required=True)
 ap.add_argument("--policies", nargs="+", choices=POLICIES, default=list(POLICIES))
 ap.add_argument("--keypoints", type=int, default=5000)
 ap.add_argument("--factor", type=float, default=3.0, help="candidates per keypoint for the scored policies")
+ap.add_argument("--cell", type=float, default=0.3, help="cube size (metres) of planarity-stratified")
 ap.add_argument("--out", required=True)
 args = ap.parse_args()
 if not os.access(Path(args.out).resolve().parent, os.W_OK):
@@ -71,16 +75,26 @@ def features(points: np.ndarray, policy: str) -> dict:
     n = min(args.keypoints, len(ok))
     if policy == "planarity-top":
         keep = ok[np.sort(np.argsort(-score, kind="stable")[:n])]
-    else:
+    elif policy == "planarity-weighted":
         rng = np.random.default_rng(0)
         keep = ok[np.sort(rng.choice(len(ok), size=n, replace=False, p=score / score.sum()))]
+    else:
+        _, cell = np.unique(np.floor(cand[ok] / args.cell).astype(np.int64), axis=0, return_inverse=True)
+        cell = cell.ravel()
+        order = np.lexsort((-score, cell))  # by cube, best score first
+        rank = np.empty(len(ok))
+        starts = np.searchsorted(cell[order], cell[order], side="left")
+        rank[order] = np.arange(len(ok)) - starts
+        share = (rank + 0.5) / np.bincount(cell)[cell]  # 0 = the cube's best
+        keep = ok[np.sort(np.argsort(share, kind="stable")[:n])]
     t1 = time.perf_counter()
     f0, fl, d = ex.networks.describe(ex.histograms(patches.take(keep)), group_dtype=np.float16)
     return {"keypoints": cand[keep], "descriptors": d, "f0": f0, "fl": fl, "cloud": down.astype(np.float32),
             "timing": np.array([t1 - t0, 0.0, time.perf_counter() - t1])}
 
 
-out: dict = {"weights": args.weights, "scene": args.scene, "keypoints": args.keypoints, "factor": args.factor}
+out: dict = {"weights": args.weights, "scene": args.scene, "keypoints": args.keypoints, "factor": args.factor,
+             "cell": args.cell}
 for policy in args.policies:
     out[policy] = {}
     for bname in ("3DMatch", "3DLoMatch"):
