@@ -30,6 +30,7 @@ from common import write_report
 
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
+from yoho.errors import YohoError
 from yoho.features import extract_patches, patch_planarity, select_keypoints, usable_patches
 from yoho.geometry import apply_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
@@ -57,7 +58,10 @@ args = ap.parse_args()
 if not os.access(Path(args.out).resolve().parent, os.W_OK):
     ap.error(f"--out {args.out}: its folder is missing or not writable")
 seeds = [0, 1, 2]
-m = make_method("yoho-o", weights=args.weights, iters=1000, num_keypoints=args.keypoints)
+try:
+    m = make_method("yoho-o", weights=args.weights, iters=1000, num_keypoints=args.keypoints)
+except YohoError as exc:
+    ap.error(str(exc))
 ex = m.extractor
 
 
