@@ -102,7 +102,10 @@ out: dict = {"weights": args.weights, "scene": args.scene, "keypoints": args.key
 for policy in args.policies:
     out[policy] = {}
     for bname in ("3DMatch", "3DLoMatch"):
-        b = load_benchmark(args.data, bname)
+        try:
+            b = load_benchmark(args.data, bname)
+        except YohoError as exc:
+            ap.error(str(exc))
         sc = next((s for s in b.scenes if s.name == args.scene), None)
         if sc is None:
             ap.error(f"no scene {args.scene} in {args.data} ({bname})")
