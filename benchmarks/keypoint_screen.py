@@ -55,6 +55,8 @@ ap.add_argument("--factor", type=float, default=3.0, help="candidates per keypoi
 ap.add_argument("--cell", type=float, default=0.3, help="cube size (metres) of planarity-stratified")
 ap.add_argument("--out", required=True)
 args = ap.parse_args()
+if args.keypoints < 1 or args.factor < 1 or args.cell <= 0:
+    ap.error("--keypoints and --factor must be at least 1, --cell above 0")
 if not os.access(Path(args.out).resolve().parent, os.W_OK):
     ap.error(f"--out {args.out}: its folder is missing or not writable")
 seeds = [0, 1, 2]
