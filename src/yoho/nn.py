@@ -2,7 +2,8 @@
 
 Three networks, trained in this order by ``yoho train`` (see :mod:`yoho.train`):
 
-* backbone phi (with the per-point network of the learned channels, when the patch has some): an MLP applied to each of the 60 rotated histograms -> f0 (N, 60, n0);
+* backbone phi: an MLP applied to each of the 60 rotated histograms -> f0 (N, 60, n0), with
+  the per-point network of the learned channels (when the patch has some) trained beside it;
 * group feature embedder: 4 group convolutions over the 13-element neighbourhood (BatchNorm
   folded into the weights at export, ReLU between layers) plus a residual from f0 -> f_l;
   the invariant descriptor d is the mean of f_l over G, L2-normalised, and f_l is
@@ -57,6 +58,16 @@ CONJUGATION: NDArray[np.float64] = _conjugation_matrices()
 
 def relu(x: NDArray) -> NDArray:
     return np.maximum(x, 0.0)
+
+
+def mlp(x: NDArray, layers: list[tuple[NDArray, NDArray]]) -> NDArray:
+    """Rows (M, F) through linear layers [(W, b), ...] with a ReLU between them (none after
+    the last)."""
+    for k, (w, b) in enumerate(layers):
+        x = x @ w + b
+        if k < len(layers) - 1:
+            x = relu(x)
+    return x
 
 
 def group_conv(feature: NDArray, weight: NDArray, bias: NDArray) -> NDArray:
@@ -187,13 +198,8 @@ class YohoNetworks:
         if not layers:
             raise YohoError("these weights have no learned point channels (no point_mlp layers)")
         x = np.asarray(invariants, dtype=np.float32)
-        shape = x.shape[:-1]
-        x = x.reshape(-1, x.shape[-1])
-        for k, (w, b) in enumerate(layers):
-            x = x @ w + b
-            if k < len(layers) - 1:
-                np.maximum(x, 0.0, out=x)
-        return (1.0 / (1.0 + np.exp(-x))).reshape(*shape, -1)
+        logits = mlp(x.reshape(-1, x.shape[-1]), layers)
+        return (1.0 / (1.0 + np.exp(-logits))).reshape(*x.shape[:-1], -1)
 
     def backbone(self, hist: NDArray) -> NDArray[np.float32]:
         """(N, 60, S) histograms of the unrotated patches -> f0 (N, 60, n0).
@@ -292,12 +298,7 @@ class YohoNetworks:
         for k in range(len(self._layers("regressor_conv"))):
             x = relu(self._conv(x, "regressor_conv", k))
         x = x.transpose(1, 0, 2).reshape(n * 60, -1)
-        mlp = self._layers("regressor_mlp")
-        for k, (w, b) in enumerate(mlp):
-            x = x @ w + b
-            if k < len(mlp) - 1:
-                x = relu(x)
-        per_element = x.reshape(n, 60, 4).astype(np.float64)
+        per_element = mlp(x, self._layers("regressor_mlp")).reshape(n, 60, 4).astype(np.float64)
         q = np.einsum("gij,ngj->ni", CONJUGATION, per_element) / 60.0
         q = l2_normalise(q)
         return q * np.where(q[:, :1] < 0, -1.0, 1.0)
