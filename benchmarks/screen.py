@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -27,11 +28,21 @@ def main(argv=None) -> int:
     ap.add_argument("--weights-out", default="/tmp/yoho_screen_weights.npz")
     ap.add_argument("--out", required=True, help="JSON log")
     args = ap.parse_args(argv)
-    cfg = TrainConfig(data_root=args.data, out=args.weights_out, val_scene=args.val_scene,
-                      epochs=tuple(args.epochs), **json.loads(args.set))
+    try:  # the settings and the output folders, before the training
+        overrides = json.loads(args.set)
+        cfg = TrainConfig(data_root=args.data, out=args.weights_out, val_scene=args.val_scene,
+                          epochs=tuple(args.epochs), **overrides)
+    except (ValueError, TypeError) as exc:
+        ap.error(f"--set {args.set}: {exc}")
+    for path in (args.out, args.weights_out):
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            ap.error(f"{path}: cannot make its folder ({exc.strerror})")
+        if not os.access(Path(path).parent, os.W_OK):
+            ap.error(f"{path}: its folder is not writable")
     result = train(cfg, lambda m: print(m, flush=True))
-    result["overrides"] = json.loads(args.set)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    result["overrides"] = overrides
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     return 0
 

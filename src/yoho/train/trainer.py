@@ -63,6 +63,9 @@ class TrainConfig:
     # overrides of features.PatchConfig; normal channels chosen by validation (TRAINING.md)
     patch: dict = field(default_factory=lambda: {"channels": ["density", "normal_incidence", "normal_alignment"]})
 
+    def __post_init__(self):
+        PatchConfig(**self.patch)  # a bad patch setting fails here (ValueError / TypeError), before the work
+
 
 def _prepare(points, cfg: YohoConfig):
     down = voxel_downsample(points, cfg.voxel_size)
