@@ -1,5 +1,14 @@
 """RR of yoho-o (1k) on one scene's RR pairs when its estimator gets mutual, one-way or union
-nearest-neighbour matches (the metrics FMR / IR stay on the mutual ones, the paper's protocol).
+nearest-neighbour matches, or mutual matches re-ranked by the group features.
+
+``--sets`` picks the match sets: ``mutual`` (today's), ``s2t`` (every source keypoint's nearest
+target), ``union`` (both one-way sets), ``group-K`` / ``groupu-K``: each keypoint's K nearest
+neighbours by the invariant descriptor (both ways) are re-scored by the aligned group-feature
+correlation max_m <f_l(q), P_m f_l(p)> and the mutual best pairs under that score kept
+(``group_reranked``: strict, or the looser union test). ``RR_oracle_fit`` is the RR of the
+Kabsch fit on each pair's correct matches alone: whether the matches that count as correct
+(within 0.1 m) also place the pose within the RR threshold. Each set's
+correct-match median, IR and FMR over the RR pairs are given beside its RR.
 
     python benchmarks/matching_screen.py --data ../shared/data/3dmatch_test_predator --scene SCENE \
         --weights FOLD.npz --out benchmarks/results/matching_screen_FOLD.json
@@ -21,9 +30,11 @@ from common import write_report
 
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
-from yoho.geometry import apply_transform
+from yoho.geometry import apply_transform, kabsch
 from yoho.methods import make_method
+from yoho import group as G
 from yoho.metrics import (
+    FMR_INLIER_RATIO,
     INLIER_DISTANCE_M,
     counts_for_registration_recall,
     is_registration_success,
@@ -35,7 +46,13 @@ ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
 ap.add_argument("--scene", required=True)
 ap.add_argument("--weights", required=True)
 ap.add_argument("--out", required=True)
+ap.add_argument("--sets", nargs="+", default=["mutual", "s2t", "union"],
+                help="match sets: mutual, s2t, union, group-K, groupu-K (K >= 1)")
 args = ap.parse_args()
+for name in args.sets:
+    kind, _, k = name.partition("-")
+    if name not in ("mutual", "s2t", "union") and not (kind in ("group", "groupu") and k.isdigit() and int(k) >= 1):
+        ap.error(f"--sets: unknown set {name!r} (mutual, s2t, union, group-K or groupu-K with K >= 1)")
 root, scene_name, w, out_path = args.data, args.scene, args.weights, args.out
 try:  # the output folder, before the work
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
@@ -48,12 +65,43 @@ m = make_method("yoho-o", weights=w, iters=1000)
 feats = {}
 
 
-def nn(a, b):
-    """Nearest neighbours both ways of unit descriptors (the largest dot product; the mutual set
-    taken from them is ``yoho.matching.mutual_nearest_neighbours``'s up to exact ties)."""
-    d = a @ b.T
-    return d.argmax(1), d.argmax(0)
+def group_reranked(src: dict, tgt: dict, sim: np.ndarray, k: int, union: bool) -> np.ndarray:
+    """(C, 2) matches re-ranked by the aligned f_l correlation among each keypoint's ``k`` best
+    candidates by ``sim`` (N, M), the descriptor dot products.
 
+    Strict (``union`` False): source s keeps its best-scoring target t among its own k
+    candidates when s is also t's best among t's own k; with k = 1 this is the mutual test.
+    Union: each keypoint's best among all candidate pairs that hold it (a looser test).
+    """
+    n_s, n_t = sim.shape
+    k = min(k, n_s, n_t)
+    rows = np.argpartition(-sim, k - 1, axis=1)[:, :k]  # (N, k) targets of each source
+    cols = np.argpartition(-sim, k - 1, axis=0)[:k].T  # (M, k) sources of each target
+    from_s = np.stack([np.repeat(np.arange(n_s), k), rows.ravel()], 1)
+    from_t = np.stack([cols.ravel(), np.repeat(np.arange(n_t), k)], 1)
+    cand, inverse = np.unique(np.concatenate([from_s, from_t]), axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    score = np.empty(len(cand))
+    for s0 in range(0, len(cand), 4096):
+        c = cand[s0:s0 + 4096]
+        score[s0:s0 + 4096] = G.coarse_rotation_scores(tgt["fl"][c[:, 1]].astype(np.float32),
+                                                       src["fl"][c[:, 0]].astype(np.float32)).max(axis=1)
+    if union:
+        best_s = np.full(n_s, -np.inf)
+        best_t = np.full(n_t, -np.inf)
+        np.maximum.at(best_s, cand[:, 0], score)
+        np.maximum.at(best_t, cand[:, 1], score)
+        pairs = cand[(score >= best_s[cand[:, 0]]) & (score >= best_t[cand[:, 1]])]
+        _, first = np.unique(pairs[:, 0], return_index=True)  # exact ties: one target per source
+        pairs = pairs[first]
+        _, first = np.unique(pairs[:, 1], return_index=True)
+        return pairs[np.sort(first)]
+    s_score = score[inverse[:n_s * k]].reshape(n_s, k)
+    t_score = score[inverse[n_s * k:]].reshape(n_t, k)
+    s_best = rows[np.arange(n_s), s_score.argmax(1)]  # each source's target
+    t_best = cols[np.arange(n_t), t_score.argmax(1)]  # each target's source
+    keep = np.flatnonzero(t_best[s_best] == np.arange(n_s))
+    return np.stack([keep, s_best[keep]], 1)
 
 out = {}
 for bname in ("3DMatch", "3DLoMatch"):
@@ -61,8 +109,10 @@ for bname in ("3DMatch", "3DLoMatch"):
     sc = next((s for s in b.scenes if s.name == scene_name), None)
     if sc is None:
         ap.error(f"no scene {scene_name} in {root} ({bname}); found: {', '.join(s.name for s in b.scenes)}")
-    res = {k: [] for k in ("mutual", "s2t", "union")}
+    res = {k: [] for k in args.sets}
     counts = {k: [] for k in res}
+    irs = {k: [] for k in res}
+    oracle = {k: [] for k in res}
     times = {k: [] for k in res}
     for p in sc.pairs:
         if not counts_for_registration_recall(p.i, p.j):
@@ -71,7 +121,8 @@ for bname in ("3DMatch", "3DLoMatch"):
             if k not in feats:
                 feats[k] = m.extract(b.load_fragment(sc, k), 0)
         src, tgt = feats[p.j], feats[p.i]
-        s2t, t2s = nn(src["descriptors"].astype(np.float32), tgt["descriptors"].astype(np.float32))
+        sim = src["descriptors"].astype(np.float32) @ tgt["descriptors"].astype(np.float32).T
+        s2t, t2s = sim.argmax(1), sim.argmax(0)
         n = len(s2t)
         mutual = np.flatnonzero(t2s[s2t] == np.arange(n))
         c_mut = np.stack([mutual, s2t[mutual]], 1)
@@ -80,9 +131,17 @@ for bname in ("3DMatch", "3DLoMatch"):
         c_union = np.concatenate([c_s2t, np.stack([t2s[extra], extra], 1)])
         verify = overlap_verifier(src, tgt, m.config_)
         ps = apply_transform(p.T_target_source, src["keypoints"])
-        for name, corr in (("mutual", c_mut), ("s2t", c_s2t), ("union", c_union)):
+        sets = {"mutual": c_mut, "s2t": c_s2t, "union": c_union}
+        for name in args.sets:
+            corr = sets[name] if name in sets else group_reranked(
+                src, tgt, sim, int(name.split("-")[1]), name.startswith("groupu"))
             ok = np.linalg.norm(ps[corr[:, 0]] - tgt["keypoints"][corr[:, 1]], axis=1) < INLIER_DISTANCE_M
             counts[name].append(int(ok.sum()))
+            irs[name].append(float(ok.mean()) if len(ok) else 0.0)
+            # The oracle fit: Kabsch on the correct matches alone (is their least-squares pose right?)
+            fit = (kabsch(src["keypoints"][corr[ok, 0]].astype(np.float64), tgt["keypoints"][corr[ok, 1]].astype(np.float64))
+                   if ok.sum() >= 3 else np.eye(4))
+            oracle[name].append(bool(is_registration_success(fit, p.T_target_source, p.information)))
             succ = []
             for seed in seeds:
                 t0 = time.perf_counter()
@@ -92,8 +151,10 @@ for bname in ("3DMatch", "3DLoMatch"):
                 succ.append(bool(is_registration_success(r.T_target_source, p.T_target_source, p.information)))
             res[name].append(succ)
     summary = {k: {"RR": float(np.mean(v)), "RR_per_seed": np.mean(v, axis=0).round(3).tolist(),
-                   "correct_median": float(np.median(counts[k])), "estimate_s": float(np.median(times[k]))}
+                   "correct_median": float(np.median(counts[k])), "IR": float(np.mean(irs[k])),
+                   "FMR": float(np.mean(np.array(irs[k]) > FMR_INLIER_RATIO)),
+                   "RR_oracle_fit": float(np.mean(oracle[k])), "estimate_s": float(np.median(times[k]))}
                for k, v in res.items()}
-    print(w, bname, len(res["mutual"]), json.dumps(summary), flush=True)
+    print(w, bname, len(next(iter(res.values()))), json.dumps(summary), flush=True)
     out[bname] = summary
 write_report(out_path, out)
