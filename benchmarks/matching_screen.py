@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 from common import write_report
 
+from yoho import group as G
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, kabsch
 from yoho.methods import make_method
-from yoho import group as G
 from yoho.metrics import (
     FMR_INLIER_RATIO,
     INLIER_DISTANCE_M,
@@ -121,6 +121,8 @@ for bname in ("3DMatch", "3DLoMatch"):
             if k not in feats:
                 feats[k] = m.extract(b.load_fragment(sc, k), 0)
         src, tgt = feats[p.j], feats[p.i]
+        # Unit descriptors: the nearest is the largest dot product; the mutual set taken from the
+        # argmaxes is ``yoho.matching.mutual_nearest_neighbours``'s up to exact ties.
         sim = src["descriptors"].astype(np.float32) @ tgt["descriptors"].astype(np.float32).T
         s2t, t2s = sim.argmax(1), sim.argmax(0)
         n = len(s2t)
