@@ -83,3 +83,23 @@ def test_near_patch_pairs_of_one_fragment_pair_are_no_negatives():
     plain, masked = batch_hard_loss(d, d), batch_hard_loss(d, d, near)
     assert masked < plain
     assert torch.isclose(batch_hard_loss(d, d, torch.zeros(4, 4, dtype=torch.bool)), plain)
+
+
+def test_icp_shift_from_truth_is_small_for_the_truth_and_flags_an_offset_one():
+    from yoho.geometry import make_transform
+    from yoho.synthetic import example_pair
+    from yoho.train.sources import FragmentPair, icp_shift_from_truth
+
+    ex = example_pair(0)
+    right = FragmentPair("right", ex.source, ex.target, ex.T_target_source, "synthetic")
+    off = FragmentPair("off", ex.source, ex.target, make_transform(np.eye(3), [0.12, 0.0, 0.0]) @ ex.T_target_source,
+                       "synthetic")
+    assert icp_shift_from_truth(right) < 0.02
+    assert 0.08 < icp_shift_from_truth(off) < 0.16  # ICP pulls the offset ground truth back by ~0.12 m
+
+
+def test_a_negative_icp_shift_limit_fails_when_the_config_is_built():
+    from yoho.train.trainer import TrainConfig
+
+    with pytest.raises(ValueError, match="max_icp_shift"):
+        TrainConfig(data_root=".", out="w.npz", max_icp_shift=-0.1)

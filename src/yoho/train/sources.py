@@ -16,7 +16,8 @@ from scipy.spatial import cKDTree
 from yoho.datasets import load_benchmark, load_bunny_scans
 from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
-from yoho.pointops import voxel_downsample
+from yoho.icp import prepare_icp_cloud, refine_icp
+from yoho.pointops import capped_subset, voxel_downsample
 
 
 @dataclass
@@ -50,6 +51,18 @@ def threedmatch_pairs(root: Path, scenes: list[str] | None, benchmarks=("3DMatch
                                         cache[(scene.name, p.j)], cache[(scene.name, p.i)],
                                         p.T_target_source, scene.name))
     return out
+
+
+def icp_shift_from_truth(pair: FragmentPair, voxel_size: float = 0.025, points: int = 5000) -> float:
+    """How far the shipped ICP (:func:`yoho.icp.refine_icp`), started at the ground truth,
+    moves the source: the RMS distance (metres) between up to ``points`` source points placed
+    by the ground truth and by the ICP result. Near 0 when the ground truth agrees with the
+    geometry; large when it does not (the pair's patch pairs would be offset: label noise)."""
+    T_icp = refine_icp(prepare_icp_cloud(pair.source, voxel_size), prepare_icp_cloud(pair.target, voxel_size),
+                       pair.T_target_source).T_target_source
+    pts = pair.source[capped_subset(len(pair.source), points)]
+    diff = apply_transform(T_icp, pts) - apply_transform(pair.T_target_source, pts)
+    return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1)))) if len(pts) else 0.0
 
 
 def _read_depth_png(path: Path) -> NDArray[np.float64]:

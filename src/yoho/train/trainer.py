@@ -30,7 +30,7 @@ from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotation
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
 from yoho.train.models import DEFAULT_ARCH, MULTIPLICATION_T, YohoModel, export_weights
-from yoho.train.sources import FragmentPair, bunny_pairs, rgbd_pairs, threedmatch_pairs
+from yoho.train.sources import FragmentPair, bunny_pairs, icp_shift_from_truth, rgbd_pairs, threedmatch_pairs
 
 LAMBDA_DESCRIPTOR = 5.0
 
@@ -50,6 +50,10 @@ class TrainConfig:
     # Metres: two patch pairs of one fragment pair whose keypoints are closer than this are not
     # each other's negatives (a match that near counts as correct at test time). 0: no exclusion.
     negative_radius: float = 0.0
+    # Metres; > 0: training pairs whose ICP started at the ground truth moves the source by more
+    # than this (RMS, :func:`yoho.train.sources.icp_shift_from_truth`) are dropped as label
+    # noise. 0: every pair is kept. Validation pairs are never dropped.
+    max_icp_shift: float = 0.0
     val_patches_per_pair: int = 48
     epochs: tuple[int, int, int] = (3, 3, 3)
     batch_size: int = 128
@@ -65,6 +69,8 @@ class TrainConfig:
 
     def __post_init__(self):
         PatchConfig(**self.patch)  # a bad patch setting fails here (ValueError / TypeError), before the work
+        if not self.max_icp_shift >= 0:
+            raise ValueError(f"max_icp_shift must be >= 0 metres, got {self.max_icp_shift}")
 
 
 def _prepare(points, cfg: YohoConfig):
@@ -323,6 +329,12 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
             extra = bunny_pairs(bunny_root)
             train += extra[:4] if cfg.quick else extra
             log(f"bunny pairs (x20): {len(extra)} ({bunny_root})")
+    if cfg.max_icp_shift > 0:
+        shifts = [icp_shift_from_truth(p) for p in train]
+        dropped = [p.name for p, d in zip(train, shifts) if d > cfg.max_icp_shift]
+        train = [p for p, d in zip(train, shifts) if d <= cfg.max_icp_shift]
+        log(f"dropped {len(dropped)} training pairs whose ICP from the ground truth moves them more than "
+            f"{cfg.max_icp_shift} m: {', '.join(dropped[:20])}{' ...' if len(dropped) > 20 else ''}")
     if not val:  # no held-out scene: validate on a seeded 10% of the training pairs
         rng = np.random.default_rng(cfg.seed)
         pick = set(rng.choice(len(train), size=max(1, len(train) // 10), replace=False).tolist())
