@@ -88,14 +88,15 @@ def test_near_patch_pairs_of_one_fragment_pair_are_no_negatives():
 def test_icp_shift_from_truth_is_small_for_the_truth_and_flags_an_offset_one():
     from yoho.geometry import make_transform
     from yoho.synthetic import example_pair
-    from yoho.train.sources import FragmentPair, icp_shift_from_truth
+    from yoho.train.sources import FragmentPair, icp_shifts_from_truth
 
     ex = example_pair(0)
     right = FragmentPair("right", ex.source, ex.target, ex.T_target_source, "synthetic")
     off = FragmentPair("off", ex.source, ex.target, make_transform(np.eye(3), [0.12, 0.0, 0.0]) @ ex.T_target_source,
                        "synthetic")
-    assert icp_shift_from_truth(right) < 0.02
-    assert 0.08 < icp_shift_from_truth(off) < 0.16  # ICP pulls the offset ground truth back by ~0.12 m
+    shift_right, shift_off = icp_shifts_from_truth([right, off])
+    assert shift_right < 0.02
+    assert 0.08 < shift_off < 0.16  # ICP pulls the offset ground truth back by ~0.12 m
 
 
 def test_a_negative_icp_shift_limit_fails_when_the_config_is_built():

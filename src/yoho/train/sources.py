@@ -53,16 +53,27 @@ def threedmatch_pairs(root: Path, scenes: list[str] | None, benchmarks=("3DMatch
     return out
 
 
-def icp_shift_from_truth(pair: FragmentPair, voxel_size: float = 0.025, points: int = 5000) -> float:
+def icp_shifts_from_truth(pairs: list[FragmentPair], voxel_size: float = 0.025, points: int = 5000
+                          ) -> NDArray[np.float64]:
     """How far the shipped ICP (:func:`yoho.icp.refine_icp`), started at the ground truth,
-    moves the source: the RMS distance (metres) between up to ``points`` source points placed
-    by the ground truth and by the ICP result. Near 0 when the ground truth agrees with the
-    geometry; large when it does not (the pair's patch pairs would be offset: label noise)."""
-    T_icp = refine_icp(prepare_icp_cloud(pair.source, voxel_size), prepare_icp_cloud(pair.target, voxel_size),
-                       pair.T_target_source).T_target_source
-    pts = pair.source[capped_subset(len(pair.source), points)]
-    diff = apply_transform(T_icp, pts) - apply_transform(pair.T_target_source, pts)
-    return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1)))) if len(pts) else 0.0
+    moves each pair's source: the RMS distance (metres, (P,)) between up to ``points`` source
+    points placed by the ground truth and by the ICP result. Near 0 where the ground truth
+    agrees with the geometry; large where it does not (the pair's patch pairs would be offset:
+    label noise). Each fragment's ICP cloud is prepared once."""
+    clouds: dict[int, object] = {}
+
+    def cloud(points_: NDArray):
+        if id(points_) not in clouds:
+            clouds[id(points_)] = prepare_icp_cloud(points_, voxel_size)
+        return clouds[id(points_)]
+
+    out = np.zeros(len(pairs))
+    for k, pair in enumerate(pairs):
+        T_icp = refine_icp(cloud(pair.source), cloud(pair.target), pair.T_target_source).T_target_source
+        pts = pair.source[capped_subset(len(pair.source), points)]
+        diff = apply_transform(T_icp, pts) - apply_transform(pair.T_target_source, pts)
+        out[k] = np.sqrt(np.mean(np.sum(diff * diff, axis=1))) if len(pts) else 0.0
+    return out
 
 
 def _read_depth_png(path: Path) -> NDArray[np.float64]:

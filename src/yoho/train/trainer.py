@@ -30,7 +30,7 @@ from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotation
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
 from yoho.train.models import DEFAULT_ARCH, MULTIPLICATION_T, YohoModel, export_weights
-from yoho.train.sources import FragmentPair, bunny_pairs, icp_shift_from_truth, rgbd_pairs, threedmatch_pairs
+from yoho.train.sources import FragmentPair, bunny_pairs, icp_shifts_from_truth, rgbd_pairs, threedmatch_pairs
 
 LAMBDA_DESCRIPTOR = 5.0
 
@@ -51,7 +51,7 @@ class TrainConfig:
     # each other's negatives (a match that near counts as correct at test time). 0: no exclusion.
     negative_radius: float = 0.0
     # Metres; > 0: training pairs whose ICP started at the ground truth moves the source by more
-    # than this (RMS, :func:`yoho.train.sources.icp_shift_from_truth`) are dropped as label
+    # than this (RMS, :func:`yoho.train.sources.icp_shifts_from_truth`) are dropped as label
     # noise. 0: every pair is kept. Validation pairs are never dropped.
     max_icp_shift: float = 0.0
     val_patches_per_pair: int = 48
@@ -330,7 +330,7 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
             train += extra[:4] if cfg.quick else extra
             log(f"bunny pairs (x20): {len(extra)} ({bunny_root})")
     if cfg.max_icp_shift > 0:
-        shifts = [icp_shift_from_truth(p) for p in train]
+        shifts = icp_shifts_from_truth(train)
         dropped = [p.name for p, d in zip(train, shifts) if d > cfg.max_icp_shift]
         train = [p for p, d in zip(train, shifts) if d <= cfg.max_icp_shift]
         log(f"dropped {len(dropped)} training pairs whose ICP from the ground truth moves them more than "
