@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from yoho.datasets import load_benchmark, load_bunny_scans
 from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
-from yoho.icp import prepare_icp_cloud, refine_icp
+from yoho.icp import IcpCloud, prepare_icp_cloud, refine_icp
 from yoho.pointops import capped_subset, voxel_downsample
 
 
@@ -60,9 +60,9 @@ def icp_shifts_from_truth(pairs: list[FragmentPair], voxel_size: float = 0.025, 
     points placed by the ground truth and by the ICP result. Near 0 where the ground truth
     agrees with the geometry; large where it does not (the pair's patch pairs would be offset:
     label noise). Each fragment's ICP cloud is prepared once."""
-    clouds: dict[int, object] = {}
+    clouds: dict[int, IcpCloud] = {}
 
-    def cloud(points_: NDArray):
+    def cloud(points_: NDArray) -> IcpCloud:
         if id(points_) not in clouds:
             clouds[id(points_)] = prepare_icp_cloud(points_, voxel_size)
         return clouds[id(points_)]
