@@ -32,13 +32,12 @@ from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
 from yoho.errors import YohoError
 from yoho.features import extract_patches, patch_planarity, select_keypoints, usable_patches
-from yoho.geometry import apply_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
 from yoho.matching import mutual_nearest_neighbours
 from yoho.metrics import (
-    FMR_INLIER_RATIO,
-    INLIER_DISTANCE_M,
+    correct_matches,
     counts_for_registration_recall,
+    feature_match_recall,
     is_registration_success,
 )
 from yoho.methods import make_method
@@ -119,19 +118,17 @@ for policy in args.policies:
                 continue
             for k in (p.i, p.j):
                 if k not in feats:
+                    points = b.load_fragment(sc, k)  # read once: the features and the ICP cloud
                     t = time.perf_counter()
-                    feats[k] = features(b.load_fragment(sc, k), policy)
+                    feats[k] = features(points, policy)
                     feat_s.append(time.perf_counter() - t)
+                    icp_clouds[k] = prepare_icp_cloud(points, 0.025)
             src, tgt = feats[p.j], feats[p.i]
             corr = mutual_nearest_neighbours(src["descriptors"], tgt["descriptors"])
-            ps = apply_transform(p.T_target_source, src["keypoints"][corr[:, 0]])
-            ok = np.linalg.norm(ps - tgt["keypoints"][corr[:, 1]], axis=1) < INLIER_DISTANCE_M
+            ok = correct_matches(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], p.T_target_source)
             counts.append(int(ok.sum()))
             irs.append(float(ok.mean()) if len(ok) else 0.0)
             verify = overlap_verifier(src, tgt, m.config_)
-            for k in (p.i, p.j):
-                if k not in icp_clouds:
-                    icp_clouds[k] = prepare_icp_cloud(b.load_fragment(sc, k), 0.025)
             row, row_icp = [], []
             for seed in seeds:
                 T = estimate(ex.networks, src, tgt, corr, "yoho-o", m.config_.inlier_threshold, 1000,
@@ -146,7 +143,7 @@ for policy in args.policies:
                             "correct_spread_m": float(np.sqrt(good.var(axis=0).sum())) if len(good) else 0.0,
                             "success": row, "success_icp": row_icp})
         s = {"pairs": len(counts), "correct_median": float(np.median(counts)), "IR": float(np.mean(irs)),
-             "FMR": float(np.mean(np.array(irs) > FMR_INLIER_RATIO)), "RR": float(np.mean(succ)),
+             "FMR": feature_match_recall(irs), "RR": float(np.mean(succ)),
              "RR_per_seed": np.mean(succ, axis=0).round(3).tolist(), "RR_icp": float(np.mean(succ_icp)),
              "RR_icp_per_seed": np.mean(succ_icp, axis=0).round(3).tolist(), "feature_s": float(np.median(feat_s))}
         print(policy, bname, s, flush=True)

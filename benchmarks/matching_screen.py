@@ -31,12 +31,12 @@ from common import write_report
 from yoho import group as G
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
-from yoho.geometry import apply_transform, kabsch
+from yoho.geometry import kabsch
 from yoho.methods import make_method
 from yoho.metrics import (
-    FMR_INLIER_RATIO,
-    INLIER_DISTANCE_M,
+    correct_matches,
     counts_for_registration_recall,
+    feature_match_recall,
     is_registration_success,
 )
 from yoho.pipeline import estimate, overlap_verifier
@@ -132,12 +132,11 @@ for bname in ("3DMatch", "3DLoMatch"):
         extra = np.flatnonzero(s2t[t2s] != np.arange(len(t2s)))  # target rows whose NN source is not mutual
         c_union = np.concatenate([c_s2t, np.stack([t2s[extra], extra], 1)])
         verify = overlap_verifier(src, tgt, m.config_)
-        ps = apply_transform(p.T_target_source, src["keypoints"])
         sets = {"mutual": c_mut, "s2t": c_s2t, "union": c_union}
         for name in args.sets:
             corr = sets[name] if name in sets else group_reranked(
                 src, tgt, sim, int(name.split("-")[1]), name.startswith("groupu"))
-            ok = np.linalg.norm(ps[corr[:, 0]] - tgt["keypoints"][corr[:, 1]], axis=1) < INLIER_DISTANCE_M
+            ok = correct_matches(src["keypoints"][corr[:, 0]], tgt["keypoints"][corr[:, 1]], p.T_target_source)
             counts[name].append(int(ok.sum()))
             irs[name].append(float(ok.mean()) if len(ok) else 0.0)
             # The oracle fit: Kabsch on the correct matches alone (is their least-squares pose right?)
@@ -154,7 +153,7 @@ for bname in ("3DMatch", "3DLoMatch"):
             res[name].append(succ)
     summary = {k: {"RR": float(np.mean(v)), "RR_per_seed": np.mean(v, axis=0).round(3).tolist(),
                    "correct_median": float(np.median(counts[k])), "IR": float(np.mean(irs[k])),
-                   "FMR": float(np.mean(np.array(irs[k]) > FMR_INLIER_RATIO)),
+                   "FMR": feature_match_recall(irs[k]),
                    "RR_oracle_fit": float(np.mean(oracle[k])), "estimate_s": float(np.median(times[k]))}
                for k, v in res.items()}
     print(w, bname, len(next(iter(res.values()))), json.dumps(summary), flush=True)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from yoho.geometry import make_transform, quaternion_to_matrix
-from yoho.metrics import (counts_for_registration_recall, feature_match_recall, inlier_ratio,
+from yoho.metrics import (correct_matches, counts_for_registration_recall, feature_match_recall, inlier_ratio,
                           is_registration_success, rre_rte, transformation_rmse_sq)
 
 
@@ -15,6 +15,8 @@ def test_inlier_ratio_by_hand():
     # distances: 0.05, 0.099, 0.2, far -> 2 of 4 within 0.1 m
     assert inlier_ratio(src, tgt, T) == pytest.approx(0.5)
     assert inlier_ratio(np.zeros((0, 3)), np.zeros((0, 3)), T) == 0.0
+    assert correct_matches(src, tgt, T).tolist() == [True, True, False, False]
+    assert correct_matches(src, tgt, T, threshold=0.25).tolist() == [True, True, True, False]
 
 
 def test_fmr_by_hand():

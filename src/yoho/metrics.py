@@ -26,6 +26,17 @@ HYPOTHESIS_RRE_DEG = 15.0  # a "correct" RANSAC hypothesis (paper Fig. 9)
 HYPOTHESIS_RTE_M = 0.3
 
 
+def correct_matches(
+    source_points: NDArray, target_points: NDArray, T_target_source: NDArray,
+    threshold: float = INLIER_DISTANCE_M,
+) -> NDArray[np.bool_]:
+    """(K,) mask of the correspondences (rows of (K, 3) arrays) within ``threshold`` (metres)
+    under the GT: the matches the inlier ratio counts as correct."""
+    src = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
+    tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+    return np.linalg.norm(apply_transform(T_target_source, src) - tgt, axis=1) < threshold
+
+
 def inlier_ratio(
     source_points: NDArray, target_points: NDArray, T_target_source: NDArray,
     threshold: float = INLIER_DISTANCE_M,
@@ -34,12 +45,8 @@ def inlier_ratio(
 
     Returns 0.0 for an empty correspondence set.
     """
-    src = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
-    tgt = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
-    if len(src) == 0:
-        return 0.0
-    d = np.linalg.norm(apply_transform(T_target_source, src) - tgt, axis=1)
-    return float(np.mean(d < threshold))
+    ok = correct_matches(source_points, target_points, T_target_source, threshold)
+    return float(np.mean(ok)) if len(ok) else 0.0
 
 
 def feature_match_recall(inlier_ratios: NDArray, threshold: float = FMR_INLIER_RATIO) -> float:
