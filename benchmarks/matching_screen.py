@@ -31,6 +31,7 @@ from common import write_report
 from yoho import group as G
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
+from yoho.errors import YohoError
 from yoho.geometry import kabsch
 from yoho.methods import make_method
 from yoho.metrics import (
@@ -61,7 +62,10 @@ except OSError as exc:
 if not os.access(Path(out_path).parent, os.W_OK):
     ap.error(f"--out {out_path}: its folder is not writable")
 seeds = [0, 1, 2]
-m = make_method("yoho-o", weights=w, iters=1000)
+try:
+    m = make_method("yoho-o", weights=w, iters=1000)
+except YohoError as exc:
+    ap.error(str(exc))
 feats = {}
 
 
@@ -105,7 +109,10 @@ def group_reranked(src: dict, tgt: dict, sim: np.ndarray, k: int, union: bool) -
 
 out = {}
 for bname in ("3DMatch", "3DLoMatch"):
-    b = load_benchmark(root, bname)
+    try:
+        b = load_benchmark(root, bname)
+    except YohoError as exc:
+        ap.error(str(exc))
     sc = next((s for s in b.scenes if s.name == scene_name), None)
     if sc is None:
         ap.error(f"no scene {scene_name} in {root} ({bname}); found: {', '.join(s.name for s in b.scenes)}")
