@@ -13,9 +13,13 @@ correct-match median, IR and FMR over the RR pairs are given beside its RR.
     python benchmarks/matching_screen.py --data ../shared/data/3dmatch_test_predator --scene SCENE \
         --weights FOLD.npz --out benchmarks/results/matching_screen_FOLD.json
 
-Keypoints are drawn once (seed 0); RANSAC runs with the benchmark's per-pair seeds 0, 1, 2. A
-match counts as correct within ``yoho.metrics.INLIER_DISTANCE_M`` (0.1 m) under the ground truth,
-the IR's test.
+Each of ``--seeds`` (default 0 1 2) draws every fragment's keypoints and seeds RANSAC as
+``yoho benchmark --seed`` does, so the mutual set's RR per seed is the benchmark's yoho-o
+``--refine none`` figure. The correct-match median, IR, FMR and oracle fit are over all pairs
+and seeds. (Until session 11 the keypoints were drawn once and only RANSAC took the seeds, so
+the seeds agreed and the RR was one keypoint draw: on mit_lab that draw alone moves RR by
++-6 points.) A match counts as correct within ``yoho.metrics.INLIER_DISTANCE_M`` (0.1 m) under
+the ground truth, the IR's test.
 """
 from __future__ import annotations
 
@@ -49,6 +53,8 @@ ap.add_argument("--weights", required=True)
 ap.add_argument("--out", required=True)
 ap.add_argument("--sets", nargs="+", default=["mutual", "s2t", "union"],
                 help="match sets: mutual, s2t, union, group-K, groupu-K (K >= 1)")
+ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                help="benchmark seeds: each draws the keypoints and seeds RANSAC")
 args = ap.parse_args()
 for name in args.sets:
     kind, _, k = name.partition("-")
@@ -61,12 +67,11 @@ except OSError as exc:
     ap.error(f"--out {out_path}: cannot make its folder ({exc.strerror})")
 if not os.access(Path(out_path).parent, os.W_OK):
     ap.error(f"--out {out_path}: its folder is not writable")
-seeds = [0, 1, 2]
+seeds = args.seeds
 try:
     m = make_method("yoho-o", weights=w, iters=1000)
 except YohoError as exc:
     ap.error(str(exc))
-feats = {}
 
 
 def group_reranked(src: dict, tgt: dict, sim: np.ndarray, k: int, union: bool) -> np.ndarray:
@@ -107,26 +112,15 @@ def group_reranked(src: dict, tgt: dict, sim: np.ndarray, k: int, union: bool) -
     keep = np.flatnonzero(t_best[s_best] == np.arange(n_s))
     return np.stack([keep, s_best[keep]], 1)
 
-out = {}
-for bname in ("3DMatch", "3DLoMatch"):
-    try:
-        b = load_benchmark(root, bname)
-    except YohoError as exc:
-        ap.error(str(exc))
-    sc = next((s for s in b.scenes if s.name == scene_name), None)
-    if sc is None:
-        ap.error(f"no scene {scene_name} in {root} ({bname}); found: {', '.join(s.name for s in b.scenes)}")
-    res = {k: [] for k in args.sets}
-    counts = {k: [] for k in res}
-    irs = {k: [] for k in res}
-    oracle = {k: [] for k in res}
-    times = {k: [] for k in res}
+def loop_pairs(b, sc, seed: int, si: int, feats: dict, res, counts, irs, oracle, times) -> None:
+    """Score every match set on the RR pairs of scene ``sc`` for benchmark seed ``seed`` (index
+    ``si``): RANSAC successes go to ``res[set][si]``, the per-pair figures to the other lists."""
     for p in sc.pairs:
         if not counts_for_registration_recall(p.i, p.j):
             continue
         for k in (p.i, p.j):
-            if k not in feats:
-                feats[k] = m.extract(b.load_fragment(sc, k), 0)
+            if k not in feats:  # the benchmark's keypoint seed of fragment k
+                feats[k] = m.extract(b.load_fragment(sc, k), _pair_seed(seed, sc.name, k, 1 << 30))
         src, tgt = feats[p.j], feats[p.i]
         # Unit descriptors: the nearest is the largest dot product; the mutual set taken from the
         # argmaxes is ``yoho.matching.mutual_nearest_neighbours``'s up to exact ties.
@@ -150,19 +144,38 @@ for bname in ("3DMatch", "3DLoMatch"):
             fit = (kabsch(src["keypoints"][corr[ok, 0]].astype(np.float64), tgt["keypoints"][corr[ok, 1]].astype(np.float64))
                    if ok.sum() >= 3 else np.eye(4))
             oracle[name].append(bool(is_registration_success(fit, p.T_target_source, p.information)))
-            succ = []
-            for seed in seeds:
-                t0 = time.perf_counter()
-                r, _ = estimate(m.extractor.networks, src, tgt, corr, "yoho-o", m.config_.inlier_threshold, 1000,
-                                _pair_seed(seed, sc.name, p.i, p.j), verify)
-                times[name].append(time.perf_counter() - t0)
-                succ.append(bool(is_registration_success(r.T_target_source, p.T_target_source, p.information)))
-            res[name].append(succ)
-    summary = {k: {"RR": float(np.mean(v)), "RR_per_seed": np.mean(v, axis=0).round(3).tolist(),
-                   "correct_median": float(np.median(counts[k])), "IR": float(np.mean(irs[k])),
-                   "FMR": feature_match_recall(irs[k]),
-                   "RR_oracle_fit": float(np.mean(oracle[k])), "estimate_s": float(np.median(times[k]))}
-               for k, v in res.items()}
-    print(w, bname, len(next(iter(res.values()))), json.dumps(summary), flush=True)
-    out[bname] = summary
+            t0 = time.perf_counter()
+            r, _ = estimate(m.extractor.networks, src, tgt, corr, "yoho-o", m.config_.inlier_threshold, 1000,
+                            _pair_seed(seed, sc.name, p.i, p.j), verify)
+            times[name].append(time.perf_counter() - t0)
+            res[name][si].append(bool(is_registration_success(r.T_target_source, p.T_target_source, p.information)))
+
+
+benches = {}
+for bname in ("3DMatch", "3DLoMatch"):  # both benchmarks and the scene, before the work
+    try:
+        b = load_benchmark(root, bname)
+    except YohoError as exc:
+        ap.error(str(exc))
+    sc = next((s for s in b.scenes if s.name == scene_name), None)
+    if sc is None:
+        ap.error(f"no scene {scene_name} in {root} ({bname}); found: {', '.join(s.name for s in b.scenes)}")
+    benches[bname] = (b, sc)
+# per benchmark and set: one list per seed of (pair count, successes), and over all pairs and seeds
+res = {bn: {k: [[] for _ in seeds] for k in args.sets} for bn in benches}
+counts, irs, oracle, times = ({bn: {k: [] for k in args.sets} for bn in benches} for _ in range(4))
+for si, seed in enumerate(seeds):
+    feats = {}  # one seed's features, shared by both benchmarks (they hold the same fragments)
+    for bname, (b, sc) in benches.items():
+        loop_pairs(b, sc, seed, si, feats, res[bname], counts[bname], irs[bname], oracle[bname], times[bname])
+out = {}
+for bname in benches:
+    out[bname] = {k: {"RR": float(np.mean(v)), "RR_per_seed": [round(float(np.mean(x)), 3) for x in v],
+                      "seeds": seeds, "pairs": len(v[0]),
+                      "correct_median": float(np.median(counts[bname][k])), "IR": float(np.mean(irs[bname][k])),
+                      "FMR": feature_match_recall(irs[bname][k]),
+                      "RR_oracle_fit": float(np.mean(oracle[bname][k])),
+                      "estimate_s": float(np.median(times[bname][k]))}
+                  for k, v in res[bname].items()}
+    print(w, bname, json.dumps(out[bname]), flush=True)
 write_report(out_path, out)
