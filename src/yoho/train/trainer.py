@@ -40,7 +40,9 @@ class TrainConfig:
     data_root: str
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
-    patches_per_pair: int = 128
+    # Patch pairs drawn per fragment pair, each seen once per epoch. Session 11: 384 with one
+    # epoch a stage (the steps of 128 x 3 epochs) beat 128 x 3 on 3DLoMatch (TRAINING.md).
+    patches_per_pair: int = 384
     keypoint_jitter: float = 0.0  # metres: q is any target grid point this close to the aligned p
     # Fragment pairs per batch. 0: a batch is drawn from all patch pairs at random, so nearly every
     # negative is another scene or scan. k > 0: each batch holds batch_size / k patch pairs of each
@@ -55,10 +57,11 @@ class TrainConfig:
     # noise. 0: every pair is kept. Validation pairs are never dropped.
     max_icp_shift: float = 0.0
     val_patches_per_pair: int = 48
-    epochs: tuple[int, int, int] = (3, 3, 3)
+    epochs: tuple[int, int, int] = (1, 1, 1)
     batch_size: int = 128
     lr: tuple[float, float, float] = (2e-3, 2e-3, 2e-3)
-    decay_every: float = 1.5  # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs)
+    # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs; here 3x larger epochs)
+    decay_every: float = 0.5
     seed: int = 0
     quick: bool = False
     use_rgbd: bool = True
