@@ -17,8 +17,8 @@ Each of ``--seeds`` (default 0 1 2) draws every fragment's keypoints and seeds R
 ``yoho benchmark --seed`` does, so the mutual set's RR per seed is the benchmark's yoho-o
 ``--refine none`` figure. The correct-match median, IR, FMR and oracle fit are over all pairs
 and seeds. (Until session 11 the keypoints were drawn once and only RANSAC took the seeds, so
-the seeds agreed and the RR was one keypoint draw: on mit_lab that draw alone moves RR by
-+-6 points.) A match counts as correct within ``yoho.metrics.INLIER_DISTANCE_M`` (0.1 m) under
+the seeds agreed and the RR was one keypoint draw: on mit_lab's 3DMatch pairs three draws
+span 0.556-0.689.) A match counts as correct within ``yoho.metrics.INLIER_DISTANCE_M`` (0.1 m) under
 the ground truth, the IR's test.
 """
 from __future__ import annotations
@@ -68,6 +68,8 @@ except OSError as exc:
 if not os.access(Path(out_path).parent, os.W_OK):
     ap.error(f"--out {out_path}: its folder is not writable")
 seeds = args.seeds
+if min(seeds) < 0:
+    ap.error(f"--seeds: seeds are >= 0 (got {min(seeds)})")
 try:
     m = make_method("yoho-o", weights=w, iters=1000)
 except YohoError as exc:
@@ -161,7 +163,7 @@ for bname in ("3DMatch", "3DLoMatch"):  # both benchmarks and the scene, before 
     if sc is None:
         ap.error(f"no scene {scene_name} in {root} ({bname}); found: {', '.join(s.name for s in b.scenes)}")
     benches[bname] = (b, sc)
-# per benchmark and set: one list per seed of (pair count, successes), and over all pairs and seeds
+# per benchmark and set: RANSAC successes, one list per seed; the other figures over all pairs and seeds
 res = {bn: {k: [[] for _ in seeds] for k in args.sets} for bn in benches}
 counts, irs, oracle, times = ({bn: {k: [] for k in args.sets} for bn in benches} for _ in range(4))
 for si, seed in enumerate(seeds):

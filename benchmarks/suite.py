@@ -7,8 +7,9 @@ Which weights score which scenes: every ``--weights`` file is evaluated on the s
 training held out (``val_scene`` in its training config), so that the 3DMatch figures are
 held-out figures; a file trained on every scene (no held-out scene among those found) is
 evaluated on all of them and its rows are marked "trained on". The default is the validation
-runs under ``benchmarks/weights`` (one per fold, made by ``yoho train --val-scene``, the same
-recipe as the shipped weights) plus the shipped weights for the parts that need no held-out
+runs under ``benchmarks/weights/morepairs`` (one per fold, made by ``yoho train --val-scene``,
+the same recipe as the shipped weights since session 11; the previous recipe's folds sit
+directly under ``benchmarks/weights``) plus the shipped weights for the parts that need no held-out
 scene (timings, the bunny scans).
 
 Sections (paper tables in brackets), one module each under ``benchmarks/evidence/``: main
@@ -46,6 +47,9 @@ from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.nn import YohoNetworks
 
+# The shipped recipe's validation folds (TRAINING.md), the default --weights
+FOLD_WEIGHTS_DIR = ROOT / "weights" / "morepairs"
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -80,10 +84,10 @@ def main(argv=None) -> int:
     except InputError as exc:
         ap.error(str(exc))
     scenes = [s.name for s in load_benchmark(reg_root, "3DMatch").scenes]
-    weights = args.weights or sorted(str(p.relative_to(ROOT.parent)) for p in (ROOT / "weights").glob("*.npz")
+    weights = args.weights or sorted(str(p.relative_to(ROOT.parent)) for p in FOLD_WEIGHTS_DIR.glob("*.npz")
                                      if held_out_scene(str(p)) in scenes)
     if not weights:
-        ap.error("no --weights given and no fold weights under benchmarks/weights")
+        ap.error(f"no --weights given and no fold weights under {FOLD_WEIGHTS_DIR}")
     folds = make_folds(weights, scenes)
     if quick:
         folds = folds[:1]

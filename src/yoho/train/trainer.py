@@ -40,8 +40,9 @@ class TrainConfig:
     data_root: str
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
-    # Patch pairs drawn per fragment pair, each seen once per epoch. Session 11: 384 with one
-    # epoch a stage (the steps of 128 x 3 epochs) beat 128 x 3 on 3DLoMatch (TRAINING.md).
+    # Patch pairs drawn once per fragment pair, each seen once per epoch. Session 11: 384 with
+    # one epoch a stage (the steps of 128 x 3 epochs) beat 128 x 3 on 3DLoMatch and tied on
+    # 3DMatch, over both folds (TRAINING.md).
     patches_per_pair: int = 384
     keypoint_jitter: float = 0.0  # metres: q is any target grid point this close to the aligned p
     # Fragment pairs per batch. 0: a batch is drawn from all patch pairs at random, so nearly every
