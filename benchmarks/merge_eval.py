@@ -54,12 +54,14 @@ def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refin
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
-def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
-                   pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp") -> dict:
-    ids = scene.fragment_ids()
+def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
+                pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None):
+    """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
+    registrations kept under ``pairs_dir``: (MergeResult, fragment ids, clouds, seconds,
+    registered here)."""
+    ids = ids if ids is not None else scene.fragment_ids()
     ids = ids[:first] if first else ids
     clouds = [bench.load_fragment(scene, k) for k in ids]
-    truth = [bench.fragment_pose(scene, k) for k in ids]
     cached = pairs_dir / f"{scene.name}.{_pairs_key(scene.name, ids, weights, seed, refine)}.json" if pairs_dir else None
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
@@ -77,7 +79,14 @@ def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, sol
             cached.parent.mkdir(parents=True, exist_ok=True)
             cached.write_text(json.dumps({"scene": scene.name, "fragments": ids,
                                           "pairs": [p.to_dict() for p in res.pairs]}) + "\n")
-    seconds = time.perf_counter() - t0
+    return res, ids, clouds, time.perf_counter() - t0, registered
+
+
+def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
+                   pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp") -> dict:
+    res, ids, clouds, seconds, registered = merge_scene(bench, scene, first, weights, seed, solver, pairs_dir,
+                                                        workers, refine)
+    truth = [bench.fragment_pose(scene, k) for k in ids]
     anchor = res.anchors[0] if res.anchors else 0
     right = [p for p in res.pairs
              if _within(p.T_a_b, invert_transform(truth[p.a]) @ truth[p.b], CORRECT)]

@@ -6,11 +6,10 @@
 Which weights score which scenes: every ``--weights`` file is evaluated on the scene its
 training held out (``val_scene`` in its training config), so that the 3DMatch figures are
 held-out figures; a file trained on every scene (no held-out scene among those found) is
-evaluated on all of them and its rows are marked "trained on". The default is the validation
-runs under ``benchmarks/weights/morepairs`` (one per fold, made by ``yoho train --val-scene``,
-the same recipe as the shipped weights since session 11; the previous recipe's folds sit
-directly under ``benchmarks/weights``) plus the shipped weights for the parts that need no held-out
-scene (timings, the bunny scans).
+evaluated on all of them and its rows are marked "trained on". The default is the shipped
+recipe's fold models of the four-fold yardstick (``benchmarks/folds.py``; under
+``benchmarks/weights/folds/HASH``, HASH naming the recipe, one model per held-out scene) plus
+the shipped weights for the parts that need no held-out scene (timings, the bunny scans).
 
 Sections (paper tables in brackets), one module each under ``benchmarks/evidence/``: main
 [Table 1], keypoints [Table 6], iterations [Fig. 9], runtime [Table 7], ablation [Table 4],
@@ -47,8 +46,13 @@ from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.nn import YohoNetworks
 
-# The shipped recipe's validation folds (TRAINING.md), the default --weights
-FOLD_WEIGHTS_DIR = ROOT / "weights" / "morepairs"
+
+
+def shipped_fold_dir() -> Path:
+    """The shipped recipe's fold models (TRAINING.md), the default --weights."""
+    from folds import WEIGHTS_DIR, recipe_hash, resolve_recipe
+
+    return WEIGHTS_DIR / recipe_hash(resolve_recipe({}))
 
 
 def main(argv=None) -> int:
@@ -84,10 +88,11 @@ def main(argv=None) -> int:
     except InputError as exc:
         ap.error(str(exc))
     scenes = [s.name for s in load_benchmark(reg_root, "3DMatch").scenes]
-    weights = args.weights or sorted(str(p.relative_to(ROOT.parent)) for p in FOLD_WEIGHTS_DIR.glob("*.npz")
+    fold_dir = shipped_fold_dir() if not args.weights else None
+    weights = args.weights or sorted(str(p.relative_to(ROOT.parent)) for p in fold_dir.glob("*.npz")
                                      if held_out_scene(str(p)) in scenes)
     if not weights:
-        ap.error(f"no --weights given and no fold weights under {FOLD_WEIGHTS_DIR}")
+        ap.error(f"no --weights given and no fold weights under {fold_dir}")
     folds = make_folds(weights, scenes)
     if quick:
         folds = folds[:1]

@@ -10,8 +10,8 @@ from evidence.harness import MAIN_ROWS, held_out_scene, make_folds, row_label  #
 from evidence.report import MARK_BEGIN, MARK_END, render, write_report  # noqa: E402
 from evidence.robustness import top1  # noqa: E402
 
-FOLD_WEIGHTS = str(ROOT / "benchmarks" / "weights" / "yoho_pn_val_mit_lab.npz")
 MIT_LAB = "sun3d-mit_lab_hj-lab_hj_tea_nov_2_2012_scan1_erika"
+FOLD_WEIGHTS = str(next((ROOT / "benchmarks" / "weights" / "folds").glob(f"*/{MIT_LAB}.npz")))
 
 
 def test_weights_score_the_scene_their_training_held_out():

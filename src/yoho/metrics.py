@@ -107,3 +107,39 @@ def first_correct_hypothesis(rotations: NDArray, translations: NDArray, T_gt: ND
           & (translation_error(translations, T_gt[:3, 3]) < max_rte))
     hits = np.flatnonzero(ok)
     return int(hits[0]) + 1 if len(hits) else None
+
+
+def paired_bootstrap(differences: NDArray, strata: NDArray | None = None, *, n_boot: int = 10_000,
+                     level: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+    """The mean of per-item paired differences and its bootstrap percentile interval.
+
+    Args:
+        differences: (P,) one item's figure under recipe B minus under recipe A (for example a
+            pair's success rate over seeds), NaN-free.
+        strata: (P,) labels (e.g. the held-out scene): each bootstrap draw resamples the items of
+            every stratum within it, with replacement, so every fold keeps its size. None: one
+            stratum.
+        n_boot: bootstrap draws; level: the interval's coverage; seed: seeds the draws.
+    Returns:
+        (mean, low, high): the mean difference and the interval's ends, in the differences'
+        units. An empty input gives three NaNs.
+    """
+    d = np.asarray(differences, dtype=np.float64).reshape(-1)
+    if not np.isfinite(d).all():
+        raise ValueError("paired_bootstrap: the differences hold NaN or inf")
+    if len(d) == 0:
+        return float("nan"), float("nan"), float("nan")
+    labels = np.zeros(len(d), dtype=np.int64) if strata is None else np.unique(
+        np.asarray(strata), return_inverse=True)[1].reshape(-1)
+    if len(labels) != len(d):
+        raise ValueError(f"paired_bootstrap: {len(labels)} strata for {len(d)} differences")
+    rng = np.random.default_rng(seed)
+    sums = np.zeros(n_boot)
+    for s in np.unique(labels):
+        part = d[labels == s]
+        draws = rng.integers(0, len(part), size=(n_boot, len(part)))
+        sums += part[draws].sum(axis=1)
+    means = sums / len(d)
+    tail = (1.0 - level) / 2.0
+    low, high = np.quantile(means, [tail, 1.0 - tail])
+    return float(d.mean()), float(low), float(high)

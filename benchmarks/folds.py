@@ -1,0 +1,402 @@
+"""The four-fold yardstick: a training recipe scored with each development scene held out once.
+
+For a recipe (``TrainConfig`` overrides, named in ``benchmarks/recipes.json`` or given with
+``--set``) it trains one model per development scene with that scene held out, or reuses the
+fold models already stored under a hash of the resolved recipe, and scores each on its held-out
+scene: every pair of both benchmarks, yoho-o at 1000 iterations, keypoints and RANSAC seeded per
+seed, ``--refine none`` and ``icp`` from the same RANSAC outcomes. It reports per fold, pooled
+over pairs and as the mean over folds:
+
+* FMR and IR over all pairs (mean over seeds);
+* RR over the seeds, without and with ICP;
+* the median count of correct mutual matches per RR pair;
+* the held-out against training-pair validation of every fold model (the gap);
+* the paired difference from the baseline recipe (default: the shipped one), pair by pair and
+  averaged over seeds, with a bootstrap 95 % interval that resamples pairs within each fold.
+
+    python benchmarks/folds.py --data ../shared/data --recipe 128x3 --workers 2
+
+Fold models go to ``benchmarks/weights/folds/HASH/SCENE.npz``, per-pair records (one gzipped
+JSON line a pair, as ``compare.py --pairs-out`` writes them) to
+``benchmarks/results/folds/HASH/SCENE.seedS.jsonl.gz``; both are reused whenever the recipe, the
+weights and the seed match, so a recipe costs its four trainings and evaluations once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gzip
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from statistics import median
+
+import numpy as np
+
+from common import write_report
+from yoho.benchmark import DEFAULT_CACHE, run_benchmark
+from yoho.datasets import load_benchmark
+from yoho.errors import InputError
+from yoho.metrics import FMR_INLIER_RATIO, paired_bootstrap
+
+ROOT = Path(__file__).resolve().parent
+RECIPES = ROOT / "recipes.json"
+WEIGHTS_DIR = ROOT / "weights" / "folds"
+RECORDS_DIR = ROOT / "results" / "folds"
+BENCHMARKS = ("3DMatch", "3DLoMatch")
+RUN_FIELDS = ("data_root", "out", "val_scene")  # what a fold run sets, not the recipe
+FIGURES = ("RR", "RR_icp", "FMR", "IR")  # the paired figures, per pair
+
+
+# ----------------------------------------------------------------------------- recipes
+
+def resolve_recipe(overrides: dict) -> dict:
+    """The full training recipe: ``TrainConfig`` with ``overrides``, less the per-run fields
+    (data, output, held-out scene), as JSON-ready values. Raises ValueError / TypeError for a
+    bad override, before any work."""
+    from yoho.train.trainer import TrainConfig
+
+    cfg = TrainConfig(data_root="", out="", **overrides)
+    return json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k not in RUN_FIELDS}))
+
+
+def recipe_hash(recipe: dict) -> str:
+    """12 hex digits naming a resolved recipe (equal recipes, equal hashes)."""
+    return hashlib.sha1(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def stored_recipe(weights: Path) -> dict:
+    """The resolved recipe that trained ``weights`` (from the train_config the weights carry),
+    fields the trainer has gained since filled with today's defaults."""
+    with np.load(weights) as data:
+        config = json.loads(str(data["config"]))
+    train_config = {k: v for k, v in config["train_config"].items() if k not in RUN_FIELDS}
+    return resolve_recipe(train_config)
+
+
+def load_recipes(path: Path = RECIPES) -> dict[str, dict]:
+    """{name: {"about": str, "set": overrides}} from the recipes file."""
+    return json.loads(path.read_text())
+
+
+# ----------------------------------------------------------------------------- folds
+
+def fold_scenes(benchmark_root: str | Path) -> list[str]:
+    """The development scenes found under a 3DMatch-layout root (each is one fold)."""
+    return [s.name for s in load_benchmark(benchmark_root, "3DMatch").scenes]
+
+
+def fold_weights(recipe: dict, scene: str, folder: Path = WEIGHTS_DIR) -> Path:
+    return folder / recipe_hash(recipe) / f"{scene}.npz"
+
+
+def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder: Path, log
+               ) -> tuple[Path, float]:
+    """The fold model of ``recipe`` with ``scene`` held out and the seconds its training took
+    here: the stored one (0 s) when its own recipe matches, else a new training (its summary
+    and log beside it)."""
+    from yoho.train.trainer import TrainConfig, train
+
+    out = fold_weights(recipe, scene, folder)
+    if out.exists():
+        if stored_recipe(out) != recipe:
+            raise InputError(f"{out}: trained with another recipe than its folder's hash says")
+        return out, 0.0
+    t0 = time.perf_counter()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cfg = TrainConfig(data_root=data_root, out=str(out), val_scene=scene, **overrides)
+    log_path = out.with_suffix(".train.log")
+    with open(log_path, "w") as fh:
+        def both(msg: str) -> None:
+            log(f"  [{scene[:24]}] {msg}")
+            fh.write(msg + "\n")
+            fh.flush()
+        result = train(cfg, both)
+    out.with_suffix(".train.json").write_text(json.dumps(result, indent=1) + "\n")
+    return out, time.perf_counter() - t0
+
+
+def _weights_sha1(path: Path) -> str:
+    return hashlib.sha1(path.read_bytes()).hexdigest()
+
+
+def records_path(weights: Path, scene: str, seed: int, folder: Path = RECORDS_DIR) -> Path:
+    return folder / weights.parent.name / f"{scene}.seed{seed}.jsonl.gz"
+
+
+def read_records(path: Path, weights_sha1: str) -> list[dict] | None:
+    """The stored per-pair records of one fold and seed, or None when absent or made by other
+    weights (its first line is a header naming them)."""
+    if not path.exists():
+        return None
+    with gzip.open(path, "rt") as fh:
+        lines = fh.read().splitlines()
+    header = json.loads(lines[0])
+    if header.get("weights_sha1") != weights_sha1:
+        return None
+    return [json.loads(line) for line in lines[1:]]
+
+
+def write_records(path: Path, header: dict, records: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with gzip.open(tmp, "wt") as fh:
+        for row in [header, *records]:
+            fh.write(json.dumps(row) + "\n")
+    tmp.replace(path)
+
+
+def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cache_dir: Path | None,
+                  workers: int, folder: Path = RECORDS_DIR, iters: int = 1000) -> tuple[list[dict], float]:
+    """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights``:
+    (records, seconds; 0 when they were stored). Each record is as ``compare.py --pairs-out``
+    writes it: the ICP-refined scores at the top, the RANSAC ones under "unrefined"."""
+    from yoho.methods import make_method
+
+    sha1 = _weights_sha1(weights)
+    path = records_path(weights, scene, seed, folder)
+    stored = read_records(path, sha1)
+    if stored is not None:
+        return stored, 0.0
+    t0 = time.perf_counter()
+    records = []
+    for bench in BENCHMARKS:
+        method = make_method("yoho-o", iters=iters, weights=str(weights))
+        res = run_benchmark(benchmark_root, bench, method, scenes=[scene], seed=seed, cache_dir=cache_dir,
+                            progress=False, refine="icp", workers=workers)
+        records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": seed, **r}
+                    for r in res["pairs"]]
+    seconds = time.perf_counter() - t0
+    write_records(path, {"weights_sha1": sha1, "weights": str(weights), "scene": scene, "seed": seed,
+                         "iters": iters, "seconds": seconds}, records)
+    return records, seconds
+
+
+# ----------------------------------------------------------------------------- figures
+
+def per_pair(records: list[dict]) -> dict[tuple, dict]:
+    """{(benchmark, scene, i, j): figures averaged over the seeds}: "IR", "FMR" (IR above the
+    FMR threshold), "correct" (IR x matches) and, for the pairs RR counts, "RR" (RANSAC) and
+    "RR_icp" (after ICP). Also "n_seeds"."""
+    acc: dict[tuple, dict[str, list]] = {}
+    for r in records:
+        key = (r["benchmark"], r["scene"], r["i"], r["j"])
+        row = acc.setdefault(key, {})
+        row.setdefault("IR", []).append(r["IR"])
+        row.setdefault("FMR", []).append(float(r["IR"] > FMR_INLIER_RATIO))
+        row.setdefault("correct", []).append(r["IR"] * r["n_correspondences"])
+        if "success" in r:
+            row.setdefault("RR_icp", []).append(float(r["success"]))
+            row.setdefault("RR", []).append(float(r["unrefined"]["success"]))
+    return {key: {**{k: float(np.mean(v)) for k, v in row.items()}, "n_seeds": len(row["IR"])}
+            for key, row in acc.items()}
+
+
+def summarise(records: list[dict]) -> dict:
+    """The figures of a set of records (one or more folds, every seed): FMR and IR over all
+    pairs, RR without and with ICP over the RR pairs (mean over seeds, and per seed), and the
+    median correct-match count of the RR pairs (mean over seeds)."""
+    seeds = sorted({r["seed"] for r in records})
+    out: dict = {"n_pairs": len({(r["benchmark"], r["scene"], r["i"], r["j"]) for r in records}) if records else 0,
+                 "seeds": seeds}
+    rr_pairs = [r for r in records if "success" in r]
+    out["n_rr_pairs"] = len(rr_pairs) // max(1, len(seeds))
+    by_seed = {s: [r for r in records if r["seed"] == s] for s in seeds}
+    out["FMR"] = float(np.mean([np.mean([r["IR"] > FMR_INLIER_RATIO for r in rs]) for rs in by_seed.values()]))
+    out["IR"] = float(np.mean([np.mean([r["IR"] for r in rs]) for rs in by_seed.values()]))
+    rr = {s: [r for r in rs if "success" in r] for s, rs in by_seed.items()}
+    out["RR_per_seed"] = [float(np.mean([r["unrefined"]["success"] for r in rs])) for rs in rr.values()]
+    out["RR_icp_per_seed"] = [float(np.mean([r["success"] for r in rs])) for rs in rr.values()]
+    out["RR"] = float(np.mean(out["RR_per_seed"]))
+    out["RR_icp"] = float(np.mean(out["RR_icp_per_seed"]))
+    out["correct_matches_median"] = float(np.mean(
+        [median(r["IR"] * r["n_correspondences"] for r in rs) for rs in rr.values()]))
+    return out
+
+
+def paired(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, n_boot: int, seed: int) -> dict:
+    """The candidate's minus the baseline's figures over the pairs both scored (per-pair means
+    over seeds), for the pairs of ``benchmarks``: {figure: {"diff", "low", "high", "n"}},
+    intervals resampling pairs within each scene."""
+    out = {}
+    for fig in FIGURES:
+        keys = sorted(k for k in base.keys() & cand.keys() if k[0] in benchmarks and fig in base[k])
+        d = np.array([cand[k][fig] - base[k][fig] for k in keys])
+        mean, low, high = paired_bootstrap(d, np.array([k[1] for k in keys]), n_boot=n_boot, seed=seed)
+        out[fig] = {"diff": mean, "low": low, "high": high, "n": len(keys)}
+    return out
+
+
+def verdict(diff: dict) -> str:
+    """The yardstick's rule on the paired differences pooled over both benchmarks: "better"
+    when the RR interval (RANSAC, then with ICP) lies above zero, or RR ties and the FMR or IR
+    interval lies above zero; "worse" when an RR interval lies below zero; else "tie"."""
+    rr = [diff[f] for f in ("RR", "RR_icp")]
+    if any(x["high"] < 0 for x in rr):
+        return "worse"
+    if any(x["low"] > 0 for x in rr) or any(diff[f]["low"] > 0 for f in ("FMR", "IR")):
+        return "better"
+    return "tie"
+
+
+def gap(train_json: Path) -> dict | None:
+    """Held-out against fresh-training-pair validation of a fold model (top-1, coarse
+    rotation, residual degrees); None where the training did not record it."""
+    if not train_json.exists():
+        return None
+    t = json.loads(train_json.read_text())
+    if "validation_on_training_pairs" not in t:
+        return {"held_out": t["validation"], "training_pairs": None, "train_seconds": t.get("train_seconds")}
+    return {"held_out": t["validation"], "training_pairs": t["validation_on_training_pairs"],
+            "train_seconds": t.get("train_seconds")}
+
+
+# ----------------------------------------------------------------------------- report
+
+def _fmt_cell(s: dict) -> str:
+    seeds = " ".join(f"{v:.3f}" for v in s["RR_per_seed"])
+    return (f"{s['FMR']:.3f} | {s['IR']:.3f} | {s['RR']:.3f} ({seeds}) | {s['RR_icp']:.3f} | "
+            f"{s['correct_matches_median']:.0f}")
+
+
+def _fmt_diff(x: dict) -> str:
+    return f"{100 * x['diff']:+.1f} [{100 * x['low']:+.1f}, {100 * x['high']:+.1f}]"
+
+
+def render(report: dict) -> str:
+    lines = [f"recipe {report['name']} ({report['hash']}): {json.dumps(report['set'])}",
+             "| fold | benchmark | pairs (RR) | FMR | IR | RR none (seeds) | RR icp | correct matches |",
+             "|---|---|---|---|---|---|---|---|"]
+    for fold, per_bench in [*report["folds"].items(), ("pooled", report["pooled"]),
+                            ("mean of folds", report["mean_of_folds"])]:
+        for bench, s in per_bench.items():
+            n = f"{s['n_pairs']} ({s['n_rr_pairs']})" if "n_pairs" in s else ""
+            lines.append(f"| {fold} | {bench} | {n} | {_fmt_cell(s)} |")
+    lines.append("\n| fold | held-out top-1 / coarse / residual | training pairs top-1 / coarse / residual |")
+    lines.append("|---|---|---|")
+    for fold, g in report["gap"].items():
+        def v(x):
+            return "n/a" if x is None else (f"{x['matching_recall_top1']:.3f} / {x['coarse_rotation_accuracy']:.3f}"
+                                            f" / {x['residual_rotation_error_deg']:.1f} deg")
+        lines.append(f"| {fold} | {v(g and g['held_out'])} | {v(g and g['training_pairs'])} |")
+    if report.get("paired"):
+        p = report["paired"]
+        lines.append(f"\npaired against {p['baseline']} ({p['baseline_hash']}), points, 95 % interval over pairs:")
+        lines.append("| pairs of | RR none | RR icp | FMR | IR |")
+        lines.append("|---|---|---|---|---|")
+        for scope, diff in p["diffs"].items():
+            lines.append(f"| {scope} | " + " | ".join(_fmt_diff(diff[f]) for f in FIGURES) + " |")
+        lines.append(f"verdict (both benchmarks pooled): {p['verdict']}")
+    lines.append(f"time: training {report['time']['train_s']:.0f} s, evaluation "
+                 f"{report['time']['evaluate_s']:.0f} s (0 where stored results were reused)")
+    return "\n".join(lines)
+
+
+def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tuple[dict, dict[tuple, dict]]:
+    """Train or reuse the recipe's folds, evaluate or reuse them; (report, per-pair figures)."""
+    recipe = resolve_recipe(overrides)
+    folds, records_all, gaps = {}, [], {}
+    t_train = t_eval = 0.0
+    for scene in scenes:
+        weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log)
+        t_train += dt
+        recs = []
+        for seed in args.seeds:
+            r, dt = evaluate_fold(weights, scene, seed, args.benchmark_data, args.cache_dir, args.workers,
+                                  args.records_dir)
+            recs += r
+            t_eval += dt
+            log(f"{name}: {scene} seed {seed} ({dt:.0f} s)")
+        folds[scene] = {b: summarise([r for r in recs if r["benchmark"] == b]) for b in BENCHMARKS}
+        gaps[scene] = gap(weights.with_suffix(".train.json"))
+        records_all += recs
+    pooled = {b: summarise([r for r in records_all if r["benchmark"] == b]) for b in BENCHMARKS}
+    mean_of_folds = {b: {k: float(np.mean([folds[s][b][k] for s in scenes])) for k in
+                         ("FMR", "IR", "RR", "RR_icp", "correct_matches_median")} for b in BENCHMARKS}
+    for b in BENCHMARKS:
+        mean_of_folds[b]["RR_per_seed"] = list(np.mean([folds[s][b]["RR_per_seed"] for s in scenes], axis=0))
+    report = {"name": name, "set": overrides, "hash": recipe_hash(recipe), "recipe": recipe,
+              "seeds": args.seeds, "folds": folds, "pooled": pooled, "mean_of_folds": mean_of_folds,
+              "gap": gaps, "time": {"train_s": t_train, "evaluate_s": t_eval}}
+    return report, per_pair(records_all)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="folder holding the datasets (e.g. ../shared/data)")
+    ap.add_argument("--benchmark-data", default=None,
+                    help="the 3DMatch-layout root scored (default: DATA/3dmatch_test_predator)")
+    who = ap.add_mutually_exclusive_group(required=True)
+    who.add_argument("--recipe", help=f"a recipe named in {RECIPES.name}")
+    who.add_argument("--set", help="JSON overrides of TrainConfig: an unnamed recipe")
+    ap.add_argument("--baseline", default="shipped", help="recipe compared against (a name; 'none': no comparison)")
+    ap.add_argument("--folds", nargs="*", default=None, help="held-out scenes (default: every development scene)")
+    ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap draws")
+    ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="feature cache")
+    ap.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
+    ap.add_argument("--records-dir", type=Path, default=RECORDS_DIR)
+    ap.add_argument("--out", default=None, help="JSON report (default: RECORDS_DIR/NAME.json)")
+    args = ap.parse_args(argv)
+    if any(s < 0 for s in args.seeds) or not args.seeds:
+        ap.error("--seeds: one or more seeds, each >= 0")
+    if args.workers < 1 or args.bootstrap < 100:
+        ap.error("--workers must be >= 1 and --bootstrap >= 100")
+    args.benchmark_data = args.benchmark_data or str(Path(args.data) / "3dmatch_test_predator")
+    try:
+        recipes = load_recipes()
+        if args.recipe is not None and args.recipe not in recipes:
+            ap.error(f"--recipe {args.recipe}: not one of {', '.join(recipes)}")
+        if args.baseline != "none" and args.baseline not in recipes:
+            ap.error(f"--baseline {args.baseline}: not one of {', '.join(recipes)} (or none)")
+        name = args.recipe or "set-" + recipe_hash(resolve_recipe(json.loads(args.set)))
+        overrides = recipes[args.recipe]["set"] if args.recipe else json.loads(args.set)
+        resolve_recipe(overrides)
+        scenes = fold_scenes(args.benchmark_data)
+    except (ValueError, TypeError) as exc:
+        ap.error(f"the recipe: {exc}")
+    except InputError as exc:
+        ap.error(str(exc))
+    if args.folds is not None:
+        unknown = sorted(set(args.folds) - set(scenes))
+        if unknown:
+            ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
+        scenes = [s for s in scenes if s in args.folds]
+    out = Path(args.out) if args.out else args.records_dir / f"{name}.json"
+    for folder in (out.parent, args.records_dir, args.weights_dir):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            ap.error(f"{folder}: cannot make it ({exc.strerror})")
+        if not os.access(folder, os.W_OK):
+            ap.error(f"{folder}: not writable")
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+
+    t0 = time.perf_counter()
+    report, pairs = score_recipe(name, overrides, args, scenes, log)
+    if args.baseline != "none":
+        base_set = recipes[args.baseline]["set"]
+        if resolve_recipe(base_set) == report["recipe"]:
+            report["paired"] = None
+        else:
+            base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log)
+            report["baseline_report"] = base_report
+            diffs = {b: paired(base_pairs, pairs, (b,), args.bootstrap, 0) for b in BENCHMARKS}
+            diffs["both"] = paired(base_pairs, pairs, BENCHMARKS, args.bootstrap, 0)
+            report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
+                                "diffs": diffs, "verdict": verdict(diffs["both"])}
+    report["wall_s"] = time.perf_counter() - t0
+    print(render(report))
+    write_report(out, report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""Multiview registration scored as SGHR scores it: merge every fragment of a scene, then score
+every gt.log pair of both benchmarks on the relative pose the merged poses imply.
+
+For each scene, all its fragments (those either benchmark names) are merged with
+``yoho.multiway.merge_scans``; a pair (i, j) is then estimated as T_i_j = inv(T_c_i) T_c_j from
+the two scans' poses in their component c, and scored by the official RR test (RMSE under
+gt.info <= 0.2 m, pairs with j - i > 1). A pair with an unplaced scan, or with its scans in two
+components, fails. Reported per scene and as the mean over scenes: RR of both benchmarks, the
+pairs lost to an unplaced or split scan, the fraction of scans placed (in the scene, and in
+any component), the rotation and translation error ECDF of the RR pairs, time and peak memory.
+
+Which weights merge which scene: ``--weights`` for all; by default each development scene is
+merged by the shipped recipe's fold model that held it out (``benchmarks/folds.py``), and a scene
+no fold model held out by the shipped weights (a held-out benchmark scene, which they never saw).
+
+    python benchmarks/multiview.py --data ../shared/data/3dmatch_test_predator --workers 2 \
+        --pairs-dir /tmp/yoho_merge_pairs --out benchmarks/results/multiview.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import write_report
+from evidence.harness import held_out_scene, peak_rss_mb
+from merge_eval import merge_scene
+from yoho.datasets import BENCHMARKS, load_benchmark
+from yoho.errors import InputError
+from yoho.geometry import invert_transform, transform_errors
+from yoho.metrics import counts_for_registration_recall, information_is_scorable, is_registration_success
+
+ROTATION_STEPS_DEG = (1.0, 2.0, 5.0, 10.0, 15.0, 30.0)
+TRANSLATION_STEPS_M = (0.05, 0.1, 0.2, 0.5, 1.0)
+
+
+def implied_pose(result, n_i: int, n_j: int) -> np.ndarray | None:
+    """T_i_j (maps scan j into scan i, 4 x 4) from the merged poses of scans n_i and n_j (indices
+    into the merged list), or None when either is unplaced or they lie in different components."""
+    c_i, c_j = result.component[n_i], result.component[n_j]
+    if c_i is None or c_j is None or c_i != c_j:
+        return None
+    return invert_transform(result.T_component_scan[n_i]) @ result.T_component_scan[n_j]
+
+
+def score_pairs(result, ids: list[int], bench) -> dict:
+    """The RR of one benchmark's pairs of a scene from the merged poses, with the pairs lost to
+    an unplaced or split scan and each RR pair's errors."""
+    index = {k: n for n, k in enumerate(ids)}
+    rows = []
+    for scene in bench.scenes:
+        for pair in scene.pairs:
+            if not counts_for_registration_recall(pair.i, pair.j):
+                continue
+            T_gt, info = bench.pair_ground_truth(pair)
+            if not information_is_scorable(info):
+                continue
+            T = implied_pose(result, index[pair.i], index[pair.j])
+            if T is None:
+                placed = result.component[index[pair.i]] is not None and result.component[index[pair.j]] is not None
+                rows.append({"i": pair.i, "j": pair.j, "success": False, "lost": "split" if placed else "unplaced"})
+                continue
+            rre, rte = transform_errors(T, T_gt)
+            rows.append({"i": pair.i, "j": pair.j, "success": is_registration_success(T, T_gt, info),
+                         "RRE_deg": rre, "RTE_m": rte})
+    n = len(rows)
+    errs = [r for r in rows if "RRE_deg" in r]
+    return {"n_rr_pairs": n, "RR": float(np.mean([r["success"] for r in rows])) if n else float("nan"),
+            "lost_unplaced": sum(r.get("lost") == "unplaced" for r in rows),
+            "lost_split": sum(r.get("lost") == "split" for r in rows),
+            # the fraction of all RR pairs within each step (a lost pair is within none)
+            "rotation_ecdf": {str(t): sum(r["RRE_deg"] <= t for r in errs) / n if n else None
+                              for t in ROTATION_STEPS_DEG},
+            "translation_ecdf": {str(t): sum(r["RTE_m"] <= t for r in errs) / n if n else None
+                                 for t in TRANSLATION_STEPS_M},
+            "pairs": rows}
+
+
+def scene_weights(scene: str, weights: str | None) -> str | None:
+    """``weights`` if given; else the shipped recipe's fold model that held ``scene`` out; else
+    None (the shipped weights)."""
+    if weights:
+        return weights
+    from suite import shipped_fold_dir
+
+    for w in sorted(shipped_fold_dir().glob("*.npz")):
+        if held_out_scene(str(w)) == scene:
+            return str(w)
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="a 3DMatch-layout root")
+    ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene found")
+    ap.add_argument("--weights", default=None, help="one weights file for every scene (default: see above)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--solver", default="irls")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    try:
+        benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
+    except InputError as exc:
+        ap.error(str(exc))
+    names = [s.name for s in benches["3DMatch"].scenes if not args.scenes or s.name in args.scenes]
+    if args.scenes and set(args.scenes) - set(names):
+        ap.error(f"--scenes: {', '.join(sorted(set(args.scenes) - set(names)))} not found under {args.data}")
+    out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "scenes": {}}
+    t_all = time.perf_counter()
+    for name in names:
+        per_bench = {b: next(s for s in benches[b].scenes if s.name == name) for b in BENCHMARKS
+                     if any(s.name == name for s in benches[b].scenes)}
+        ids = sorted(set().union(*(set(s.fragment_ids()) for s in per_bench.values())))
+        weights = scene_weights(name, args.weights)
+        res, ids, _, seconds, registered = merge_scene(
+            benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
+            Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids)
+        row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights) == name
+               if weights else False, "n_fragments": len(ids),
+               "placed_in_scene": float(np.mean(res.connected)),
+               "placed_anywhere": float(np.mean([c is not None for c in res.component])),
+               "components": len(res.anchors), "seconds": seconds, "registered_here": registered,
+               "peak_rss_mb": peak_rss_mb(args.workers)}
+        for b, scene in per_bench.items():
+            one = type(benches[b])(benches[b].root, b, [scene])
+            row[b] = score_pairs(res, ids, one)
+        out["scenes"][name] = row
+        print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
+              f"({row['components']} components): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
+              f"{row['3DMatch']['lost_unplaced']} + {row['3DMatch']['lost_split']} of {row['3DMatch']['n_rr_pairs']}), "
+              f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s", flush=True)
+    rows = out["scenes"].values()
+    out["mean"] = {f"RR_{b}": float(np.mean([r[b]["RR"] for r in rows if b in r])) for b in BENCHMARKS}
+    out["mean"]["placed_in_scene"] = float(np.mean([r["placed_in_scene"] for r in rows]))
+    out["wall_s"] = time.perf_counter() - t_all
+    print(f"mean over {len(out['scenes'])} scenes: RR 3DMatch {out['mean']['RR_3DMatch']:.3f}, "
+          f"3DLoMatch {out['mean']['RR_3DLoMatch']:.3f}; placed {out['mean']['placed_in_scene']:.2f}")
+    write_report(args.out, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

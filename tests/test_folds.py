@@ -1,0 +1,175 @@
+"""The four-fold yardstick (benchmarks/folds.py) and its paired bootstrap (yoho.metrics)."""
+
+import gzip
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import make_tiny_benchmark
+from yoho.metrics import paired_bootstrap
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+pytest.importorskip("torch")
+import folds  # noqa: E402
+
+
+# ----------------------------------------------------------------------------- the bootstrap
+
+def test_bootstrap_of_a_constant_difference_is_that_constant():
+    mean, low, high = paired_bootstrap(np.full(40, 0.25), n_boot=500)
+    assert mean == low == high == 0.25
+
+
+def test_bootstrap_keeps_every_stratum_at_its_size():
+    # 10 pairs of one fold all +1, 30 of another all -1: a draw that keeps the folds' sizes
+    # always averages -0.5; one that pooled them would spread widely.
+    d = np.r_[np.ones(10), -np.ones(30)]
+    strata = np.r_[np.zeros(10), np.ones(30)]
+    assert paired_bootstrap(d, strata, n_boot=500) == (-0.5, -0.5, -0.5)
+    mean, low, high = paired_bootstrap(d, None, n_boot=2000)
+    assert mean == -0.5 and low < -0.6 and high > -0.4
+
+
+def test_bootstrap_is_seeded_and_covers_the_mean(rng):
+    d = rng.normal(0.05, 0.3, size=300)
+    a, b = paired_bootstrap(d, n_boot=2000, seed=3), paired_bootstrap(d, n_boot=2000, seed=3)
+    assert a == b
+    mean, low, high = a
+    se = d.std(ddof=1) / np.sqrt(len(d))
+    assert low < mean < high
+    assert abs((high - low) - 2 * 1.96 * se) < 0.25 * 2 * 1.96 * se  # about the normal interval
+    assert paired_bootstrap(d, n_boot=2000, seed=4) != a
+
+
+def test_bootstrap_refuses_nan_and_mismatched_strata():
+    with pytest.raises(ValueError):
+        paired_bootstrap(np.array([0.0, np.nan]))
+    with pytest.raises(ValueError):
+        paired_bootstrap(np.zeros(3), np.zeros(4))
+    assert all(np.isnan(paired_bootstrap(np.array([]))))
+
+
+# ----------------------------------------------------------------------------- recipes
+
+def test_a_recipe_is_named_by_what_it_resolves_to():
+    from yoho.train.trainer import TrainConfig
+
+    default = folds.resolve_recipe({})
+    explicit = folds.resolve_recipe({"patches_per_pair": TrainConfig.patches_per_pair,
+                                     "epochs": list(TrainConfig.epochs)})
+    assert folds.recipe_hash(default) == folds.recipe_hash(explicit)
+    assert folds.recipe_hash(folds.resolve_recipe({"patches_per_pair": 128})) != folds.recipe_hash(default)
+    assert "val_scene" not in default and "out" not in default
+    with pytest.raises(TypeError):
+        folds.resolve_recipe({"no_such_field": 1})
+
+
+def test_every_committed_fold_model_sits_under_its_recipes_hash():
+    recipes = {folds.recipe_hash(folds.resolve_recipe(r["set"])): name
+               for name, r in folds.load_recipes().items()}
+    models = sorted(folds.WEIGHTS_DIR.glob("*/*.npz"))
+    assert models, "no committed fold models"
+    for w in models:
+        assert folds.recipe_hash(folds.stored_recipe(w)) == w.parent.name, w
+        assert w.parent.name in recipes, f"{w}: its recipe is not in recipes.json"
+        assert json.loads((w.parent / "recipe.json").read_text())["name"] == recipes[w.parent.name]
+
+
+# ----------------------------------------------------------------------------- figures
+
+def _records(success: dict, seeds=(0, 1), scene="a", bench="3DMatch"):
+    """Records of pairs (0, k + 2) whose RANSAC succeeds where ``success[k]`` holds (ICP
+    always), IR 0.2 on success and 0.01 otherwise."""
+    out = []
+    for seed in seeds:
+        for k, ok in success.items():
+            out.append({"benchmark": bench, "scene": scene, "i": 0, "j": k + 2, "seed": seed,
+                        "IR": 0.2 if ok else 0.01, "n_correspondences": 100, "success": True,
+                        "unrefined": {"success": ok}})
+    return out
+
+
+def test_summary_counts_pairs_over_seeds():
+    recs = _records({0: True, 1: False, 2: True, 3: False})
+    s = folds.summarise(recs)
+    assert s["n_pairs"] == 4 and s["n_rr_pairs"] == 4 and s["seeds"] == [0, 1]
+    assert s["RR"] == 0.5 and s["RR_icp"] == 1.0 and s["FMR"] == 0.5
+    assert s["RR_per_seed"] == [0.5, 0.5]
+    assert s["correct_matches_median"] == pytest.approx(10.5)  # median of 20, 20, 1, 1
+    assert s["IR"] == pytest.approx(0.105)
+
+
+def test_paired_difference_and_verdict():
+    base = folds.per_pair(_records({k: k < 10 for k in range(40)}) + _records({k: k < 5 for k in range(40)}, scene="b"))
+    better = folds.per_pair(_records({k: k < 30 for k in range(40)}) + _records({k: k < 25 for k in range(40)}, scene="b"))
+    d = folds.paired(base, better, ("3DMatch",), n_boot=500, seed=0)
+    assert d["RR"]["diff"] == pytest.approx(0.5) and d["RR"]["n"] == 80
+    assert d["RR"]["low"] > 0 and d["RR_icp"]["diff"] == 0.0
+    assert folds.verdict(d) == "better"
+    assert folds.verdict(folds.paired(better, base, ("3DMatch",), n_boot=500, seed=0)) == "worse"
+    same = folds.paired(base, base, ("3DMatch",), n_boot=500, seed=0)
+    assert folds.verdict(same) == "tie" and same["IR"]["diff"] == 0.0
+    assert folds.paired(base, better, ("3DLoMatch",), n_boot=500, seed=0)["RR"]["n"] == 0
+
+
+def test_stored_records_are_reused_only_for_their_own_weights(tmp_path):
+    path = tmp_path / "scene.seed0.jsonl.gz"
+    folds.write_records(path, {"weights_sha1": "abc"}, [{"x": 1}, {"x": 2}])
+    assert folds.read_records(path, "abc") == [{"x": 1}, {"x": 2}]
+    assert folds.read_records(path, "other") is None
+    assert folds.read_records(tmp_path / "absent.jsonl.gz", "abc") is None
+    with gzip.open(path, "rt") as fh:
+        assert json.loads(fh.readline()) == {"weights_sha1": "abc"}
+
+
+# ----------------------------------------------------------------------------- the command
+
+def _two_scene_benchmark(root: Path) -> None:
+    """The tiny synthetic benchmark, its scene copied under a second name (two folds)."""
+    make_tiny_benchmark(root)
+    for sub in ("fragments", "benchmarks/3DMatch", "benchmarks/3DLoMatch"):
+        shutil.copytree(root / sub / "synthetic-room", root / sub / "synthetic-room-copy")
+
+
+def test_folds_trains_scores_and_then_reuses(tmp_path, capsys):
+    data = tmp_path / "data"
+    _two_scene_benchmark(data)
+    recipe = json.dumps({"quick": True, "batch_size": 16, "use_rgbd": False, "use_bunny": False})
+    argv = ["--data", str(data), "--benchmark-data", str(data), "--set", recipe, "--baseline", "none",
+            "--seeds", "0", "--weights-dir", str(tmp_path / "w"), "--records-dir", str(tmp_path / "r"),
+            "--cache-dir", str(tmp_path / "cache"), "--bootstrap", "200", "--out", str(tmp_path / "out.json")]
+    assert folds.main(argv) == 0
+    report = json.loads((tmp_path / "out.json").read_text())
+    assert sorted(report["folds"]) == ["synthetic-room", "synthetic-room-copy"]
+    assert report["time"]["train_s"] > 0 and report["time"]["evaluate_s"] > 0
+    pooled = report["pooled"]["3DMatch"]
+    assert pooled["n_pairs"] == 12 and pooled["n_rr_pairs"] == 6  # 6 pairs a scene, 3 with j - i > 1
+    assert 0.0 <= pooled["RR"] <= 1.0 and 0.0 <= pooled["FMR"] <= 1.0
+    assert report["gap"]["synthetic-room"]["training_pairs"] is not None
+    assert len(list((tmp_path / "w").glob("*/*.npz"))) == 2
+    assert len(list((tmp_path / "r").glob("*/*.seed0.jsonl.gz"))) == 2
+    capsys.readouterr()
+    assert folds.main(argv) == 0  # everything stored: nothing trained or registered again
+    again = json.loads((tmp_path / "out.json").read_text())
+    assert again["time"] == {"train_s": 0.0, "evaluate_s": 0.0}
+    assert again["pooled"] == report["pooled"]
+    assert "verdict" not in capsys.readouterr().out
+
+
+def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
+    data = tmp_path / "data"
+    make_tiny_benchmark(data)
+    with pytest.raises(SystemExit) as exc:
+        folds.main(["--data", str(data), "--recipe", "no-such-recipe"])
+    assert exc.value.code == 2 and "no-such-recipe" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", "{}", "--folds", "nowhere"])
+    assert "nowhere" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        folds.main(["--data", str(data), "--set", '{"patches_per_pair": "many", "bogus": 1}'])
+    assert "the recipe" in capsys.readouterr().err

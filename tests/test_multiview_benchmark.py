@@ -1,0 +1,58 @@
+"""The SGHR-style multiview score (benchmarks/multiview.py): pairs from merged poses."""
+
+import json
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from conftest import make_tiny_benchmark
+from yoho.datasets import load_benchmark
+from yoho.geometry import invert_transform, make_transform
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import multiview  # noqa: E402
+
+
+def _result(poses: dict, component: list):
+    """A merge result holding ``poses`` (scan -> T_component_scan) in ``component``."""
+    return SimpleNamespace(component=component,
+                           T_component_scan=[poses.get(n) if c is not None else None for n, c in enumerate(component)])
+
+
+def test_pairs_from_true_poses_all_register_and_lost_pairs_are_counted(tmp_path):
+    scene, truth = make_tiny_benchmark(tmp_path)
+    bench = load_benchmark(tmp_path, "3DMatch")
+    ids = sorted(truth)
+    frame = invert_transform(truth[0])
+    poses = {n: frame @ truth[k] for n, k in enumerate(ids)}
+    s = multiview.score_pairs(_result(poses, [0, 0, 0, 0]), ids, bench)
+    assert s["n_rr_pairs"] == 3 and s["RR"] == 1.0  # (0, 2), (0, 3), (1, 3)
+    assert s["rotation_ecdf"]["1.0"] == 1.0 and s["lost_unplaced"] == s["lost_split"] == 0
+
+    s = multiview.score_pairs(_result(poses, [0, 0, 0, None]), ids, bench)  # scan 3 unplaced
+    assert s["lost_unplaced"] == 2 and s["RR"] == 1 / 3 and s["rotation_ecdf"]["30.0"] == 1 / 3
+
+    # scans 1 and 3 in a further component, in the frame of scan 1: their pair still scores
+    split = {**poses, 1: np.eye(4), 3: invert_transform(truth[1]) @ truth[3]}
+    s = multiview.score_pairs(_result(split, [0, 1, 0, 1]), ids, bench)
+    assert s["lost_split"] == 1 and s["RR"] == 2 / 3  # (0, 3) split; (0, 2) and (1, 3) right
+
+    wrong = {**poses, 3: make_transform(np.eye(3), np.array([1.0, 0, 0])) @ poses[3]}
+    s = multiview.score_pairs(_result(wrong, [0, 0, 0, 0]), ids, bench)
+    assert s["RR"] == 1 / 3 and s["translation_ecdf"]["0.5"] == 1 / 3
+
+
+def test_multiview_merges_and_scores_a_tiny_scene(tmp_path, capsys):
+    make_tiny_benchmark(tmp_path / "data")
+    out = tmp_path / "mv.json"
+    assert multiview.main(["--data", str(tmp_path / "data"), "--out", str(out),
+                           "--weights", str(ROOT / "src" / "yoho" / "weights" / "yoho_pn.npz")]) == 0
+    report = json.loads(out.read_text())
+    row = report["scenes"]["synthetic-room"]
+    assert row["n_fragments"] == 4 and row["3DMatch"]["n_rr_pairs"] == 3
+    assert 0.0 <= row["placed_in_scene"] <= 1.0 and row["seconds"] > 0
+    assert report["mean"]["RR_3DMatch"] == row["3DMatch"]["RR"]
+    assert "mean over 1 scenes" in capsys.readouterr().out
