@@ -7,8 +7,9 @@ One command refits it after the descriptor weights change:
         --out src/yoho/weights/confidence.json
 
 Examples:
-* every RR pair of the ``--pairs`` files (written by ``benchmarks/compare.py --pairs-out`` with
-  ``--refines icp``, or ``yoho benchmark --refine icp --out``, on scenes the descriptor weights
+* every RR pair of the ``--pairs`` files (written by ``benchmarks/folds.py``, by
+  ``benchmarks/compare.py --pairs-out`` with ``--refines icp``, or by ``yoho benchmark --refine
+  icp --out``, on scenes the descriptor weights
   did not train on), labelled by the 3DMatch RR test, with the given ``--method`` (default
   yoho-o), each with the evidence the harness records (:class:`yoho.confidence.Evidence`);
 * negatives that a user meets: fragments of *different* scenes, and fragments of one scene that
@@ -22,6 +23,7 @@ scene in turn (3DMatch and 3DLoMatch pairs together); then the shipped model is 
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import sys
 from pathlib import Path
@@ -39,8 +41,12 @@ BASE_FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels"
 
 
 def _records(path: str) -> list[dict]:
-    """Per-pair records of a ``compare.py --pairs-out`` file (.jsonl) or a ``yoho benchmark
-    --out`` file (.json, its "pairs")."""
+    """Per-pair records of a ``compare.py --pairs-out`` file (.jsonl), a ``benchmarks/folds.py``
+    records file (.jsonl.gz, its header line left out) or a ``yoho benchmark --out`` file
+    (.json, its "pairs")."""
+    if path.endswith(".jsonl.gz"):
+        with gzip.open(path, "rt") as fh:
+            return [json.loads(line) for line in fh.read().splitlines()[1:]]
     if path.endswith(".jsonl"):
         return [json.loads(line) for line in Path(path).read_text().splitlines()]
     res = json.loads(Path(path).read_text())

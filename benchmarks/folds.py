@@ -335,6 +335,9 @@ def main(argv=None) -> int:
     who.add_argument("--set", help="JSON overrides of TrainConfig: an unnamed recipe")
     ap.add_argument("--baseline", default="shipped", help="recipe compared against (a name; 'none': no comparison)")
     ap.add_argument("--folds", nargs="*", default=None, help="held-out scenes (default: every development scene)")
+    ap.add_argument("--screen", action="store_true",
+                    help="the cheap screen: only the fold with the most pairs, seed 0 (judge by FMR, IR and "
+                         "correct matches; TRAINING.md has its agreement with the full yardstick)")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap draws")
@@ -362,12 +365,18 @@ def main(argv=None) -> int:
         ap.error(f"the recipe: {exc}")
     except InputError as exc:
         ap.error(str(exc))
+    if args.screen:
+        if args.folds is not None:
+            ap.error("--screen picks its own fold; leave out --folds")
+        counts = {s: sum(len(sc.pairs) for b in BENCHMARKS for sc in load_benchmark(args.benchmark_data, b).scenes
+                         if sc.name == s) for s in scenes}
+        args.folds, args.seeds = [max(scenes, key=lambda s: (counts[s], s))], [0]
     if args.folds is not None:
         unknown = sorted(set(args.folds) - set(scenes))
         if unknown:
             ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
         scenes = [s for s in scenes if s in args.folds]
-    out = Path(args.out) if args.out else args.records_dir / f"{name}.json"
+    out = Path(args.out) if args.out else args.records_dir / f"{name}{'.screen' if args.screen else ''}.json"
     for folder in (out.parent, args.records_dir, args.weights_dir):
         try:
             folder.mkdir(parents=True, exist_ok=True)

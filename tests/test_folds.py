@@ -159,6 +159,11 @@ def test_folds_trains_scores_and_then_reuses(tmp_path, capsys):
     assert again["time"] == {"train_s": 0.0, "evaluate_s": 0.0}
     assert again["pooled"] == report["pooled"]
     assert "verdict" not in capsys.readouterr().out
+    # the screen: the fold with the most pairs (a tie here: the last by name), seed 0, stored
+    assert folds.main([*argv, "--screen"]) == 0
+    screen = json.loads((tmp_path / "out.json").read_text())
+    assert list(screen["folds"]) == ["synthetic-room-copy"] and screen["seeds"] == [0]
+    assert screen["folds"]["synthetic-room-copy"] == report["folds"]["synthetic-room-copy"]
 
 
 def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):

@@ -1,4 +1,5 @@
-"""``yoho train``: the three networks on the real data (the train extra)."""
+"""``yoho train``: the three networks on the real data (the train extra); ``yoho make-scenes``:
+the generated training scenes (re-scans and procedural rooms; the baselines extra)."""
 
 from __future__ import annotations
 
@@ -15,8 +16,10 @@ def _cmd_train(args) -> int:
         from yoho.train.trainer import TrainConfig, train
     except ImportError as exc:
         raise InputError(f"training needs the train extra (pip install 'yoho[train]'): {exc}") from exc
+    if args.generated and not (Path(args.generated) / "fragments").is_dir():
+        raise InputError(f"--generated {args.generated}: not a yoho make-scenes folder (no fragments/)")
     cfg = TrainConfig(data_root=args.data, out=args.out, val_scene=args.val_scene, seed=args.seed,
-                      quick=args.quick)
+                      quick=args.quick, generated=args.generated or "")
     if args.epochs:
         cfg.epochs = tuple(args.epochs)
     log_file = open(args.log, "w") if args.log else None
@@ -36,7 +39,38 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_make_scenes(args) -> int:
+    from yoho.train.generate import make_scenes
+
+    if args.rescans < 0 or args.rooms < 0:
+        raise InputError("--rescans and --rooms must be >= 0")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot make it ({exc.strerror})") from exc
+    summaries = make_scenes(args.data, out, seed=args.seed, rescans=args.rescans, rooms=args.rooms,
+                            rooms_fragments=args.room_fragments, scenes=args.scenes)
+    frags = sum(s["fragments"] for s in summaries)
+    pairs = sum(s["3DMatch_pairs"] + s["3DLoMatch_pairs"] for s in summaries)
+    print(f"{len(summaries)} scenes, {frags} fragments, {pairs} pairs under {out}")
+    return 0
+
+
 def add_parser(sub) -> None:
+    m = sub.add_parser("make-scenes", help="make the generated training scenes (needs the baselines extra)",
+                       description="Scan the development scenes under DATA again along new trajectories, and "
+                                   "procedural rooms, with a virtual depth camera; write them in the 3DMatch "
+                                   "layout under OUT (a cache: scenes already made are kept). Seeded.")
+    m.add_argument("--data", required=True, help="folder holding the datasets (e.g. ../shared/data)")
+    m.add_argument("--out", required=True, help="the cache folder to fill (e.g. ~/.cache/yoho/scenes)")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--rescans", type=int, default=3, help="new scans of each development scene")
+    m.add_argument("--rooms", type=int, default=24, help="procedural rooms")
+    m.add_argument("--room-fragments", type=positive_int, default=30, help="fragments per procedural room")
+    m.add_argument("--scenes", nargs="*", default=None, help="re-scan only these development scenes")
+    m.set_defaults(handler=_cmd_make_scenes)
+
     p = sub.add_parser("train", help="train the YOHO networks (needs the train extra)",
                        description="Train backbone, embedder and regressor in turn on the real data "
                                    "under DATA (3DMatch-layout fragments, fused RGB-D frames, bunny scans).")
@@ -44,6 +78,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output weights .npz")
     p.add_argument("--val-scene", default=None, help="3DMatch scene held out for validation")
     p.add_argument("--epochs", type=positive_int, nargs=3, default=None, help="epochs per stage")
+    p.add_argument("--generated", default=None,
+                   help="a yoho make-scenes folder whose scenes join the training pairs")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
     p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")

@@ -53,6 +53,32 @@ def threedmatch_pairs(root: Path, scenes: list[str] | None, benchmarks=("3DMatch
     return out
 
 
+def generated_pairs(root: Path, held_out: str | None, max_pairs_per_scene: int | None = None) -> list[FragmentPair]:
+    """The pairs of a ``yoho make-scenes`` folder (both benchmarks; at most ``max_pairs_per_scene``
+    of each scene, evenly spread), less every scene made from
+    the real scene ``held_out`` (its ``scene.json`` records it as ``source_scene``): a fold's
+    held-out scene reaches its training neither as itself nor as a re-scan."""
+    import json
+
+    frag_root = Path(root) / "fragments"
+    if not frag_root.is_dir():
+        raise InputError(f"{root}: not a yoho make-scenes folder (no fragments/)")
+    keep = []
+    for meta in sorted(frag_root.glob("*/scene.json")):
+        source = json.loads(meta.read_text()).get("source_scene")
+        if held_out is None or source != held_out:
+            keep.append(meta.parent.name)
+    pairs = threedmatch_pairs(Path(root), keep)
+    if not max_pairs_per_scene:
+        return pairs
+    out = []
+    for scene in keep:  # an even stride through each scene's pairs (both benchmarks)
+        mine = [p for p in pairs if p.group == scene]
+        step = max(1.0, len(mine) / max_pairs_per_scene)
+        out += [mine[int(k * step)] for k in range(min(len(mine), max_pairs_per_scene))]
+    return out
+
+
 def icp_shifts_from_truth(pairs: list[FragmentPair], voxel_size: float = 0.025, points: int = 5000
                           ) -> NDArray[np.float64]:
     """How far the shipped ICP (:func:`yoho.icp.refine_icp`), started at the ground truth,

@@ -30,7 +30,8 @@ from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotation
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
 from yoho.train.models import DEFAULT_ARCH, MULTIPLICATION_T, YohoModel, export_weights
-from yoho.train.sources import FragmentPair, bunny_pairs, icp_shifts_from_truth, rgbd_pairs, threedmatch_pairs
+from yoho.train.sources import (FragmentPair, bunny_pairs, generated_pairs, icp_shifts_from_truth, rgbd_pairs,
+                                threedmatch_pairs)
 
 LAMBDA_DESCRIPTOR = 5.0
 
@@ -57,6 +58,10 @@ class TrainConfig:
     # than this (RMS, :func:`yoho.train.sources.icp_shifts_from_truth`) are dropped as label
     # noise. 0: every pair is kept. Validation pairs are never dropped.
     max_icp_shift: float = 0.0
+    # A `yoho make-scenes` folder (yoho.train.generate): its scenes' pairs join the training
+    # pairs, less the re-scans of the held-out scene. "": none.
+    generated: str = ""
+    generated_pairs_per_scene: int = 0  # at most this many pairs of each generated scene (0: all)
     val_patches_per_pair: int = 48
     epochs: tuple[int, int, int] = (1, 1, 1)
     batch_size: int = 128
@@ -333,6 +338,10 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
             extra = bunny_pairs(bunny_root)
             train += extra[:4] if cfg.quick else extra
             log(f"bunny pairs (x20): {len(extra)} ({bunny_root})")
+    if cfg.generated:
+        extra = generated_pairs(Path(cfg.generated), cfg.val_scene, cfg.generated_pairs_per_scene or None)
+        train += extra[:8] if cfg.quick else extra
+        log(f"generated pairs: {len(extra)} from {len({p.group for p in extra})} scenes ({cfg.generated})")
     if cfg.max_icp_shift > 0:
         shifts = icp_shifts_from_truth(train)
         dropped = [p.name for p, d in zip(train, shifts) if d > cfg.max_icp_shift]

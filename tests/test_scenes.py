@@ -1,0 +1,161 @@
+"""The generated training scenes: the virtual depth camera, re-scans, procedural rooms."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import make_tiny_benchmark
+from yoho.geometry import invert_transform, make_transform
+from yoho.synthetic import look_at
+
+pytest.importorskip("open3d")
+from yoho.train import scanner  # noqa: E402
+from yoho.train.rooms import make_room_mesh, room_path  # noqa: E402
+
+
+def _wall(z: float = 2.0, tilt_deg: float = 0.0, half: float = 3.0):
+    """A square wall facing the camera at the origin (looking +z), ``z`` metres ahead,
+    turned by ``tilt_deg`` about the vertical axis."""
+    a = np.deg2rad(tilt_deg)
+    corners = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], float)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    v = corners @ R.T + [0, 0, z]
+    return scanner.raycasting_scene(v, np.array([[0, 1, 2], [0, 2, 3]]))
+
+
+def test_a_wall_ahead_reads_at_its_depth_with_the_sensors_noise(rng):
+    sensor = scanner.Sensor()
+    depth = scanner.render_depth(_wall(2.0), np.eye(4), sensor, rng)
+    seen = depth[depth > 0]
+    assert depth.shape == (sensor.height, sensor.width)
+    assert seen.size > 0.9 * depth.size
+    sigma = 0.0012 + 0.0019 * 1.6 ** 2
+    assert abs(np.median(seen) - 2.0) < 0.01
+    assert sigma < seen.std() < 4 * sigma  # noise plus quantisation steps of about 1.1 cm
+    assert len(np.unique(np.round(seen, 5))) < 40  # quantised disparity: a few depth levels only
+    assert (scanner.render_depth(_wall(6.0), np.eye(4), sensor, rng) == 0).all()  # beyond range
+
+
+def test_grazing_surfaces_and_depth_edges_leave_holes(rng):
+    sensor = scanner.Sensor()
+    facing = scanner.render_depth(_wall(2.0), np.eye(4), sensor, rng)
+    grazing = scanner.render_depth(_wall(2.0, tilt_deg=86.0, half=1.0), np.eye(4), sensor, rng)
+    assert (grazing > 0).mean() < 0.1 * (facing > 0).mean() + 1e-9
+    small = scanner.render_depth(_wall(2.0, half=0.3), np.eye(4), sensor, rng)  # a panel with edges
+    inside = small[sensor.height // 2 - 5:sensor.height // 2 + 5, sensor.width // 2 - 5:sensor.width // 2 + 5]
+    assert (inside > 0).all()
+    ring = (small > 0).sum()
+    ideal = (2 * 0.3 * sensor.fx / 2.0) ** 2  # the panel's pixels without edge holes
+    assert ring < 0.9 * ideal
+
+
+def test_fusion_keeps_what_two_frames_see_and_drops_single_frame_speckle(rng):
+    sensor = scanner.Sensor()
+    scene = _wall(2.0)
+    poses = [np.eye(4), make_transform(np.eye(3), np.array([0.02, 0.0, 0.0]))]
+    depths = [scanner.render_depth(scene, T, sensor, rng) for T in poses]
+    both = scanner.fuse(depths, poses, sensor)
+    assert len(both) > 1000 and abs(np.median(both[:, 2]) - 2.0) < 0.01
+    assert len(scanner.fuse(depths[:1], poses[:1], sensor)) == 0  # one frame: all speckle
+    assert len(scanner.fuse(depths[:1], poses[:1], sensor, min_frames=1)) > 1000
+
+
+def _room_scan(seed: int, n: int = 3):
+    v, t, layout = make_room_mesh(4)
+    starts = room_path(layout, n, np.random.default_rng(1))
+    motion = scanner.Handheld(frames=12)
+    return scanner.scan_scene(scanner.raycasting_scene(v, t), starts, seed=seed, motion=motion, min_points=500)
+
+
+def test_a_scan_is_seeded_and_its_pairs_carry_their_overlap():
+    a, b, c = _room_scan(0), _room_scan(0), _room_scan(1)
+    assert len(a.fragments) == 3
+    for fa, fb in zip(a.fragments, b.fragments):
+        assert np.array_equal(fa, fb)
+    assert not np.array_equal(a.fragments[0], c.fragments[0])
+    for i, j, ov in a.pairs:
+        T = invert_transform(a.T_world_fragment[i]) @ a.T_world_fragment[j]
+        assert ov == scanner.overlap(a.fragments[j], a.fragments[i], T) >= 0.1
+    # fragments are in their first camera's frame: in front of it
+    assert all(np.median(f[:, 2]) > 0.5 for f in a.fragments)
+
+
+def test_rooms_are_seeded_and_the_path_stays_inside():
+    v1, t1, lay1 = make_room_mesh(7)
+    v2, t2, _ = make_room_mesh(7)
+    v3, _, _ = make_room_mesh(8)
+    assert np.array_equal(v1, v2) and np.array_equal(t1, t2)
+    assert v1.shape != v3.shape or not np.array_equal(v1, v3)
+    X, Y, H = lay1["extent"]
+    assert 3 <= X <= 7 and 3 <= Y <= 6 and 2.4 <= H <= 3
+    scene = scanner.raycasting_scene(v1, t1)
+    import open3d as o3d
+
+    for T in room_path(lay1, 8, np.random.default_rng(0)):
+        eye = T[:3, 3]
+        assert 0 < eye[0] < X and 0 < eye[1] < Y and 1.0 < eye[2] < H
+        assert scene.compute_distance(o3d.core.Tensor(eye[None].astype(np.float32))).numpy()[0] > 0.2
+
+
+def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(tmp_path):
+    from yoho.train.generate import make_scenes
+    from yoho.train.sources import generated_pairs
+
+    data = tmp_path / "data"
+    scene, poses = make_tiny_benchmark(data)
+    frag_dir = data / "fragments" / scene
+    for k, P in poses.items():  # the world poses the re-scan needs
+        (frag_dir / f"cloud_bin_{k}.info.txt").write_text(
+            f"{scene} seq-00 {k} {k}\n" + "".join(" ".join(f"{v:.10e}" for v in row) + "\n" for row in P))
+    out = tmp_path / "scenes"
+    motion = scanner.Handheld(frames=10)
+    made = make_scenes(data, out, seed=0, rescans=1, rooms=1, rooms_fragments=3, log=lambda m: None, motion=motion)
+    assert [m["kind"] for m in made] == ["rescan", "room"]
+    meta = json.loads((out / "fragments" / f"{scene}.rescan0" / "scene.json").read_text())
+    assert meta["source_scene"] == scene and meta["fragments"] >= 1
+    from yoho.datasets import load_benchmark
+
+    bench = load_benchmark(out, "3DMatch")
+    for s in bench.scenes:
+        for p in s.pairs:
+            P_i, P_j = bench.fragment_pose(s, p.i), bench.fragment_pose(s, p.j)
+            assert np.allclose(p.T_target_source, invert_transform(P_i) @ P_j, atol=1e-8)
+    every = generated_pairs(out, None)
+    kept = generated_pairs(out, scene)
+    assert {p.group for p in kept} <= {"procedural-room-000"}
+    assert len(kept) == sum(p.group == "procedural-room-000" for p in every)
+    # made again: every scene is found made, nothing changes
+    stamp = (out / "fragments" / "procedural-room-000" / "cloud_bin_0.npz").stat().st_mtime_ns
+    again = make_scenes(data, out, seed=0, rescans=1, rooms=1, rooms_fragments=3, log=lambda m: None, motion=motion)
+    assert [m["fragments"] for m in again] == [m["fragments"] for m in made]
+    assert (out / "fragments" / "procedural-room-000" / "cloud_bin_0.npz").stat().st_mtime_ns == stamp
+
+
+def test_the_fused_surface_lies_on_the_fragments():
+    from yoho.train.rescan import fused_surface
+
+    v, t, layout = make_room_mesh(2)
+    starts = room_path(layout, 4, np.random.default_rng(0))
+    res = scanner.scan_scene(scanner.raycasting_scene(v, t), starts, seed=0, motion=scanner.Handheld(frames=8),
+                             min_points=500)
+    verts, tris = fused_surface(res.fragments, res.T_world_fragment, depth=7)
+    assert len(tris) > 100
+    from scipy.spatial import cKDTree
+
+    world = np.concatenate([f @ T[:3, :3].T + T[:3, 3] for f, T in zip(res.fragments, res.T_world_fragment)])
+    used = verts[np.unique(tris)]
+    d, _ = cKDTree(world).query(used)
+    assert np.quantile(d, 0.95) < 0.06  # no invented surface: holes stay holes
+    d, _ = cKDTree(used).query(world[::10])
+    assert np.quantile(d, 0.9) < 0.06  # and the measured surface is all there
+
+
+def test_look_at_cameras_see_the_room_from_inside():
+    v, t, layout = make_room_mesh(5)
+    X, Y, _ = layout["extent"]
+    eye = np.array([X - 2.5, Y / 2, 1.5])  # 2.5 m from a wall, looking at it
+    T = look_at(eye, eye + np.array([1.0, 0.0, -0.2]))
+    depth = scanner.render_depth(scanner.raycasting_scene(v, t), T, scanner.Sensor(), np.random.default_rng(0))
+    assert (depth > 0).mean() > 0.6  # walls, floor and furniture, some holes
+    assert depth.max() <= scanner.Sensor().max_depth
