@@ -64,9 +64,20 @@ def resolve_recipe(overrides: dict) -> dict:
     return json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k not in RUN_FIELDS}))
 
 
+# Training options that do nothing at these values (their defaults). A recipe's hash leaves
+# them out while they are off, so that adding such an option to TrainConfig does not rename
+# every stored recipe; tests/test_folds.py checks these are the defaults, and that the
+# committed fold models still sit under their recipes' hashes (which a new option missing here
+# would break).
+INERT = {"keypoint_jitter": 0.0, "batch_pairs": 0, "negative_radius": 0.0, "max_icp_shift": 0.0,
+         "generated": "", "generated_pairs_per_scene": 0}
+
+
 def recipe_hash(recipe: dict) -> str:
-    """12 hex digits naming a resolved recipe (equal recipes, equal hashes)."""
-    return hashlib.sha1(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:12]
+    """12 hex digits naming a resolved recipe (equal recipes, equal hashes; options at their
+    inert value do not count)."""
+    key = {k: v for k, v in recipe.items() if not (k in INERT and v == INERT[k])}
+    return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def stored_recipe(weights: Path) -> dict:

@@ -23,8 +23,8 @@ from yoho.metrics import counts_for_registration_recall, is_registration_success
 from yoho.pipeline import YohoMethod, one_shot_rotations
 from yoho.ransac import REFIT_WIDEN, count_inliers, one_shot_hypotheses, refine_on_inliers
 
-FOLDS = {"mit_lab": "benchmarks/weights/folds/9d08f8638403/sun3d-mit_lab_hj-lab_hj_tea_nov_2_2012_scan1_erika.npz",
-         "hotel_umd-maryland_hotel3": "benchmarks/weights/folds/9d08f8638403/sun3d-hotel_umd-maryland_hotel3.npz"}
+FOLDS = {"mit_lab": "benchmarks/weights/folds/641ddb568287/sun3d-mit_lab_hj-lab_hj_tea_nov_2_2012_scan1_erika.npz",
+         "hotel_umd-maryland_hotel3": "benchmarks/weights/folds/641ddb568287/sun3d-hotel_umd-maryland_hotel3.npz"}
 RULES = {"inliers": lambda r: r["inliers"], "overlap": lambda r: r["overlap"],
          "inliers x overlap": lambda r: r["inliers"] * r["overlap"]}
 

@@ -69,6 +69,16 @@ def test_a_recipe_is_named_by_what_it_resolves_to():
         folds.resolve_recipe({"no_such_field": 1})
 
 
+def test_inert_options_are_off_by_default():
+    from yoho.train.trainer import TrainConfig
+
+    defaults = folds.resolve_recipe({})
+    assert {k: defaults[k] for k in folds.INERT} == folds.INERT
+    on = folds.resolve_recipe({"max_icp_shift": 0.1})
+    assert folds.recipe_hash(on) != folds.recipe_hash(defaults)
+    assert set(folds.INERT) <= {f.name for f in __import__("dataclasses").fields(TrainConfig)}
+
+
 def test_every_committed_fold_model_sits_under_its_recipes_hash():
     recipes = {folds.recipe_hash(folds.resolve_recipe(r["set"])): name
                for name, r in folds.load_recipes().items()}
