@@ -7,7 +7,9 @@ the two scans' poses in their component c, and scored by the official RR test (R
 gt.info <= 0.2 m, pairs with j - i > 1). A pair with an unplaced scan, or with its scans in two
 components, fails. Reported per scene and as the mean over scenes: RR of both benchmarks, the
 pairs lost to an unplaced or split scan, the fraction of scans placed (in the scene, and in
-any component), the rotation and translation error ECDF of the RR pairs, time and peak memory.
+any component), the rotation and translation error ECDF of the RR pairs, time and peak memory;
+with ``--pair-icp`` also the RR after re-registering every placed pair by ICP started at its
+merged pose (how many pairs the merge turns right that way).
 
 Which weights merge which scene: ``--weights`` for all; by default each development scene is
 merged by the shipped recipe's fold model that held it out (``benchmarks/folds.py``), and a scene
@@ -32,6 +34,8 @@ from merge_eval import merge_scene
 from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
+from yoho.icp import prepare_icp_cloud
+from yoho.pipeline import REFERENCE_VOXEL
 from yoho.metrics import counts_for_registration_recall, information_is_scorable, is_registration_success
 
 ROTATION_STEPS_DEG = (1.0, 2.0, 5.0, 10.0, 15.0, 30.0)
@@ -47,9 +51,13 @@ def implied_pose(result, n_i: int, n_j: int) -> np.ndarray | None:
     return invert_transform(result.T_component_scan[n_i]) @ result.T_component_scan[n_j]
 
 
-def score_pairs(result, ids: list[int], bench) -> dict:
+def score_pairs(result, ids: list[int], bench, icp_cloud=None) -> dict:
     """The RR of one benchmark's pairs of a scene from the merged poses, with the pairs lost to
-    an unplaced or split scan and each RR pair's errors."""
+    an unplaced or split scan and each RR pair's errors. With ``icp_cloud`` (fragment id ->
+    :class:`yoho.icp.IcpCloud`), every pair the merge placed is also re-registered by ICP
+    started at its merged pose: "RR_icp", and the pairs that this turns right and wrong."""
+    from yoho.icp import refine_icp
+
     index = {k: n for n, k in enumerate(ids)}
     rows = []
     for scene in bench.scenes:
@@ -65,8 +73,12 @@ def score_pairs(result, ids: list[int], bench) -> dict:
                 rows.append({"i": pair.i, "j": pair.j, "success": False, "lost": "split" if placed else "unplaced"})
                 continue
             rre, rte = transform_errors(T, T_gt)
-            rows.append({"i": pair.i, "j": pair.j, "success": is_registration_success(T, T_gt, info),
-                         "RRE_deg": rre, "RTE_m": rte})
+            row = {"i": pair.i, "j": pair.j, "success": is_registration_success(T, T_gt, info),
+                   "RRE_deg": rre, "RTE_m": rte}
+            if icp_cloud is not None:
+                T_icp = refine_icp(icp_cloud(pair.j), icp_cloud(pair.i), T).T_target_source
+                row["success_icp"] = is_registration_success(T_icp, T_gt, info)
+            rows.append(row)
     n = len(rows)
     errs = [r for r in rows if "RRE_deg" in r]
     return {"n_rr_pairs": n, "RR": float(np.mean([r["success"] for r in rows])) if n else float("nan"),
@@ -77,7 +89,11 @@ def score_pairs(result, ids: list[int], bench) -> dict:
                               for t in ROTATION_STEPS_DEG},
             "translation_ecdf": {str(t): sum(r["RTE_m"] <= t for r in errs) / n if n else None
                                  for t in TRANSLATION_STEPS_M},
-            "pairs": rows}
+            "pairs": rows,
+            **({"RR_icp": float(np.mean([r.get("success_icp", False) for r in rows])) if n else float("nan"),
+                "icp_turned_right": sum(r.get("success_icp", False) and not r["success"] for r in rows),
+                "icp_turned_wrong": sum(r["success"] and not r.get("success_icp", False) for r in rows
+                                        if "success_icp" in r)} if icp_cloud is not None else {})}
 
 
 def scene_weights(scene: str, weights: str | None) -> str | None:
@@ -102,6 +118,8 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="irls")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
+    ap.add_argument("--pair-icp", action="store_true",
+                    help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     try:
@@ -127,9 +145,16 @@ def main(argv=None) -> int:
                "placed_anywhere": float(np.mean([c is not None for c in res.component])),
                "components": len(res.anchors), "seconds": seconds, "registered_here": registered,
                "peak_rss_mb": peak_rss_mb(args.workers)}
+        clouds: dict = {}
+
+        def icp_cloud(k, scene=per_bench["3DMatch"]):
+            if k not in clouds:
+                clouds[k] = prepare_icp_cloud(benches["3DMatch"].load_fragment(scene, k), REFERENCE_VOXEL)
+            return clouds[k]
+
         for b, scene in per_bench.items():
             one = type(benches[b])(benches[b].root, b, [scene])
-            row[b] = score_pairs(res, ids, one)
+            row[b] = score_pairs(res, ids, one, icp_cloud if args.pair_icp else None)
         out["scenes"][name] = row
         print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
               f"({row['components']} components): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
@@ -137,6 +162,9 @@ def main(argv=None) -> int:
               f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s", flush=True)
     rows = out["scenes"].values()
     out["mean"] = {f"RR_{b}": float(np.mean([r[b]["RR"] for r in rows if b in r])) for b in BENCHMARKS}
+    if args.pair_icp:
+        out["mean"].update({f"RR_icp_{b}": float(np.mean([r[b]["RR_icp"] for r in rows if b in r]))
+                            for b in BENCHMARKS})
     out["mean"]["placed_in_scene"] = float(np.mean([r["placed_in_scene"] for r in rows]))
     out["wall_s"] = time.perf_counter() - t_all
     print(f"mean over {len(out['scenes'])} scenes: RR 3DMatch {out['mean']['RR_3DMatch']:.3f}, "

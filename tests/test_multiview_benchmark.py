@@ -48,11 +48,29 @@ def test_pairs_from_true_poses_all_register_and_lost_pairs_are_counted(tmp_path)
 def test_multiview_merges_and_scores_a_tiny_scene(tmp_path, capsys):
     make_tiny_benchmark(tmp_path / "data")
     out = tmp_path / "mv.json"
-    assert multiview.main(["--data", str(tmp_path / "data"), "--out", str(out),
+    assert multiview.main(["--data", str(tmp_path / "data"), "--out", str(out), "--pair-icp",
                            "--weights", str(ROOT / "src" / "yoho" / "weights" / "yoho_pn.npz")]) == 0
     report = json.loads(out.read_text())
     row = report["scenes"]["synthetic-room"]
     assert row["n_fragments"] == 4 and row["3DMatch"]["n_rr_pairs"] == 3
     assert 0.0 <= row["placed_in_scene"] <= 1.0 and row["seconds"] > 0
     assert report["mean"]["RR_3DMatch"] == row["3DMatch"]["RR"]
+    placed = [r for r in row["3DMatch"]["pairs"] if "success_icp" in r]
+    assert row["3DMatch"]["RR_icp"] == sum(r["success_icp"] for r in placed) / 3
     assert "mean over 1 scenes" in capsys.readouterr().out
+
+
+def test_icp_from_the_merged_pose_turns_a_near_miss_right(tmp_path):
+    from yoho.icp import prepare_icp_cloud
+
+    scene, truth = make_tiny_benchmark(tmp_path)
+    bench = load_benchmark(tmp_path, "3DMatch")
+    ids = sorted(truth)
+    frame = invert_transform(truth[0])
+    poses = {n: frame @ truth[k] for n, k in enumerate(ids)}
+    near = {**poses, 3: poses[3] @ make_transform(np.eye(3), np.array([0.18, -0.13, 0.0]))}  # 22 cm off
+    s = bench.scenes[0]
+    clouds = {k: prepare_icp_cloud(bench.load_fragment(s, k), 0.025) for k in ids}
+    r = multiview.score_pairs(_result(near, [0, 0, 0, 0]), ids, bench, clouds.__getitem__)
+    assert r["RR"] == 1 / 3  # (0, 2) right; (0, 3) and (1, 3) off by 22 cm
+    assert r["RR_icp"] == 1.0 and r["icp_turned_right"] == 2 and r["icp_turned_wrong"] == 0

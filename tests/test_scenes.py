@@ -159,3 +159,15 @@ def test_look_at_cameras_see_the_room_from_inside():
     depth = scanner.render_depth(scanner.raycasting_scene(v, t), T, scanner.Sensor(), np.random.default_rng(0))
     assert (depth > 0).mean() > 0.6  # walls, floor and furniture, some holes
     assert depth.max() <= scanner.Sensor().max_depth
+
+
+def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
+    from yoho.cli import main
+
+    assert main(["make-scenes", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--rooms", "-1"]) == 2
+    assert "--rescans and --rooms must be >= 0" in capsys.readouterr().err
+    assert main(["make-scenes", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--rooms", "0"]) == 2
+    assert "no 3DMatch-layout data" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz"),
+                 "--generated", str(tmp_path / "missing")]) == 2
+    assert "not a yoho make-scenes folder" in capsys.readouterr().err
