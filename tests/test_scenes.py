@@ -50,15 +50,19 @@ def test_grazing_surfaces_and_depth_edges_leave_holes(rng):
     assert ring < 0.9 * ideal
 
 
-def test_fusion_keeps_what_two_frames_see_and_drops_single_frame_speckle(rng):
+def test_fusion_averages_the_noise_onto_the_surface(rng):
     sensor = scanner.Sensor()
-    scene = _wall(2.0)
-    poses = [np.eye(4), make_transform(np.eye(3), np.array([0.02, 0.0, 0.0]))]
+    scene = _wall(2.0125)  # mid-cell of the 2.5 cm grid
+    poses = [make_transform(np.eye(3), np.array([0.01 * k, 0.0, 0.0])) for k in range(8)]
     depths = [scanner.render_depth(scene, T, sensor, rng) for T in poses]
-    both = scanner.fuse(depths, poses, sensor)
-    assert len(both) > 1000 and abs(np.median(both[:, 2]) - 2.0) < 0.01
-    assert len(scanner.fuse(depths[:1], poses[:1], sensor)) == 0  # one frame: all speckle
-    assert len(scanner.fuse(depths[:1], poses[:1], sensor, min_frames=1)) > 1000
+    raw = np.concatenate([d[d > 0] for d in depths])
+    fused = scanner.fuse(depths, poses, sensor)
+    assert len(fused) > 1000
+    assert abs(np.median(fused[:, 2]) - 2.0125) < 0.005
+    assert fused[:, 2].std() < 0.5 * raw.std()  # flatter than any one frame
+    grid = np.unique(np.floor(fused[:, :2] / scanner.FRAGMENT_VOXEL), axis=0)
+    assert len(grid) > 0.99 * len(fused)  # one point per 2.5 cm cell of the wall: a surface, not a slab
+    assert len(scanner.fuse(depths[:1], poses[:1], sensor, min_weight=50)) == 0  # too few updates
 
 
 def _room_scan(seed: int, n: int = 3):

@@ -2,8 +2,7 @@
 
 The scanner raycasts a mesh (Open3D's ``RaycastingScene``) along a handheld trajectory, adds
 the noise of a structured-light sensor (Kinect v1 class), fuses windows of consecutive frames
-into fragments (averaging every frame's returns on the fragments' 2.5 cm grid, :func:`fuse`),
-as 3DMatch made its own by TSDF fusion, and writes them in the 3DMatch layout with their world poses and the pairs' ground truth,
+into fragments by TSDF integration (:func:`fuse`), as 3DMatch made its own, and writes them in the 3DMatch layout with their world poses and the pairs' ground truth,
 so that :func:`yoho.train.sources.threedmatch_pairs` reads them like the real scenes.
 
 Sensor model (:class:`Sensor`), per pixel of a ``width`` x ``height`` pinhole image:
@@ -36,6 +35,9 @@ from yoho.geometry import apply_transform, invert_transform, make_transform
 
 FRAGMENT_VOXEL = 0.025  # metres: the Predator grid of the real fragments
 FOCAL_FULL_PX = 585.0  # the 3DMatch cameras' focal length at 640 x 480
+# The 3DMatch fusion volume (512 voxels of 6 mm a side) in front of the first camera, metres in
+# its frame: the real fragments' points span exactly x, y in [-1.5, 1.5], z in [0.5, 3.5].
+FRAGMENT_BOX = ((-1.5, -1.5, 0.5), (1.5, 1.5, 3.5))
 BASELINE_M = 0.075
 
 
@@ -183,39 +185,76 @@ def window_poses(T_world_start: NDArray, motion: Handheld, rng: np.random.Genera
     return out
 
 
-def fuse(depths: list[NDArray], poses: list[NDArray], sensor: Sensor, voxel: float = FRAGMENT_VOXEL,
-         min_frames: int = 2) -> NDArray[np.float64]:
-    """Fuse depth images (H, W metres, 0 = no return) taken at camera-to-world ``poses`` into
-    one fragment, in the frame of the first camera: every return is placed in that frame, and
-    each ``voxel`` cell seen in at least ``min_frames`` frames keeps the mean of its returns
-    (single-frame speckle is dropped). Averaging the returns of many frames is what TSDF
-    fusion does to the sensor noise; Open3D's ``ScalableTSDFVolume`` extracts no surface in
-    the 0.20 wheels (tried) and its uniform volume is about ten times slower. Returns (N, 3),
-    in a fixed order (by cell)."""
+def fuse(depths: list[NDArray], poses: list[NDArray], sensor: Sensor, voxel: float = 0.01, trunc: float = 0.04,
+         min_weight: int = 3) -> NDArray[np.float64]:
+    """TSDF-fuse depth images (H, W metres, 0 = no return) taken at camera-to-world ``poses``;
+    the surface points (N, 3) in the frame of the first camera, on the fragments' 2.5 cm grid.
+
+    Each return updates the voxels (edge ``voxel``) along its ray within ``trunc`` of the
+    measured depth with the truncated signed distance (positive towards the camera); voxels with
+    at least ``min_weight`` updates keep the mean. The surface is where the mean changes sign
+    between two neighbouring voxels, linearly interpolated; those points are averaged on the
+    2.5 cm grid, as Predator's files are. (Open3D's ``ScalableTSDFVolume`` extracts no surface
+    in the 0.20 wheel here, even for a flat wall, and its uniform volume is about ten times
+    slower.)"""
     first = invert_transform(poses[0])
     v, u = np.mgrid[0:sensor.height, 0:sensor.width].astype(np.float64) + 0.5
-    pts, frame = [], []
-    for k, (depth, pose) in enumerate(zip(depths, poses)):
+    steps = np.arange(-trunc, trunc + 1e-9, voxel)  # along the ray, towards the camera (+)
+    keys, sdf = [], []
+    for depth, pose in zip(depths, poses):
         z = np.asarray(depth, np.float64).ravel()
         ok = z > 0
+        if not ok.any():
+            continue
         cam = np.stack([(u.ravel()[ok] - sensor.cx) / sensor.fx * z[ok], (v.ravel()[ok] - sensor.cy) / sensor.fy * z[ok],
                         z[ok]], axis=1)
-        pts.append(apply_transform(first @ pose, cam))
-        frame.append(np.full(len(cam), k, np.int64))
-    if not pts or sum(len(p) for p in pts) == 0:
+        T = first @ pose
+        pts = apply_transform(T, cam)
+        ray = T[:3, 3] - pts
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        samples = pts[:, None, :] + ray[:, None, :] * steps[None, :, None]  # (P, S, 3)
+        keys.append(np.floor(samples.reshape(-1, 3) / voxel).astype(np.int64))
+        sdf.append(np.broadcast_to(steps / trunc, (len(pts), len(steps))).reshape(-1))
+    if not keys:
         return np.zeros((0, 3))
-    pts, frame = np.concatenate(pts), np.concatenate(frame)
-    cell = np.floor(pts / voxel).astype(np.int64)
+    cells = np.concatenate(keys)
+    sdf = np.concatenate(sdf)
+    base = cells.min(axis=0) - 1
+    cells -= base
+    span = cells.max(axis=0) + 2
+
+    def pack(c):
+        return (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+
+    uniq, inverse = np.unique(pack(cells), return_inverse=True)
+    weight = np.bincount(inverse)
+    mean = np.bincount(inverse, weights=sdf) / weight
+    good = weight >= min_weight
+    uniq, mean = uniq[good], mean[good]
+    coords = np.stack([uniq // (span[1] * span[2]), (uniq // span[2]) % span[1], uniq % span[2]], axis=1)
+    surface = []
+    for axis in range(3):
+        step = np.zeros(3, np.int64)
+        step[axis] = 1
+        nkey = pack(coords + step)
+        at = np.searchsorted(uniq, nkey)
+        at = np.minimum(at, len(uniq) - 1)
+        found = uniq[at] == nkey
+        a, b = mean[found], mean[at[found]]
+        cross = np.sign(a) * np.sign(b) < 0
+        frac = a[cross] / (a[cross] - b[cross])
+        centre = (coords[found][cross] + 0.5 + base) * voxel
+        surface.append(centre + frac[:, None] * step * voxel)
+    pts = np.concatenate(surface)
+    if len(pts) == 0:
+        return pts.reshape(0, 3)
+    cell = np.floor(pts / FRAGMENT_VOXEL).astype(np.int64)
     cell -= cell.min(axis=0)
-    span = cell.max(axis=0) + 1
-    key = (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2]  # one integer per cell
-    cells, inverse = np.unique(key, return_inverse=True)
-    n = len(cells)
-    counts = np.bincount(inverse, minlength=n)
-    sums = np.stack([np.bincount(inverse, weights=pts[:, d], minlength=n) for d in range(3)], axis=1)
-    seen = np.bincount(np.unique(inverse * len(depths) + frame) // len(depths), minlength=n)  # frames per cell
-    keep = seen >= min_frames
-    return sums[keep] / counts[keep, None]
+    span2 = cell.max(axis=0) + 1
+    key = (cell[:, 0] * span2[1] + cell[:, 1]) * span2[2] + cell[:, 2]
+    uniq2, inv2 = np.unique(key, return_inverse=True)
+    n = np.bincount(inv2)
+    return np.stack([np.bincount(inv2, weights=pts[:, d]) for d in range(3)], axis=1) / n[:, None]
 
 
 def overlap(source: NDArray, target: NDArray, T_target_source: NDArray, distance: float = 0.0375,
@@ -232,7 +271,8 @@ def overlap(source: NDArray, target: NDArray, T_target_source: NDArray, distance
 def scan_scene(scene, starts: list[NDArray], seed: int, sensor: Sensor = Sensor(), motion: Handheld = Handheld(),
                min_points: int = 2000, min_overlap: float = 0.1) -> ScanResult:
     """Fragments of a raycasting ``scene``, one window from each start pose (camera-to-world),
-    and the pairs (i < j) whose overlap (of j on i, :func:`overlap`) reaches ``min_overlap``.
+    cropped to :data:`FRAGMENT_BOX` as 3DMatch's were, and the pairs (i < j) whose overlap (of
+    j on i, :func:`overlap`) reaches ``min_overlap``.
     Fragments with fewer than ``min_points`` points on the 2.5 cm grid are dropped."""
     rng = np.random.default_rng(seed)
     frags, poses = [], []
@@ -240,6 +280,8 @@ def scan_scene(scene, starts: list[NDArray], seed: int, sensor: Sensor = Sensor(
         cams = window_poses(start, motion, rng)
         depths = [render_depth(scene, T, sensor, rng) for T in cams]
         pts = fuse(depths, cams, sensor)
+        lo, hi = np.asarray(FRAGMENT_BOX[0]), np.asarray(FRAGMENT_BOX[1])
+        pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
         if len(pts) >= min_points:
             frags.append(pts)
             poses.append(cams[0])
@@ -291,4 +333,4 @@ def write_layout(root: Path, scene_name: str, result: ScanResult, meta: dict,
 
 def settings(sensor: Sensor, motion: Handheld) -> dict:
     """The scanner's settings as JSON-ready values (recorded with every scanned scene)."""
-    return {"sensor": asdict(sensor), "motion": asdict(motion)}
+    return {"sensor": asdict(sensor), "motion": asdict(motion), "box": FRAGMENT_BOX}
