@@ -50,7 +50,7 @@ def _within(T, T_gt, limits) -> bool:
 
 def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str) -> str:
     sha = hashlib.sha1(Path(weights or DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12]
-    text = json.dumps([scene, ids, sha, "yoho-o", seed, refine])
+    text = json.dumps([scene, ids, sha, "yoho-o", seed, refine, "retry10"])  # merge_scans' retry_k
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 

@@ -286,3 +286,16 @@ def test_georeferenced_coordinates_register_as_well_as_local_ones():
     np.testing.assert_allclose(moved_geo, apply_transform(local.T_target_source, ex.source), atol=0.01)
     err = np.linalg.norm(moved_geo - apply_transform(ex.T_target_source, ex.source), axis=1)
     assert np.sqrt(np.mean(err ** 2)) < 0.05
+
+
+def test_scans_left_outside_get_their_next_most_similar_scans(rng):
+    from yoho.multiway import candidate_pairs, retry_pairs, similarity
+
+    descs = [rng.normal(size=(20, 8)) for _ in range(50)]
+    first = set(candidate_pairs(descs, top_k=3))
+    more = retry_pairs(descs, [7], first, top_k=3, retry_k=4)
+    order = [int(b) for b in np.argsort(-similarity(descs)[7], kind="stable")]
+    expected = {(min(7, b), max(7, b)) for b in order[3:7]} - first
+    assert set(more) == expected and len(more) >= 1
+    assert not set(more) & first and all(7 in p for p in more)
+    assert retry_pairs(descs, [], first, 3, 4) == []

@@ -4,7 +4,9 @@ uses every registration, weighted by its confidence, and rejects wrong ones by c
 
 Candidate pairs are all pairs for up to ``ALL_PAIRS_UP_TO`` scans; for larger sets each scan is
 paired with its ``top_k`` most similar scans by a global descriptor (the mean of its local
-descriptors), so the number of registrations grows about linearly with the number of scans.
+descriptors), so the number of registrations grows about linearly with the number of scans,
+and every scan the first solve leaves outside the scene gets ``retry_k`` more candidates before
+a second solve.
 The largest consistent component is the scene, in the frame of its first scan; other
 components are listed in their own frames, and every scan left out has a reason.
 """
@@ -124,18 +126,24 @@ class MergeResult:
         return dict(sorted(out.items()))
 
 
-def candidate_pairs(descriptors: list[NDArray], top_k: int = 10,
-                    all_pairs_up_to: int = ALL_PAIRS_UP_TO) -> list[tuple[int, int]]:
-    """(a, b) pairs with a < b to register: all of them for up to ``all_pairs_up_to`` scans,
-    else each scan with its ``top_k`` nearest scans by cosine similarity of the global
-    descriptors (mean of the unit local descriptors, re-normalised)."""
-    n = len(descriptors)
-    if n <= all_pairs_up_to:
-        return [(a, b) for a in range(n) for b in range(a + 1, n)]
+def similarity(descriptors: list[NDArray]) -> NDArray[np.float64]:
+    """(N, N) cosine similarity of the scans' global descriptors (the mean of the unit local
+    descriptors, re-normalised); -inf on the diagonal."""
     g = np.stack([d.mean(axis=0) for d in descriptors])
     g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     sim = g @ g.T
     np.fill_diagonal(sim, -np.inf)
+    return sim
+
+
+def candidate_pairs(descriptors: list[NDArray], top_k: int = 10,
+                    all_pairs_up_to: int = ALL_PAIRS_UP_TO) -> list[tuple[int, int]]:
+    """(a, b) pairs with a < b to register: all of them for up to ``all_pairs_up_to`` scans,
+    else each scan with its ``top_k`` nearest scans by :func:`similarity`."""
+    n = len(descriptors)
+    if n <= all_pairs_up_to:
+        return [(a, b) for a in range(n) for b in range(a + 1, n)]
+    sim = similarity(descriptors)
     out = set()
     for a in range(n):
         for b in np.argsort(-sim[a], kind="stable")[:top_k]:
@@ -143,10 +151,24 @@ def candidate_pairs(descriptors: list[NDArray], top_k: int = 10,
     return sorted(out)
 
 
+def retry_pairs(descriptors: list[NDArray], outside: list[int], done: set[tuple[int, int]], top_k: int,
+                retry_k: int) -> list[tuple[int, int]]:
+    """More pairs for the scans ``outside`` the scene after a first solve: each with its next
+    ``retry_k`` most similar scans after the first ``top_k`` (pairs in ``done`` skipped)."""
+    sim = similarity(descriptors)
+    out = set()
+    for a in outside:
+        for b in np.argsort(-sim[a], kind="stable")[top_k:top_k + retry_k]:
+            pair = (min(a, int(b)), max(a, int(b)))
+            if pair not in done:
+                out.add(pair)
+    return sorted(out)
+
+
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int = 1000, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls",
-                top_k: int = 10, progress: bool = False, workers: int = 1,
+                top_k: int = 10, retry_k: int = 10, progress: bool = False, workers: int = 1,
                 scheduler: str | None = None) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
@@ -155,6 +177,9 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         refine: "icp" refines every pairwise estimate (:mod:`yoho.icp`).
         solver: "irls" or "open3d" (:func:`yoho.posegraph.solve_multiview`).
         top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
+        retry_k: beyond ``ALL_PAIRS_UP_TO`` scans, every scan the first solve leaves outside
+            the scene is registered with its next ``retry_k`` most similar scans too, and the
+            graph is solved again with all registrations (0: one round).
         progress: show progress bars (features, pairs).
         workers, scheduler: run feature extraction and the pairwise registrations on local
             processes or on a Dask cluster (:mod:`yoho.parallel`); the result is the same.
@@ -178,10 +203,19 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
         refs = [run.share(load_spilled(f) if scheduler else f) for f in feats]
         icp_refs = [run.share(c) for c in icp_clouds]
-        pair_jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
-                      origins[a], origins[b]) for a, b in candidates]
-        pairs = run.map(_pair_task, bar(pair_jobs, desc="pairs", unit=" pairs"))
-        return place_scans(clouds, pairs, voxel_size, solver)
+        def register(todo):
+            jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
+                     origins[a], origins[b]) for a, b in todo]
+            return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
+
+        pairs = register(candidates)
+        result = place_scans(clouds, pairs, voxel_size, solver)
+        outside = [k for k, c in enumerate(result.component) if c != 0]
+        if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
+            more = retry_pairs([f["descriptors"] for f in feats], outside, set(candidates), top_k, retry_k)
+            if more:
+                result = place_scans(clouds, pairs + register(more), voxel_size, solver)
+        return result
 
 
 _NETWORKS: dict = {}
