@@ -7,7 +7,9 @@ the two scans' poses in their component c, and scored by the official RR test (R
 gt.info <= 0.2 m, pairs with j - i > 1). A pair with an unplaced scan, or with its scans in two
 components, fails. Reported per scene and as the mean over scenes: RR of both benchmarks, the
 pairs lost to an unplaced or split scan, the fraction of scans placed (in the scene, and in
-any component), the rotation and translation error ECDF of the RR pairs, time and peak memory;
+any component), the rotation and translation error ECDF of the RR pairs, time and peak memory,
+and the same for the first round of registrations alone (the merge before scans left outside
+get more candidates: ``first_round``);
 with ``--pair-icp`` also the RR after re-registering every placed pair by ICP started at its
 merged pose (how many pairs the merge turns right that way).
 
@@ -31,6 +33,7 @@ import numpy as np
 from common import write_report
 from evidence.harness import held_out_scene, peak_rss_mb
 from merge_eval import merge_scene
+from yoho.multiway import place_scans
 from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
@@ -136,9 +139,11 @@ def main(argv=None) -> int:
                      if any(s.name == name for s in benches[b].scenes)}
         ids = sorted(set().union(*(set(s.fragment_ids()) for s in per_bench.values())))
         weights = scene_weights(name, args.weights)
-        res, ids, _, seconds, registered = merge_scene(
+        res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids)
+        # the same solve on the first round's registrations alone: the merge before the retry
+        first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights) == name
                if weights else False, "n_fragments": len(ids),
                "placed_in_scene": float(np.mean(res.connected)),
@@ -152,20 +157,30 @@ def main(argv=None) -> int:
                 clouds[k] = prepare_icp_cloud(benches["3DMatch"].load_fragment(scene, k), REFERENCE_VOXEL)
             return clouds[k]
 
+        row["first_round"] = {"placed_in_scene": float(np.mean(first.connected)), "components": len(first.anchors),
+                              "n_pairs": sum(p.round == 0 for p in res.pairs)}
+        row["n_pairs_registered"] = len(res.pairs)
         for b, scene in per_bench.items():
             one = type(benches[b])(benches[b].root, b, [scene])
             row[b] = score_pairs(res, ids, one, icp_cloud if args.pair_icp else None)
+            row["first_round"][b] = {k: v for k, v in score_pairs(first, ids, one).items() if k != "pairs"}
         out["scenes"][name] = row
         print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
               f"({row['components']} components): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
               f"{row['3DMatch']['lost_unplaced']} + {row['3DMatch']['lost_split']} of {row['3DMatch']['n_rr_pairs']}), "
-              f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s", flush=True)
+              f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s; first round alone "
+              f"{row['first_round']['placed_in_scene']:.2f} placed, RR {row['first_round']['3DMatch']['RR']:.3f} / "
+              f"{row['first_round'].get('3DLoMatch', {}).get('RR', float('nan')):.3f}"
+              + (f"; ICP from the merged poses RR {row['3DMatch']['RR_icp']:.3f} / "
+                 f"{row.get('3DLoMatch', {}).get('RR_icp', float('nan')):.3f}" if args.pair_icp else ""), flush=True)
     rows = out["scenes"].values()
     out["mean"] = {f"RR_{b}": float(np.mean([r[b]["RR"] for r in rows if b in r])) for b in BENCHMARKS}
     if args.pair_icp:
         out["mean"].update({f"RR_icp_{b}": float(np.mean([r[b]["RR_icp"] for r in rows if b in r]))
                             for b in BENCHMARKS})
     out["mean"]["placed_in_scene"] = float(np.mean([r["placed_in_scene"] for r in rows]))
+    out["mean"]["first_round"] = {f"RR_{b}": float(np.mean([r["first_round"][b]["RR"] for r in rows if b in r]))
+                                  for b in BENCHMARKS}
     out["wall_s"] = time.perf_counter() - t_all
     print(f"mean over {len(out['scenes'])} scenes: RR 3DMatch {out['mean']['RR_3DMatch']:.3f}, "
           f"3DLoMatch {out['mean']['RR_3DLoMatch']:.3f}; placed {out['mean']['placed_in_scene']:.2f}")

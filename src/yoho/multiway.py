@@ -67,16 +67,19 @@ class PairRecord:
     confident: bool  # confidence >= the confidence threshold
     icp_rmse: float | None = None
     evidence: dict = field(default_factory=dict)  # yoho.confidence.Evidence as a dict
+    round: int = 0  # 0: a first candidate; 1: registered for a scan the first solve left out
 
     def to_dict(self) -> dict:
         return {"a": self.a, "b": self.b, "T_a_b": self.T_a_b.tolist(), "num_inliers": self.num_inliers,
                 "inlier_ratio": self.inlier_ratio, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
-                "confidence": self.confidence, "confident": self.confident, "evidence": self.evidence}
+                "confidence": self.confidence, "confident": self.confident, "evidence": self.evidence,
+                "round": self.round}
 
     @classmethod
     def from_dict(cls, d: dict) -> "PairRecord":
         return cls(d["a"], d["b"], np.array(d["T_a_b"], dtype=np.float64), d["num_inliers"], d["inlier_ratio"],
-                   d["icp_fitness"], d["confidence"], d["confident"], d.get("icp_rmse"), d.get("evidence", {}))
+                   d["icp_fitness"], d["confidence"], d["confident"], d.get("icp_rmse"), d.get("evidence", {}),
+                   d.get("round", 0))
 
 
 @dataclass
@@ -214,7 +217,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
             more = retry_pairs([f["descriptors"] for f in feats], outside, set(candidates), top_k, retry_k)
             if more:
-                result = place_scans(clouds, pairs + register(more), voxel_size, solver)
+                retried = register(more)
+                for p in retried:
+                    p.round = 1
+                result = place_scans(clouds, pairs + retried, voxel_size, solver)
         return result
 
 
