@@ -105,11 +105,11 @@ def fold_weights(recipe: dict, scene: str, folder: Path = WEIGHTS_DIR) -> Path:
     return folder / recipe_hash(recipe) / f"{scene}.npz"
 
 
-def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder: Path, log
-               ) -> tuple[Path, float]:
+def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder: Path, log,
+               allow_training: bool = True) -> tuple[Path, float]:
     """The fold model of ``recipe`` with ``scene`` held out and the seconds its training took
     here: the stored one (0 s) when its own recipe matches, else a new training (its summary
-    and log beside it)."""
+    and log beside it), or an InputError when ``allow_training`` is off."""
     from yoho.train.trainer import TrainConfig, train
 
     out = fold_weights(recipe, scene, folder)
@@ -117,6 +117,8 @@ def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder
         if stored_recipe(out) != recipe:
             raise InputError(f"{out}: trained with another recipe than its folder's hash says")
         return out, 0.0
+    if not allow_training:
+        raise InputError(f"{out}: no stored fold model (--stored-only)")
     t0 = time.perf_counter()
     out.parent.mkdir(parents=True, exist_ok=True)
     cfg = TrainConfig(data_root=data_root, out=str(out), val_scene=scene, **overrides)
@@ -162,7 +164,8 @@ def write_records(path: Path, header: dict, records: list[dict]) -> None:
 
 
 def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cache_dir: Path | None,
-                  workers: int, folder: Path = RECORDS_DIR, iters: int = 1000) -> tuple[list[dict], float]:
+                  workers: int, folder: Path = RECORDS_DIR, iters: int = 1000, stored_only: bool = False
+                  ) -> tuple[list[dict], float]:
     """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights``:
     (records, seconds; 0 when they were stored). Each record is as ``compare.py --pairs-out``
     writes it: the ICP-refined scores at the top, the RANSAC ones under "unrefined"."""
@@ -173,6 +176,8 @@ def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cac
     stored = read_records(path, sha1)
     if stored is not None:
         return stored, 0.0
+    if stored_only:
+        raise InputError(f"{path}: no stored records for these weights (--stored-only)")
     t0 = time.perf_counter()
     records = []
     for bench in BENCHMARKS:
@@ -313,12 +318,12 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tu
     folds, records_all, gaps = {}, [], {}
     t_train = t_eval = 0.0
     for scene in scenes:
-        weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log)
+        weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log, not args.stored_only)
         t_train += dt
         recs = []
         for seed in args.seeds:
             r, dt = evaluate_fold(weights, scene, seed, args.benchmark_data, args.cache_dir, args.workers,
-                                  args.records_dir)
+                                  args.records_dir, stored_only=args.stored_only)
             recs += r
             t_eval += dt
             log(f"{name}: {scene} seed {seed} ({dt:.0f} s)")
@@ -350,6 +355,8 @@ def main(argv=None) -> int:
                     help="the cheap screen: only the fold with the most pairs, seed 0 (judge by FMR, IR and "
                          "correct matches; TRAINING.md has its agreement with the full yardstick)")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
+    ap.add_argument("--stored-only", action="store_true",
+                    help="train and register nothing: report the stored fold models and records only")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap draws")
     ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="feature cache")
@@ -400,13 +407,19 @@ def main(argv=None) -> int:
         print(msg, flush=True)
 
     t0 = time.perf_counter()
-    report, pairs = score_recipe(name, overrides, args, scenes, log)
+    try:
+        report, pairs = score_recipe(name, overrides, args, scenes, log)
+    except InputError as exc:
+        ap.error(str(exc))
     if args.baseline != "none":
         base_set = recipes[args.baseline]["set"]
         if resolve_recipe(base_set) == report["recipe"]:
             report["paired"] = None
         else:
-            base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log)
+            try:
+                base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log)
+            except InputError as exc:
+                ap.error(str(exc))
             report["baseline_report"] = base_report
             diffs = {b: paired(base_pairs, pairs, (b,), args.bootstrap, 0) for b in BENCHMARKS}
             diffs["both"] = paired(base_pairs, pairs, BENCHMARKS, args.bootstrap, 0)

@@ -188,3 +188,8 @@ def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
     with pytest.raises(SystemExit):
         folds.main(["--data", str(data), "--set", '{"patches_per_pair": "many", "bogus": 1}'])
     assert "the recipe" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # nothing stored: --stored-only trains nothing and says so
+        folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", "{}", "--stored-only",
+                    "--baseline", "none", "--weights-dir", str(tmp_path / "w"), "--records-dir", str(tmp_path / "r")])
+    assert "no stored fold model" in capsys.readouterr().err
+    assert not list((tmp_path / "w").glob("*/*.npz"))
