@@ -134,6 +134,15 @@ def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(t
     again = make_scenes(data, out, seed=0, rescans=1, rooms=1, rooms_fragments=3, log=lambda m: None, motion=motion)
     assert [m["fragments"] for m in again] == [m["fragments"] for m in made]
     assert (out / "fragments" / "procedural-room-000" / "cloud_bin_0.npz").stat().st_mtime_ns == stamp
+    # and a (quick) training takes them in, the held-out scene's re-scan left out
+    pytest.importorskip("torch")
+    from yoho.train.trainer import TrainConfig, train
+
+    lines = []
+    result = train(TrainConfig(data_root=str(data), out=str(tmp_path / "w.npz"), val_scene=scene, quick=True,
+                               batch_size=4, use_rgbd=False, use_bunny=False, generated=str(out)), lines.append)
+    assert any(line.startswith("generated pairs: ") and "from 1 scenes" in line for line in lines)
+    assert result["n_train_patch_pairs"] > 0 and (tmp_path / "w.npz").exists()
 
 
 def test_the_fused_surface_lies_on_the_fragments():
