@@ -22,12 +22,18 @@ def _result(poses: dict, component: list):
                            T_component_scan=[poses.get(n) if c is not None else None for n, c in enumerate(component)])
 
 
-def test_pairs_from_true_poses_all_register_and_lost_pairs_are_counted(tmp_path):
-    scene, truth = make_tiny_benchmark(tmp_path)
-    bench = load_benchmark(tmp_path, "3DMatch")
+def _tiny_truth(root):
+    """The tiny benchmark under ``root``: (benchmark, fragment ids, world poses, the true merged
+    poses in the frame of fragment 0)."""
+    _, truth = make_tiny_benchmark(root)
+    bench = load_benchmark(root, "3DMatch")
     ids = sorted(truth)
     frame = invert_transform(truth[0])
-    poses = {n: frame @ truth[k] for n, k in enumerate(ids)}
+    return bench, ids, truth, {n: frame @ truth[k] for n, k in enumerate(ids)}
+
+
+def test_pairs_from_true_poses_all_register_and_lost_pairs_are_counted(tmp_path):
+    bench, ids, truth, poses = _tiny_truth(tmp_path)
     s = multiview.score_pairs(_result(poses, [0, 0, 0, 0]), ids, bench)
     assert s["n_rr_pairs"] == 3 and s["RR"] == 1.0  # (0, 2), (0, 3), (1, 3)
     assert s["rotation_ecdf"]["1.0"] == 1.0 and s["lost_unplaced"] == s["lost_split"] == 0
@@ -63,11 +69,7 @@ def test_multiview_merges_and_scores_a_tiny_scene(tmp_path, capsys):
 def test_icp_from_the_merged_pose_turns_a_near_miss_right(tmp_path):
     from yoho.icp import prepare_icp_cloud
 
-    scene, truth = make_tiny_benchmark(tmp_path)
-    bench = load_benchmark(tmp_path, "3DMatch")
-    ids = sorted(truth)
-    frame = invert_transform(truth[0])
-    poses = {n: frame @ truth[k] for n, k in enumerate(ids)}
+    bench, ids, _, poses = _tiny_truth(tmp_path)
     near = {**poses, 3: poses[3] @ make_transform(np.eye(3), np.array([0.18, -0.13, 0.0]))}  # 22 cm off
     s = bench.scenes[0]
     clouds = {k: prepare_icp_cloud(bench.load_fragment(s, k), 0.025) for k in ids}
