@@ -234,15 +234,19 @@ def summarise(records: list[dict]) -> dict:
     return out
 
 
-def paired(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, n_boot: int, seed: int) -> dict:
+def paired(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, n_boot: int, seed: int,
+           per_scene: bool = False) -> dict:
     """The candidate's minus the baseline's figures over the pairs both scored (per-pair means
     over seeds), for the pairs of ``benchmarks``: {figure: {"diff", "low", "high", "n"}},
-    intervals resampling pairs within each scene."""
+    intervals resampling pairs within each scene. ``per_scene``: the mean of the scenes' mean
+    differences (each scene weighs the same, as the held-out benchmark's mean over scenes)
+    instead of the mean over pairs."""
     out = {}
     for fig in FIGURES:
         keys = sorted(k for k in base.keys() & cand.keys() if k[0] in benchmarks and fig in base[k])
         d = np.array([cand[k][fig] - base[k][fig] for k in keys])
-        mean, low, high = paired_bootstrap(d, np.array([k[1] for k in keys]), n_boot=n_boot, seed=seed)
+        mean, low, high = paired_bootstrap(d, np.array([k[1] for k in keys]), n_boot=n_boot, seed=seed,
+                                           per_stratum=per_scene)
         out[fig] = {"diff": mean, "low": low, "high": high, "n": len(keys)}
     return out
 
@@ -423,6 +427,8 @@ def main(argv=None) -> int:
             report["baseline_report"] = base_report
             diffs = {b: paired(base_pairs, pairs, (b,), args.bootstrap, 0) for b in BENCHMARKS}
             diffs["both"] = paired(base_pairs, pairs, BENCHMARKS, args.bootstrap, 0)
+            for b in BENCHMARKS:  # each scene weighing the same, as the held-out benchmark's mean
+                diffs[f"{b}, mean of scenes"] = paired(base_pairs, pairs, (b,), args.bootstrap, 0, per_scene=True)
             report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
     report["wall_s"] = time.perf_counter() - t0

@@ -35,6 +35,13 @@ def test_bootstrap_keeps_every_stratum_at_its_size():
     assert mean == -0.5 and low < -0.6 and high > -0.4
 
 
+def test_bootstrap_per_stratum_weighs_every_stratum_alike():
+    d = np.r_[np.ones(10), np.zeros(30)]
+    strata = np.r_[np.zeros(10), np.ones(30)]
+    assert paired_bootstrap(d, strata, n_boot=300) == (0.25, 0.25, 0.25)
+    assert paired_bootstrap(d, strata, n_boot=300, per_stratum=True) == (0.5, 0.5, 0.5)
+
+
 def test_bootstrap_is_seeded_and_covers_the_mean(rng):
     d = rng.normal(0.05, 0.3, size=300)
     a, b = paired_bootstrap(d, n_boot=2000, seed=3), paired_bootstrap(d, n_boot=2000, seed=3)

@@ -110,7 +110,7 @@ def first_correct_hypothesis(rotations: NDArray, translations: NDArray, T_gt: ND
 
 
 def paired_bootstrap(differences: NDArray, strata: NDArray | None = None, *, n_boot: int = 10_000,
-                     level: float = 0.95, seed: int = 0) -> tuple[float, float, float]:
+                     level: float = 0.95, seed: int = 0, per_stratum: bool = False) -> tuple[float, float, float]:
     """The mean of per-item paired differences and its bootstrap percentile interval.
 
     Args:
@@ -120,6 +120,8 @@ def paired_bootstrap(differences: NDArray, strata: NDArray | None = None, *, n_b
             every stratum within it, with replacement, so every fold keeps its size. None: one
             stratum.
         n_boot: bootstrap draws; level: the interval's coverage; seed: seeds the draws.
+        per_stratum: the mean of the strata's means (every stratum weighs the same, as a mean
+            over scenes does) instead of the mean over items.
     Returns:
         (mean, low, high): the mean difference and the interval's ends, in the differences'
         units. An empty input gives three NaNs.
@@ -134,12 +136,14 @@ def paired_bootstrap(differences: NDArray, strata: NDArray | None = None, *, n_b
     if len(labels) != len(d):
         raise ValueError(f"paired_bootstrap: {len(labels)} strata for {len(d)} differences")
     rng = np.random.default_rng(seed)
+    groups = np.unique(labels)
     sums = np.zeros(n_boot)
-    for s in np.unique(labels):
+    for s in groups:
         part = d[labels == s]
-        draws = rng.integers(0, len(part), size=(n_boot, len(part)))
-        sums += part[draws].sum(axis=1)
-    means = sums / len(d)
+        draws = part[rng.integers(0, len(part), size=(n_boot, len(part)))]
+        sums += draws.mean(axis=1) if per_stratum else draws.sum(axis=1)
+    means = sums / (len(groups) if per_stratum else len(d))
     tail = (1.0 - level) / 2.0
     low, high = np.quantile(means, [tail, 1.0 - tail])
-    return float(d.mean()), float(low), float(high)
+    point = np.mean([d[labels == s].mean() for s in groups]) if per_stratum else d.mean()
+    return float(point), float(low), float(high)
