@@ -269,9 +269,7 @@ def gap(train_json: Path) -> dict | None:
     if not train_json.exists():
         return None
     t = json.loads(train_json.read_text())
-    if "validation_on_training_pairs" not in t:
-        return {"held_out": t["validation"], "training_pairs": None, "train_seconds": t.get("train_seconds")}
-    return {"held_out": t["validation"], "training_pairs": t["validation_on_training_pairs"],
+    return {"held_out": t["validation"], "training_pairs": t.get("validation_on_training_pairs"),
             "train_seconds": t.get("train_seconds")}
 
 
