@@ -24,6 +24,7 @@ no fold model held out by the shipped weights (a held-out benchmark scene, which
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -125,6 +126,12 @@ def main(argv=None) -> int:
                     help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
+    try:  # the output's folder, before the work
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        ap.error(f"{args.out}: cannot make its folder ({exc.strerror})")
+    if not os.access(Path(args.out).parent, os.W_OK):
+        ap.error(f"{args.out}: its folder is not writable")
     try:
         benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
     except InputError as exc:

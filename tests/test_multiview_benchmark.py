@@ -6,6 +6,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from conftest import make_tiny_benchmark
 from yoho.datasets import load_benchmark
@@ -76,3 +77,11 @@ def test_icp_from_the_merged_pose_turns_a_near_miss_right(tmp_path):
     r = multiview.score_pairs(_result(near, [0, 0, 0, 0]), ids, bench, clouds.__getitem__)
     assert r["RR"] == 1 / 3  # (0, 2) right; (0, 3) and (1, 3) off by 22 cm
     assert r["RR_icp"] == 1.0 and r["icp_turned_right"] == 2 and r["icp_turned_wrong"] == 0
+
+
+def test_multiview_refuses_an_unwritable_output_before_the_work(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(SystemExit) as exc:
+        multiview.main(["--data", str(tmp_path), "--out", str(blocker / "mv.json")])
+    assert exc.value.code == 2 and "cannot make its folder" in capsys.readouterr().err
