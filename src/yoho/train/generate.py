@@ -68,7 +68,7 @@ def make_scenes(data: str | Path, out: str | Path, seed: int = 0, rescans: int =
             if scenes is not None and scene.name not in scenes:
                 continue
             ids = sorted(set(scene.fragment_ids()) | _other_ids(root, scene.name))
-            surface = None
+            surface = frags = poses = None
             for copy in range(rescans):
                 name = f"{scene.name}.rescan{copy}"
                 meta = {"kind": "rescan", "source_scene": scene.name, "copy": copy, "seed": seed, **common}
@@ -77,8 +77,9 @@ def make_scenes(data: str | Path, out: str | Path, seed: int = 0, rescans: int =
                     summaries.append(json.loads((out / "fragments" / name / "scene.json").read_text()))
                     continue
                 t0 = time.perf_counter()
-                frags = [bench.load_fragment(scene, k) for k in ids]
-                poses = [bench.fragment_pose(scene, k) for k in ids]
+                if frags is None:  # read once for all of the scene's copies
+                    frags = [bench.load_fragment(scene, k) for k in ids]
+                    poses = [bench.fragment_pose(scene, k) for k in ids]
                 if any(p is None for p in poses):
                     raise InputError(f"{scene.name}: re-scanning needs every fragment's world pose (cloud_bin_K.info.txt)")
                 if surface is None:

@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform, make_transform
+from yoho.pointops import voxel_downsample
 
 FRAGMENT_VOXEL = 0.025  # metres: the Predator grid of the real fragments
 FOCAL_FULL_PX = 585.0  # the 3DMatch cameras' focal length at 640 x 480
@@ -246,15 +247,7 @@ def fuse(depths: list[NDArray], poses: list[NDArray], sensor: Sensor, voxel: flo
         centre = (coords[found][cross] + 0.5 + base) * voxel
         surface.append(centre + frac[:, None] * step * voxel)
     pts = np.concatenate(surface)
-    if len(pts) == 0:
-        return pts.reshape(0, 3)
-    cell = np.floor(pts / FRAGMENT_VOXEL).astype(np.int64)
-    cell -= cell.min(axis=0)
-    span2 = cell.max(axis=0) + 1
-    key = (cell[:, 0] * span2[1] + cell[:, 1]) * span2[2] + cell[:, 2]
-    uniq2, inv2 = np.unique(key, return_inverse=True)
-    n = np.bincount(inv2)
-    return np.stack([np.bincount(inv2, weights=pts[:, d]) for d in range(3)], axis=1) / n[:, None]
+    return voxel_downsample(pts, FRAGMENT_VOXEL) if len(pts) else pts.reshape(0, 3)
 
 
 def overlap(source: NDArray, target: NDArray, T_target_source: NDArray, distance: float = 0.0375,

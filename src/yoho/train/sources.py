@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from yoho.datasets import load_benchmark, load_bunny_scans
 from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import IcpCloud, prepare_icp_cloud, refine_icp
 from yoho.pointops import capped_subset, voxel_downsample
+from yoho.train.scanner import overlap
 
 
 @dataclass
@@ -135,11 +135,6 @@ def rgbd_fragments(folder: Path, frames_per_fragment: int = 10, pixel_step: int 
     return frags
 
 
-def _overlap(source: NDArray, target: NDArray, T: NDArray, dist: float) -> float:
-    d, _ = cKDTree(target).query(apply_transform(T, source[:: max(1, len(source) // 2000)]))
-    return float(np.mean(d < dist))
-
-
 def rgbd_pairs(root: Path, min_overlap: float = 0.2) -> list[FragmentPair]:
     """Pairs of fused fragments from every run folder (with depth PNGs) under ``root``."""
     runs = sorted(p for p in root.iterdir() if p.is_dir() and any(p.glob("frame-*.depth.png")))
@@ -153,7 +148,7 @@ def rgbd_pairs(root: Path, min_overlap: float = 0.2) -> list[FragmentPair]:
             # Runs may come from different scenes (different world frames): demand more
             # overlap, more tightly, across runs.
             same_run = name_a == name_b
-            if _overlap(pb, pa, T, 0.05 if same_run else 0.03) >= (min_overlap if same_run else 0.3):
+            if overlap(pb, pa, T, 0.05 if same_run else 0.03, sample=2000) >= (min_overlap if same_run else 0.3):
                 out.append(FragmentPair(f"rgbd/{name_b}{kb}->{name_a}{ka}", pb, pa, T, "rgbd"))
     return out
 
@@ -171,6 +166,6 @@ def bunny_pairs(root: Path, scale: float = 20.0, min_overlap: float = 0.3) -> li
                 continue
             T = invert_transform(poses[a]) @ poses[b]
             T[:3, 3] *= scale
-            if _overlap(scans[b], scans[a], T, 0.03) >= min_overlap:
+            if overlap(scans[b], scans[a], T, 0.03, sample=2000) >= min_overlap:
                 out.append(FragmentPair(f"bunny/{b}->{a}", scans[b], scans[a], T, "bunny"))
     return out
