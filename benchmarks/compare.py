@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", required=True)
     ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene found")
     ap.add_argument("--benchmarks", nargs="*", default=["3DMatch", "3DLoMatch"])
-    ap.add_argument("--methods", nargs="*", default=["yoho-o", "yoho-c", "ransac"])
+    ap.add_argument("--methods", nargs="*", default=["yoho-o", "yoho-c", "yoho-ransac"])
     ap.add_argument("--variants", nargs="*", default=["origin", "rotated"])
     ap.add_argument("--refines", nargs="*", default=["none"], choices=REFINE_CHOICES,
                     help="final alignment(s) to score, for every method alike")

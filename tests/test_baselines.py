@@ -60,4 +60,63 @@ def test_kiss_matcher_without_its_package_names_the_extra(monkeypatch):
 
 
 def test_the_table_lists_every_method():
-    assert available_methods() == ["fpfh-ransac", "kiss-matcher", "ransac", "yoho-c", "yoho-o"]
+    assert available_methods() == ["fpfh-ransac", "kiss-matcher", "yoho-c", "yoho-o", "yoho-ransac"]
+
+
+def test_register_takes_the_peers_and_gives_them_no_made_up_confidence():
+    pytest.importorskip("kiss_matcher")
+    from yoho.pipeline import register
+
+    ex = example_pair(seed=0)
+    res = register(ex.source, ex.target, method="kiss-matcher", refine="icp")
+    R = res.T_target_source[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+    assert res.method == "kiss-matcher" and np.isnan(res.confidence) and not res.confident
+    assert "no calibrated confidence" in res.message
+    assert res.to_dict()["confidence"] is None  # JSON has no NaN
+    assert set(res.timings) == {"features_s", "estimate_s", "icp_s"} and 0.0 <= res.icp_fitness <= 1.0
+
+
+def test_register_refuses_a_budget_a_peer_does_not_have():
+    pytest.importorskip("kiss_matcher")
+    from yoho.errors import InputError
+    from yoho.pipeline import register
+
+    ex = example_pair(seed=0)
+    with pytest.raises(InputError, match="no iteration budget"):
+        register(ex.source, ex.target, method="kiss-matcher", iters=10)
+    with pytest.raises(InputError, match="unknown method 'ransac'"):
+        register(ex.source, ex.target, method="ransac")
+
+
+def test_fpfh_ransac_without_open3d_fails_before_any_work(monkeypatch):
+    real = builtins.__import__
+
+    def missing(name, *a, **k):
+        if name == "open3d":
+            raise ImportError("no open3d")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", missing)
+    with pytest.raises(YohoError, match=r"yoho\[baselines\]"):
+        make_method("fpfh-ransac")
+
+
+@pytest.mark.parametrize("method", ["fpfh-ransac", "kiss-matcher"])
+def test_merge_refuses_the_peers_with_the_reason(method):
+    from yoho.errors import InputError
+    from yoho.multiway import merge_scans
+
+    ex = example_pair(seed=0)
+    with pytest.raises(InputError, match="calibrated confidence"):
+        merge_scans([ex.source, ex.target], method=method)
+
+
+def test_every_command_offers_the_same_method_table():
+    from yoho.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name in ("register", "merge", "benchmark", "demo"):
+        action = next(a for a in sub.choices[name]._actions if a.dest == "method")
+        assert sorted(action.choices) == available_methods(), name

@@ -33,14 +33,14 @@ ROOT = Path(__file__).resolve().parents[1]
 """The benchmarks folder."""
 BENCHMARKS = ["3DMatch", "3DLoMatch"]
 MAIN_ROWS: list[tuple[str, int | None]] = [
-    ("fpfh-ransac", 50_000), ("kiss-matcher", None), ("ransac", 50_000), ("yoho-c", 100), ("yoho-c", 1000),
+    ("fpfh-ransac", 50_000), ("kiss-matcher", None), ("yoho-ransac", 50_000), ("yoho-c", 100), ("yoho-c", 1000),
     ("yoho-o", 100), ("yoho-o", 1000)]
 """(method, iterations) of the main table; None: the method has no iteration budget."""
 REFINE_ROWS = [("fpfh-ransac", 50_000), ("yoho-c", 1000), ("yoho-o", 1000)]
 """Main-table rows run with ``--refine icp`` (their unrefined estimate is scored as well)."""
-ITERATION_ROWS = [("fpfh-ransac", 50_000), ("ransac", 50_000), ("yoho-c", 1000), ("yoho-o", 1000)]
+ITERATION_ROWS = [("fpfh-ransac", 50_000), ("yoho-ransac", 50_000), ("yoho-c", 1000), ("yoho-o", 1000)]
 """Rows whose hypotheses the iteration hook counts (and the keypoint table samples)."""
-LABELS = {"ransac": "yoho descriptor + ransac"}
+LABELS = {"yoho-ransac": "yoho descriptor + ransac"}
 MAX_HYPOTHESES = 50_000
 
 

@@ -51,7 +51,7 @@ class RegistrationMethod(Protocol):
 BUILTIN_METHODS: dict[str, str] = {
     "yoho-o": "yoho.pipeline:YOHO_O",
     "yoho-c": "yoho.pipeline:YOHO_C",
-    "ransac": "yoho.pipeline:RANSAC",
+    "yoho-ransac": "yoho.pipeline:YOHO_RANSAC",
     "fpfh-ransac": "yoho.baselines.fpfh:FpfhRansac",
     "kiss-matcher": "yoho.baselines.kiss_matcher:KissMatcher",
 }

@@ -30,8 +30,8 @@ from yoho.io import validate_points
 from yoho.matching import mutual_nearest_neighbours
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import (REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier, ransac_evidence,
-                           resolve_voxel_size)
+from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
+                           ransac_evidence, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
 from yoho.posegraph import SOLVERS, Edge, PoseGraphResult, solve_multiview
 
@@ -168,8 +168,17 @@ def retry_pairs(descriptors: list[NDArray], outside: list[int], done: set[tuple[
     return sorted(out)
 
 
+def check_merge_method(method: str) -> None:
+    """InputError unless ``method`` is one of yoho's own (``yoho.pipeline.METHODS``): the pose
+    graph is weighted by yoho's calibrated confidence, which the peers do not have."""
+    if method not in METHODS:
+        raise InputError(f"merge takes {', '.join(METHODS)}: its pose graph is weighted by yoho's calibrated "
+                         f"confidence, which '{method}' does not have (compare peers pairwise: yoho register, "
+                         "yoho benchmark)")
+
+
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
-                iters: int = 1000, seed: int = 0, weights: str | None = None,
+                iters: int | None = None, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls",
                 top_k: int = 10, retry_k: int = 10, progress: bool = False, workers: int = 1,
                 scheduler: str | None = None) -> MergeResult:
@@ -177,6 +186,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
 
     Args:
         clouds: (N_k, 3) arrays in the same units.
+        method: one of ``yoho.pipeline.METHODS`` (yoho-o, yoho-c, yoho-ransac).
+        iters: RANSAC hypotheses per pair (None: 1000).
         refine: "icp" refines every pairwise estimate (:mod:`yoho.icp`).
         solver: "irls" or "open3d" (:func:`yoho.posegraph.solve_multiview`).
         top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
@@ -190,10 +201,11 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
     """
+    check_merge_method(method)
     check_refine(refine)
     check_solver(solver)
     voxel_size = resolve_voxel_size(voxel_size, clouds)
-    cfg = YohoConfig(voxel_size=voxel_size, iters=iters, min_inliers=min_inliers)
+    cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers)
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
     bar = functools.partial(tqdm, disable=not progress)
     with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill, runner(workers, scheduler) as run:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -32,7 +33,8 @@ from yoho.ransac import (AGREEMENT_DEG, OverlapVerifier, RansacResult, ransac_co
                          ransac_triplets)
 
 REFERENCE_VOXEL = 0.025
-METHODS = ("yoho-o", "yoho-c", "ransac")
+METHODS = ("yoho-o", "yoho-c", "yoho-ransac")
+"""The estimators on yoho descriptors; ``yoho.methods.BUILTIN_METHODS`` adds the peers."""
 MIN_KEYPOINTS = 20
 
 
@@ -263,7 +265,7 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
     tgt = target["keypoints"][corr[:, 1]]
     t0 = time.perf_counter()
     info: dict = {}
-    if method == "ransac":
+    if method == "yoho-ransac":
         res = ransac_triplets(src, tgt, threshold, iters, seed, verify)
     elif method == "yoho-c":
         coarse = coarse_rotations(source, target, corr)
@@ -319,7 +321,7 @@ class YohoMethod:
 
 YOHO_O = functools.partial(YohoMethod, "yoho-o")
 YOHO_C = functools.partial(YohoMethod, "yoho-c")
-RANSAC = functools.partial(YohoMethod, "ransac")  # the benchmark methods (yoho.methods.BUILTIN_METHODS)
+YOHO_RANSAC = functools.partial(YohoMethod, "yoho-ransac")  # the benchmark methods (yoho.methods.BUILTIN_METHODS)
 
 
 @dataclass
@@ -361,43 +363,61 @@ class RegistrationResult:
     def to_dict(self) -> dict:
         return {"T_target_source": self.T_target_source.tolist(), "num_inliers": self.num_inliers,
                 "num_correspondences": self.num_correspondences, "inlier_ratio": self.inlier_ratio,
-                "confidence": self.confidence, "confident": self.confident, "method": self.method, "seed": self.seed,
+                "confidence": self.confidence if np.isfinite(self.confidence) else None,  # None: not calibrated (peers)
+                "confident": self.confident, "method": self.method, "seed": self.seed,
                 "refine": self.refine, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
                 "overlap_conditioning": self.overlap_conditioning, "degenerate": self.degenerate,
                 "timings": self.timings, "message": self.message}
 
 
 def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
-             voxel_size: float | str = REFERENCE_VOXEL, iters: int = 1000, seed: int = 0,
+             voxel_size: float | str = REFERENCE_VOXEL, iters: int | None = None, seed: int = 0,
              num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp"
              ) -> RegistrationResult:
     """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
 
     Args:
-        method: "yoho-o" (one-shot), "yoho-c" (coarse-rotation-verified) or "ransac".
+        method: any name of :data:`yoho.methods.BUILTIN_METHODS`: "yoho-o" (one-shot),
+            "yoho-c" (coarse-rotation-verified), "yoho-ransac" (yoho descriptors, classic
+            3-point RANSAC), or the peers "fpfh-ransac" (the baselines extra) and
+            "kiss-matcher" (the kiss extra). The peers run at ``PEER_VOXEL_RATIO`` times
+            ``voxel_size`` (their 3DMatch recipe: 5 cm beside yoho's 2.5 cm) and have no
+            calibrated confidence: their ``confidence`` is NaN and ``confident`` False.
         voxel_size: grid of the keypoints, in the data's units; other lengths scale with it.
             "auto" derives it from the clouds (:func:`resolve_voxel_size`).
-        iters: RANSAC hypotheses.
+        iters: RANSAC hypotheses (None: the method's own, 1000 for yoho, 50000 for fpfh-ransac;
+            kiss-matcher has no budget).
         seed: makes keypoint sampling and RANSAC reproducible.
         refine: "icp" (default): robust coarse-to-fine point-to-plane ICP (:mod:`yoho.icp`)
             on the voxelised clouds, from the RANSAC estimate; "none": the RANSAC estimate.
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
     """
-    if method not in METHODS:
-        raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
+    from yoho.methods import make_method, method_factory
+
+    peer = method not in METHODS
+    factory = method_factory(method) if peer else None  # an unknown name fails here
     check_refine(refine)
+    if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
+        raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
+    iters_or_own = {} if iters is None else {"iters": iters}
+    iters = 1000 if iters is None else iters
     for name, count in (("iters", iters), ("num_keypoints", num_keypoints)):
         if int(count) < 1:
             raise InputError(f"{name} must be at least 1, got {count}")
     source, target = validate_points(source, "source"), validate_points(target, "target")
     voxel_size = resolve_voxel_size(voxel_size, [source, target])
-    extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
-        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
-    cfg = extractor.config
     # Work near the origin (large georeferenced coordinates), and move T back at the end.
     o_src, o_tgt = local_origin(source, voxel_size), local_origin(target, voxel_size)
     source, target = source - o_src, target - o_tgt
+    if peer:
+        res = _register_peer(make_method(method, voxel_size=PEER_VOXEL_RATIO * voxel_size, **iters_or_own),
+                             source, target, voxel_size, seed, refine)
+        res.T_target_source = from_local_origins(res.T_target_source, o_src, o_tgt)
+        return res
+    extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
+        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
+    cfg = extractor.config
     t0 = time.perf_counter()
     src_f = extractor.extract(source, seed, "source")
     tgt_f = extractor.extract(target, seed + 1, "target")
@@ -430,3 +450,36 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     T = from_local_origins(T, o_src, o_tgt)
     return RegistrationResult(T, res.num_inliers, n_corr, ratio, verdict.confidence, verdict.confident,
                               method, seed, timings, message, refine, fitness, rmse, conditioning, degenerate)
+
+
+PEER_VOXEL_RATIO = 2.0
+"""The peers' voxel against yoho's keypoint grid in :func:`register` (5 cm beside 2.5 cm on 3DMatch)."""
+
+
+def _register_peer(method, source: NDArray, target: NDArray, voxel_size: float, seed: int,
+                   refine: str) -> RegistrationResult:
+    """:func:`register` with a peer method of :mod:`yoho.methods` (clouds near their local
+    origins): its own features and estimate, then the same final alignment and overlap check
+    as yoho's. The calibrated confidence is fitted on yoho's evidence (rotation agreement,
+    verifier overlap, ...), which a peer does not have: it reports NaN, never a made-up value."""
+    t0 = time.perf_counter()
+    src_f, tgt_f = method.extract(source, seed), method.extract(target, seed + 1)
+    t1 = time.perf_counter()
+    out = method.register(src_f, tgt_f, seed)
+    t2 = time.perf_counter()
+    timings = {"features_s": t1 - t0, "estimate_s": t2 - t1}
+    src_icp, tgt_icp = prepare_icp_cloud(source, voxel_size), prepare_icp_cloud(target, voxel_size)
+    T, fitness, rmse = final_alignment(src_icp, tgt_icp, out.T_target_source, refine)
+    if refine == "icp":
+        timings["icp_s"] = time.perf_counter() - t2
+    n_corr = len(out.correspondences)
+    conditioning = overlap_conditioning(src_icp, tgt_icp, T)
+    degenerate = conditioning < DEGENERATE_CONDITIONING
+    messages = [f"{method.name} has no calibrated confidence (yoho's is fitted on yoho's own evidence); "
+                "judge the alignment by its fitness and RMSE"]
+    if degenerate:
+        messages.append(f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): "
+                        "planar or sliding geometry leaves the transform loosely constrained along some direction")
+    return RegistrationResult(T, out.num_inliers, n_corr, out.num_inliers / n_corr if n_corr else 0.0,
+                              float("nan"), False, method.name, seed, timings, "; ".join(messages), refine,
+                              fitness, rmse, conditioning, degenerate)

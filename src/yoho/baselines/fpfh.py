@@ -32,6 +32,7 @@ class FpfhRansac:
     name = "fpfh-ransac"
 
     def __init__(self, voxel_size: float = 0.05, iters: int = 50_000, confidence: float = 0.999):
+        _open3d()  # a missing extra fails here, before any work
         self.voxel_size = float(voxel_size)
         self.iters = int(iters)
         self.confidence = float(confidence)

@@ -6,7 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from yoho.cli.options import add_parallel_options, add_refine_option, positive_float, positive_int
+from yoho.cli.options import (add_method_options, add_parallel_options, add_refine_option, positive_float,
+                               positive_int)
 from yoho.errors import InputError
 
 
@@ -49,22 +50,14 @@ def add_parser(sub) -> None:
                     "DATA/<scene>-evaluation/gt.log.")
     p.add_argument("--data", required=True, help="dataset root folder")
     p.add_argument("--benchmark", default="3DMatch", help="3DMatch or 3DLoMatch")
-    from yoho.methods import available_methods
-
-    p.add_argument("--method", default="yoho-o", choices=available_methods(),
-                   help="yoho-o, yoho-c, ransac; the peers fpfh-ransac (baselines extra) and kiss-matcher "
-                        "(kiss extra); default yoho-o")
+    add_method_options(p)
     p.add_argument("--voxel-size", type=positive_float, default=None,
                    help="the method's voxel size in metres (default: its own, 0.025 for yoho methods, "
                         "0.05 for fpfh-ransac and kiss-matcher)")
     p.add_argument("--keypoints", type=positive_int, default=5000, help="keypoints per fragment (yoho methods)")
-    p.add_argument("--iters", type=positive_int, default=None,
-                   help="RANSAC iterations (default: 1000 for yoho methods, 50000 for fpfh-ransac)")
     p.add_argument("--max-pairs", type=positive_int, default=None, help="first K pairs of each scene only")
     p.add_argument("--scenes", nargs="*", default=None, help="only these scene names")
     p.add_argument("--rotated", action="store_true", help="rotate every fragment randomly (seeded)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--weights", default=None, help="weights .npz (default: the shipped ones)")
     p.add_argument("--cache-dir", default=None, help="feature cache (default ~/.cache/yoho/features)")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the feature cache")
     p.add_argument("--out", default=None, help="write the results JSON here")

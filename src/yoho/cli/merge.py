@@ -36,9 +36,10 @@ def poses_document(merged, names: list[str]) -> dict:
 
 def _cmd_merge(args) -> int:
     from yoho.io import write_ply
-    from yoho.multiway import check_solver, merge_scans
+    from yoho.multiway import check_merge_method, check_solver, merge_scans
 
     check_outputs(args, "out", "poses", "plot")
+    check_merge_method(args.method)
     check_solver(args.solver)
     clouds, voxel_size = load_clouds(args.scans, args.voxel_size)
     merged = merge_scans(clouds, method=args.method, voxel_size=voxel_size, iters=args.iters,

@@ -71,11 +71,22 @@ def add_refine_option(p, default: str) -> None:
                         f"(default {default})")
 
 
-def add_method_options(p, iters_default=1000) -> None:
-    p.add_argument("--method", default="yoho-o", choices=["yoho-o", "yoho-c", "ransac"],
-                   help="yoho-o: one correspondence per hypothesis; yoho-c: triplets sharing a coarse "
-                        "rotation; ransac: classic 3-point (default yoho-o)")
-    p.add_argument("--iters", type=positive_int, default=iters_default, help="RANSAC iterations (default 1000)")
+METHODS_HELP = ("yoho-o: one correspondence per hypothesis; yoho-c: triplets sharing a coarse rotation; "
+                "yoho-ransac: yoho descriptors with classic 3-point RANSAC; the peers fpfh-ransac (Open3D "
+                "FPFH + RANSAC, the baselines extra) and kiss-matcher (the kiss extra), which register at twice "
+                "--voxel-size (their 3DMatch recipe) and have no calibrated confidence; merge takes the yoho "
+                "methods only")
+"""The one description of the method table (:data:`yoho.methods.BUILTIN_METHODS`) in every command."""
+
+
+def add_method_options(p) -> None:
+    from yoho.methods import available_methods
+
+    p.add_argument("--method", default="yoho-o", choices=available_methods(),
+                   help=METHODS_HELP + " (default yoho-o)")
+    p.add_argument("--iters", type=positive_int, default=None,
+                   help="RANSAC iterations (default: the method's own, 1000 for yoho methods, 50000 for "
+                        "fpfh-ransac; kiss-matcher has none)")
     p.add_argument("--seed", type=int, default=0, help="seed for keypoints and RANSAC (default 0)")
     p.add_argument("--weights", default=None, help="weights .npz (default: the shipped ones)")
 

@@ -18,7 +18,8 @@ def _print_result(res, as_json: bool) -> None:
         return
     print(f"method {res.method}, seed {res.seed}, refine {res.refine}: {res.num_inliers} inliers of "
           f"{res.num_correspondences} correspondences (ratio {res.inlier_ratio:.3f}); "
-          f"confidence {res.confidence:.2f} ({'confident' if res.confident else 'LOW'})")
+          + (f"confidence {res.confidence:.2f} ({'confident' if res.confident else 'LOW'})"
+             if np.isfinite(res.confidence) else "confidence n/a (no calibrated confidence for this method)"))
     print("T_target_source (maps source points into the target frame):")
     for row in res.T_target_source:
         print("  " + " ".join(f"{v:12.6f}" for v in row))
@@ -60,7 +61,7 @@ def _cmd_register(args) -> int:
 
         plot_registration(args.plot, source, target, res.T_target_source,
                           f"{Path(args.source).name} onto {Path(args.target).name}: confidence "
-                          f"{res.confidence:.2f}")
+                          + (f"{res.confidence:.2f}" if np.isfinite(res.confidence) else "n/a"))
         print(f"wrote {args.plot}")
     if args.show:
         show([res.T_target_source, np.eye(4)], [source, target])
@@ -96,7 +97,8 @@ def add_parser(sub) -> None:
     p = sub.add_parser("register", help="register SRC onto TGT and print T_target_source",
                        description="Estimate the rigid transform that maps SRC into TGT's frame. "
                                    "Formats: .ply .pcd .npy .npz .xyz .txt .csv .pts, KITTI .bin. "
-                                   "Exit code 3 means a low-confidence result.")
+                                   "Exit code 3 means a low-confidence result (always for the peers, "
+                                   "which have no calibrated confidence).")
     p.add_argument("source", help="source point cloud (SRC)")
     p.add_argument("target", help="target point cloud (TGT)")
     add_method_options(p)
