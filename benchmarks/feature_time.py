@@ -2,7 +2,7 @@
 fragments (default 6):
 
 * ``chunked``: the shipped weights as ``yoho`` runs them (backbone + embedder 512 patches a pass);
-* ``one-pass``: the same weights, backbone + embedder over all patches at once (before session 6);
+* ``one-pass``: the same weights, backbone + embedder over all patches at once (before the verification round);
 * ``density``: the old density-only encoding (fold 1's before-weights), chunked;
 * every ``--candidate NAME=WEIGHTS`` (a candidate encoding, e.g. the two-scale patch), chunked,
   so that each candidate's time stands beside the shipped one's in the same run.

@@ -8,7 +8,7 @@ One command refits it after the descriptor weights change:
 
 Examples:
 * every RR pair of the ``--pairs`` files (written by ``benchmarks/folds.py``, by
-  ``benchmarks/compare.py --pairs-out`` with ``--refines icp``, or by ``yoho benchmark --refine
+  ``benchmarks/screens/compare.py --pairs-out`` with ``--refines icp``, or by ``yoho benchmark --refine
   icp --out``, on scenes the descriptor weights
   did not train on), labelled by the 3DMatch RR test, with the given ``--method`` (default
   yoho-o), each with the evidence the harness records (:class:`yoho.confidence.Evidence`);
@@ -41,7 +41,7 @@ BASE_FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels"
 
 
 def _records(path: str) -> list[dict]:
-    """Per-pair records of a ``compare.py --pairs-out`` file (.jsonl), a ``benchmarks/folds.py``
+    """Per-pair records of a ``screens/compare.py --pairs-out`` file (.jsonl), a ``benchmarks/folds.py``
     records file (.jsonl.gz, its header line left out) or a ``yoho benchmark --out`` file
     (.json, its "pairs")."""
     if path.endswith(".jsonl.gz"):
@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="3DMatch-layout dataset root")
     ap.add_argument("--pairs", nargs="+", required=True,
-                    help="compare.py --pairs-out (.jsonl) or yoho benchmark --refine icp --out (.json) files")
+                    help="screens/compare.py --pairs-out (.jsonl) or yoho benchmark --refine icp --out (.json) files")
     ap.add_argument("--pair-weights", nargs="+", required=True,
                     help="the weights that scored each --pairs file (for the negatives)")
     ap.add_argument("--weights-for", required=True, help="the shipped weights this model goes with")

@@ -17,7 +17,7 @@ over pairs and as the mean over folds:
     python benchmarks/folds.py --data ../shared/data --recipe 128x3 --workers 2
 
 Fold models go to ``benchmarks/weights/folds/HASH/SCENE.npz``, per-pair records (one gzipped
-JSON line a pair, as ``compare.py --pairs-out`` writes them) to
+JSON line a pair, as ``screens/compare.py --pairs-out`` writes them) to
 ``benchmarks/results/folds/HASH/SCENE.seedS.jsonl.gz``; both are reused whenever the recipe, the
 weights and the seed match, so a recipe costs its four trainings and evaluations once.
 """
@@ -167,7 +167,7 @@ def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cac
                   workers: int, folder: Path = RECORDS_DIR, iters: int = 1000, stored_only: bool = False
                   ) -> tuple[list[dict], float]:
     """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights``:
-    (records, seconds; 0 when they were stored). Each record is as ``compare.py --pairs-out``
+    (records, seconds; 0 when they were stored). Each record is as ``screens/compare.py --pairs-out``
     writes it: the ICP-refined scores at the top, the RANSAC ones under "unrefined"."""
     from yoho.methods import make_method
 

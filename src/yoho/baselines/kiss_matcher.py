@@ -20,7 +20,7 @@ from yoho.methods import Features, PairOutcome
 
 DEFAULT_VOXEL = 0.05
 """Chosen on the development scenes among 0.025, 0.05 and 0.075: 3DMatch RR 0.503 / 0.512 /
-0.398, 1.9 / 0.19 / 0.08 s a pair (benchmarks/RESULTS.md, session 7)."""
+0.398, 1.9 / 0.19 / 0.08 s a pair (benchmarks/RESULTS.md, the two-scales round)."""
 
 
 def _kiss():

@@ -41,7 +41,7 @@ class TrainConfig:
     data_root: str
     out: str
     val_scene: str | None = None  # a 3DMatch scene kept out for validation (None: train on all)
-    # Patch pairs drawn once per fragment pair, each seen once per epoch. Session 11: 384 with
+    # Patch pairs drawn once per fragment pair, each seen once per epoch. The more-pairs round: 384 with
     # one epoch a stage (the steps of 128 x 3 epochs) beat 128 x 3 on 3DLoMatch and tied on
     # 3DMatch, over both folds (TRAINING.md).
     patches_per_pair: int = 384

@@ -7,8 +7,8 @@ reader and the 3DMatch RMSE test of ``yoho.metrics``), and prints RR per scene a
 With ``--harness`` (a ``yoho benchmark --out`` JSON of the same scenes and voxel size) it also
 prints the difference.
 
-    python benchmarks/kiss_matcher_check.py --data ../shared/data/3dmatch_test_predator \
-        --voxel-size 0.05 --harness kiss_005.json --out benchmarks/results/kiss_matcher_check.json
+    python benchmarks/screens/kiss_matcher_check.py --data ../shared/data/3dmatch_test_predator \
+        --voxel-size 0.05 --harness kiss_005.json --out benchmarks/screens/results/kiss_matcher_check.json
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import write_report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py
+from common import write_report  # noqa: E402
 from yoho.datasets import load_benchmark
 from yoho.metrics import RMSE_THRESHOLD_M, counts_for_registration_recall, information_is_scorable, transformation_rmse_sq
 

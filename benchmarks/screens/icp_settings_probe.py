@@ -5,7 +5,7 @@ Every 6th 3DMatch pair of each development scene with j - i > 1 (47 pairs) gets 
 kind of error a RANSAC fit on a few dozen inliers makes. Each schedule refines them; printed:
 RR before and after, pairs broken / fixed, median rotation error, time per pair.
 
-    python benchmarks/icp_settings_probe.py [DATA]
+    python benchmarks/screens/icp_settings_probe.py [DATA]
 """
 import numpy as np, time, sys
 from yoho.datasets import load_benchmark

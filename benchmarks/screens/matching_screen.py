@@ -10,13 +10,13 @@ Kabsch fit on each pair's correct matches alone: whether the matches that count 
 (within 0.1 m) also place the pose within the RR threshold. Each set's
 correct-match median, IR and FMR over the RR pairs are given beside its RR.
 
-    python benchmarks/matching_screen.py --data ../shared/data/3dmatch_test_predator --scene SCENE \
-        --weights FOLD.npz --out benchmarks/results/matching_screen_FOLD.json
+    python benchmarks/screens/matching_screen.py --data ../shared/data/3dmatch_test_predator --scene SCENE \
+        --weights FOLD.npz --out benchmarks/screens/results/matching_screen_FOLD.json
 
 Each of ``--seeds`` (default 0 1 2) draws every fragment's keypoints and seeds RANSAC as
 ``yoho benchmark --seed`` does, so the mutual set's RR per seed is the benchmark's yoho-o
 ``--refine none`` figure. The correct-match median, IR, FMR and oracle fit are over all pairs
-and seeds. (Until session 11 the keypoints were drawn once and only RANSAC took the seeds, so
+and seeds. (Until the more-pairs round the keypoints were drawn once and only RANSAC took the seeds, so
 the seeds agreed and the RR was one keypoint draw: on mit_lab's 3DMatch pairs three draws
 span 0.556-0.689.) A match counts as correct within ``yoho.metrics.INLIER_DISTANCE_M`` (0.1 m) under
 the ground truth, the IR's test.
@@ -24,13 +24,15 @@ the ground truth, the IR's test.
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
-from common import write_report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py
+from common import write_report  # noqa: E402
 
 from yoho import group as G
 from yoho.benchmark import _pair_seed

@@ -1,6 +1,6 @@
 """Screen keypoint sampling policies at equal keypoint counts (issue 14, item 3), no training.
 
-    python benchmarks/keypoint_screen.py --data ../shared/data/3dmatch_test_predator --scene SCENE \
+    python benchmarks/screens/keypoint_screen.py --data ../shared/data/3dmatch_test_predator --scene SCENE \
         --weights FOLD.npz --policies uniform planarity-top planarity-weighted --out OUT.json
 
 Policies (each gives ``--keypoints`` keypoints per fragment, drawn with seed 0):
@@ -21,12 +21,14 @@ without refinement and after ``yoho.icp.refine_icp`` (the benchmark's 2.5 cm ICP
 from __future__ import annotations
 
 import argparse
+import sys
 import os
 import time
 from pathlib import Path
 
 import numpy as np
-from common import write_report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py
+from common import write_report  # noqa: E402
 
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark

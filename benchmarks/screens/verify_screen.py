@@ -1,4 +1,4 @@
-"""Screen of hypothesis selection rules for yoho-o (session 6), on both validation folds.
+"""Screen of hypothesis selection rules for yoho-o (the verification round), on both validation folds.
 
 For every RR pair of each fold's held-out scene (3DMatch and 3DLoMatch), with that fold's
 weights: yoho-o's hypotheses (1000 iterations), the 10 best by inlier count, each refitted
@@ -7,7 +7,7 @@ fragment it lays within 2 voxels of the target (ICP's fine grid). Printed per fo
 benchmark, mean over seeds: RR when picking by inliers (the old rule), by overlap, by inliers x
 overlap (taken), and the best any rule could do with these 10 refits. Writes JSON.
 
-    python benchmarks/verify_screen.py [--data ../shared/data/3dmatch_test_predator] [--seeds 0 1 2]
+    python benchmarks/screens/verify_screen.py [--data ../shared/data/3dmatch_test_predator] [--seeds 0 1 2]
 """
 import argparse
 import json
@@ -65,7 +65,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data/3dmatch_test_predator")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--out", default="benchmarks/results/verify_screen.json")
+    ap.add_argument("--out", default="benchmarks/screens/results/verify_screen.json")
     args = ap.parse_args()
     per_seed = [refits(args.data, seed) for seed in args.seeds]
     summary = {}

@@ -3,8 +3,8 @@
 Prints per-benchmark RR / FMR / IR and the speed figures as ratios against fpfh-ransac measured
 in this same run, and writes everything to JSON.
 
-    python benchmarks/compare.py --data ../shared/data/3dmatch_test_predator \
-        --scenes sun3d-mit_lab_hj-lab_hj_tea_nov_2_2012_scan1_erika --out benchmarks/results/compare.json
+    python benchmarks/screens/compare.py --data ../shared/data/3dmatch_test_predator \
+        --scenes sun3d-mit_lab_hj-lab_hj_tea_nov_2_2012_scan1_erika --out benchmarks/screens/results/compare.json
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import sys
 from pathlib import Path
 from statistics import median
 
-from common import write_report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py
+from common import write_report  # noqa: E402
 from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
 from yoho.icp import REFINE_CHOICES
 from yoho.methods import make_method
@@ -85,7 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-iters", type=int, default=50_000)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--max-pairs", type=int, default=None)
-    ap.add_argument("--out", default="benchmarks/results/compare.json")
+    ap.add_argument("--out", default="benchmarks/screens/results/compare.json")
     ap.add_argument("--pairs-out", default=None,
                     help="also write every pair's record (one JSON object a line, with method, "
                          "benchmark, variant and seed) here, e.g. for benchmarks/fit_confidence.py")

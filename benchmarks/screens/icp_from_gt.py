@@ -8,14 +8,17 @@ can register it. Printed per scene and benchmark: the RR from the truth, how man
 moves out of success, their median RRE / RTE after ICP, and how often ICP's fitness there is
 higher than at the GT (the geometry prefers the moved pose). Writes JSON.
 
-    python benchmarks/icp_from_gt.py [--data ../shared/data/3dmatch_test_predator]
+    python benchmarks/screens/icp_from_gt.py [--data ../shared/data/3dmatch_test_predator]
 """
 import argparse
+from pathlib import Path
+import sys
 import time
 
 import numpy as np
 
-from common import write_report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py
+from common import write_report  # noqa: E402
 from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.icp import alignment_fitness, prepare_icp_cloud, refine_icp
 from yoho.metrics import counts_for_registration_recall, is_registration_success, rre_rte
@@ -26,7 +29,7 @@ VOXEL = 0.025  # the benchmark's ICP grid (its --voxel-size)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data/3dmatch_test_predator")
-    ap.add_argument("--out", default="benchmarks/results/icp_from_gt.json")
+    ap.add_argument("--out", default="benchmarks/screens/results/icp_from_gt.json")
     args = ap.parse_args()
     t_start = time.perf_counter()
     report = {"data": args.data, "voxel_size": VOXEL, "scenes": {}}

@@ -4,7 +4,7 @@ Trains with one development scene held out and prints the held-out validation fi
 (top-1 matching in groups of 256, coarse-rotation accuracy, residual rotation error) after
 each stage. Overrides of TrainConfig are given as JSON, e.g.
 
-    python benchmarks/screen.py --data ../shared/data --val-scene SCENE --epochs 3 0 0 \
+    python benchmarks/screens/screen.py --data ../shared/data --val-scene SCENE --epochs 3 0 0 \
         --set '{"patch": {"channels": ["density", "normal_incidence"]}}' --out /tmp/screen.json
 """
 
