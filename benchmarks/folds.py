@@ -54,14 +54,24 @@ FIGURES = ("RR", "RR_icp", "FMR", "IR")  # the paired figures, per pair
 
 # ----------------------------------------------------------------------------- recipes
 
-def resolve_recipe(overrides: dict) -> dict:
+GENERATED_PREFIX = "scenes:"  # a recipe's generated scenes, by their make-scenes dataset tag
+
+
+def resolve_recipe(overrides: dict, generated_tag: str | None = None) -> dict:
     """The full training recipe: ``TrainConfig`` with ``overrides``, less the per-run fields
-    (data, output, held-out scene), as JSON-ready values. Raises ValueError / TypeError for a
-    bad override, before any work."""
+    (data, output, held-out scene), as JSON-ready values. A make-scenes folder (``generated``)
+    is named by what it holds, ``scenes:TAG`` (:func:`yoho.train.generate.dataset_tag`, or
+    ``generated_tag`` when given: the one a trained model recorded), not by its path. Raises
+    ValueError / TypeError / InputError for a bad override, before any work."""
     from yoho.train.trainer import TrainConfig
 
     cfg = TrainConfig(data_root="", out="", **overrides)
-    return json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k not in RUN_FIELDS}))
+    recipe = json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k not in RUN_FIELDS}))
+    if recipe["generated"]:
+        from yoho.train.generate import dataset_tag
+
+        recipe["generated"] = GENERATED_PREFIX + (generated_tag or dataset_tag(recipe["generated"]))
+    return recipe
 
 
 # Training options that do nothing at these values (their defaults). A recipe's hash leaves
@@ -86,7 +96,9 @@ def stored_recipe(weights: Path) -> dict:
     with np.load(weights) as data:
         config = json.loads(str(data["config"]))
     train_config = {k: v for k, v in config["train_config"].items() if k not in RUN_FIELDS}
-    return resolve_recipe(train_config)
+    if train_config.get("generated") and not config.get("generated_tag"):
+        raise InputError(f"{weights}: trained on generated scenes without recording their tag")
+    return resolve_recipe(train_config, config.get("generated_tag"))
 
 
 def load_recipes(path: Path = RECIPES) -> dict[str, dict]:

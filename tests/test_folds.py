@@ -76,6 +76,29 @@ def test_a_recipe_is_named_by_what_it_resolves_to():
         folds.resolve_recipe({"no_such_field": 1})
 
 
+def _fake_scenes(root: Path, tags: dict[str, str]) -> Path:
+    for name, tag in tags.items():
+        (root / "fragments" / name).mkdir(parents=True)
+        (root / "fragments" / name / "scene.json").write_text(json.dumps({"settings_tag": tag}))
+    return root
+
+
+def test_generated_scenes_name_a_recipe_by_what_they_hold_not_where(tmp_path):
+    from yoho.errors import InputError
+
+    a = _fake_scenes(tmp_path / "a", {"procedural-room-000": "t0", "kitchen.rescan0": "t1"})
+    b = _fake_scenes(tmp_path / "elsewhere" / "b", {"kitchen.rescan0": "t1", "procedural-room-000": "t0"})
+    c = _fake_scenes(tmp_path / "c", {"procedural-room-000": "t0", "kitchen.rescan0": "other seed"})
+    ra, rb, rc = (folds.resolve_recipe({"generated": str(p)}) for p in (a, b, c))
+    assert ra["generated"].startswith(folds.GENERATED_PREFIX) and str(a) not in ra["generated"]
+    assert folds.recipe_hash(ra) == folds.recipe_hash(rb) != folds.recipe_hash(rc)
+    assert folds.recipe_hash(ra) != folds.recipe_hash(folds.resolve_recipe({}))
+    # a trained model's recorded tag stands for the folder, which may be gone
+    assert folds.resolve_recipe({"generated": "/gone"}, ra["generated"][len(folds.GENERATED_PREFIX):]) == ra
+    with pytest.raises(InputError, match="not a yoho make-scenes folder"):
+        folds.resolve_recipe({"generated": str(tmp_path / "empty")})
+
+
 def test_inert_options_are_off_by_default():
     from yoho.train.trainer import TrainConfig
 

@@ -143,6 +143,10 @@ def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(t
                                batch_size=4, use_rgbd=False, use_bunny=False, generated=str(out)), lines.append)
     assert any(line.startswith("generated pairs: ") and "from 1 scenes" in line for line in lines)
     assert result["n_train_patch_pairs"] > 0 and (tmp_path / "w.npz").exists()
+    # the weights name the scenes by what they hold (benchmarks/folds.py names the recipe by it)
+    from yoho.train.generate import dataset_tag
+
+    assert result["generated_tag"] == dataset_tag(out)
 
 
 def test_the_fused_surface_lies_on_the_fragments():

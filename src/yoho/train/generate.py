@@ -45,6 +45,17 @@ def _done(out: Path, name: str, tag: str) -> bool:
     return meta.exists() and json.loads(meta.read_text()).get("settings_tag") == tag
 
 
+def dataset_tag(root: str | Path) -> str:
+    """12 hex digits naming what a make-scenes folder holds: every scene's name and settings tag
+    (seed, sensor, motion, kind), not where the folder is. Equal seeds and settings give equal
+    tags on any machine; a recipe trained on generated scenes is named by it."""
+    metas = sorted((p.parent.name, json.loads(p.read_text()).get("settings_tag", ""))
+                   for p in Path(root).expanduser().glob("fragments/*/scene.json"))
+    if not metas:
+        raise InputError(f"{root}: not a yoho make-scenes folder (no fragments/*/scene.json)")
+    return hashlib.sha1(json.dumps(metas).encode()).hexdigest()[:12]
+
+
 def find_match_root(data: Path) -> Path:
     """The 3DMatch-layout folder at or directly under ``data``."""
     for p in [data, *sorted(q for q in data.iterdir() if q.is_dir())] if data.is_dir() else []:

@@ -339,7 +339,7 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
             train += extra[:4] if cfg.quick else extra
             log(f"bunny pairs (x20): {len(extra)} ({bunny_root})")
     if cfg.generated:
-        extra = generated_pairs(Path(cfg.generated), cfg.val_scene, cfg.generated_pairs_per_scene or None)
+        extra = generated_pairs(Path(cfg.generated).expanduser(), cfg.val_scene, cfg.generated_pairs_per_scene or None)
         train += extra[:8] if cfg.quick else extra
         log(f"generated pairs: {len(extra)} from {len({p.group for p in extra})} scenes ({cfg.generated})")
     if cfg.max_icp_shift > 0:
@@ -430,6 +430,10 @@ def train(cfg: TrainConfig, log=print) -> dict:
             "validation": final_val, "validation_on_training_pairs": final_seen,
             "n_train_pair_check_patch_pairs": int(len(seen_data["g"])),
             "train_seconds": round(time.time() - t_start, 1)}
+    if cfg.generated:  # what the generated scenes were, wherever they lie (benchmarks/folds.py names recipes by it)
+        from yoho.train.generate import dataset_tag
+
+        meta["generated_tag"] = dataset_tag(cfg.generated)
     Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
     export_weights(model, cfg.out, meta)
     log(f"wrote {cfg.out} ({time.time() - t_start:.0f} s); validation {json.dumps(final_val)}; "
