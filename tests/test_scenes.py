@@ -129,6 +129,16 @@ def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(t
     kept = generated_pairs(out, scene)
     assert {p.group for p in kept} <= {"procedural-room-000"}
     assert len(kept) == sum(p.group == "procedural-room-000" for p in every)
+    # two workers make the same scenes, bit for bit (each scene has its own seed)
+    side = tmp_path / "scenes_two_workers"
+    twice = make_scenes(data, side, seed=0, rescans=1, rooms=1, rooms_fragments=3, log=lambda m: None,
+                        motion=motion, workers=2)
+    assert [m["kind"] for m in twice] == ["rescan", "room"]
+    files = sorted(f.relative_to(out) for f in (out / "fragments").rglob("*.npz"))
+    assert files and files == sorted(f.relative_to(side) for f in (side / "fragments").rglob("*.npz"))
+    for f in files:
+        with np.load(out / f) as a, np.load(side / f) as b:
+            assert all(np.array_equal(a[k], b[k]) for k in a.files)
     # made again: every scene is found made, nothing changes
     stamp = (out / "fragments" / "procedural-room-000" / "cloud_bin_0.npz").stat().st_mtime_ns
     again = make_scenes(data, out, seed=0, rescans=1, rooms=1, rooms_fragments=3, log=lambda m: None, motion=motion)

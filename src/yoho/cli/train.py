@@ -50,7 +50,7 @@ def _cmd_make_scenes(args) -> int:
     except OSError as exc:
         raise InputError(f"{out}: cannot make it ({exc.strerror})") from exc
     summaries = make_scenes(args.data, out, seed=args.seed, rescans=args.rescans, rooms=args.rooms,
-                            rooms_fragments=args.room_fragments, scenes=args.scenes)
+                            rooms_fragments=args.room_fragments, scenes=args.scenes, workers=args.workers)
     frags = sum(s["fragments"] for s in summaries)
     pairs = sum(s["3DMatch_pairs"] + s["3DLoMatch_pairs"] for s in summaries)
     print(f"{len(summaries)} scenes, {frags} fragments, {pairs} pairs under {out}")
@@ -69,6 +69,8 @@ def add_parser(sub) -> None:
     m.add_argument("--rooms", type=int, default=24, help="procedural rooms")
     m.add_argument("--room-fragments", type=positive_int, default=30, help="fragments per procedural room")
     m.add_argument("--scenes", nargs="*", default=None, help="re-scan only these development scenes")
+    m.add_argument("--workers", type=positive_int, default=1,
+                   help="processes making scenes side by side (default 1); the scenes do not depend on it")
     m.set_defaults(handler=_cmd_make_scenes)
 
     p = sub.add_parser("train", help="train the YOHO networks (needs the train extra)",

@@ -66,60 +66,87 @@ def find_match_root(data: Path) -> Path:
 
 def make_scenes(data: str | Path, out: str | Path, seed: int = 0, rescans: int = 3, rooms: int = 24,
                 rooms_fragments: int = 30, scenes: list[str] | None = None, log=print,
-                sensor: Sensor = Sensor(), motion: Handheld = Handheld()) -> list[dict]:
-    """Make (or find made) every generated scene; returns one summary per scene."""
+                sensor: Sensor = Sensor(), motion: Handheld = Handheld(), workers: int = 1) -> list[dict]:
+    """Make (or find made) every generated scene; returns one summary per scene, re-scans first
+    (by real scene, then copy), then rooms. ``workers`` processes make scenes side by side (one
+    task per real scene, whose copies share its fused surface, and one per room); every scene
+    has its own seed, so the result does not depend on ``workers``."""
+    from yoho.parallel import runner
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    common = settings(sensor, motion)
-    summaries = []
+    jobs = []
     if rescans > 0:
         root = find_match_root(Path(data))
-        bench = load_benchmark(root, "3DMatch")
-        for scene in bench.scenes:
-            if scenes is not None and scene.name not in scenes:
-                continue
-            ids = sorted(set(scene.fragment_ids()) | _other_ids(root, scene.name))
-            surface = frags = poses = None
-            for copy in range(rescans):
-                name = f"{scene.name}.rescan{copy}"
-                meta = {"kind": "rescan", "source_scene": scene.name, "copy": copy, "seed": seed, **common}
-                tag = _settings_tag(meta)
-                if _done(out, name, tag):
-                    summaries.append(json.loads((out / "fragments" / name / "scene.json").read_text()))
-                    continue
-                t0 = time.perf_counter()
-                if frags is None:  # read once for all of the scene's copies
-                    frags = [bench.load_fragment(scene, k) for k in ids]
-                    poses = [bench.fragment_pose(scene, k) for k in ids]
-                if any(p is None for p in poses):
-                    raise InputError(f"{scene.name}: re-scanning needs every fragment's world pose (cloud_bin_K.info.txt)")
-                if surface is None:
-                    surface = _surface(out, scene.name, frags, poses)
-                res = rescan(frags, poses, scene_seed(seed, name), sensor, motion, surface=surface)
-                counts = write_layout(out, name, res, {**meta, "settings_tag": tag,
-                                                       "seconds": round(time.perf_counter() - t0, 1)})
-                log(f"{name}: {counts} ({time.perf_counter() - t0:.0f} s)")
-                summaries.append({**meta, **counts})
-    for r in range(rooms):
-        name = f"procedural-room-{r:03d}"
-        meta = {"kind": "room", "source_scene": None, "room": r, "seed": seed, "fragments_asked": rooms_fragments,
-                **common}
+        jobs += [(_rescan_task, (str(root), scene.name, rescans, seed, str(out), sensor, motion))
+                 for scene in load_benchmark(root, "3DMatch").scenes if scenes is None or scene.name in scenes]
+    jobs += [(_room_task, (r, seed, rooms_fragments, str(out), sensor, motion)) for r in range(rooms)]
+    summaries = []
+    with runner(workers) as run:
+        for made in run.map(_run_task, [(fn, a) for fn, a in jobs]):
+            for summary, line in made:
+                if line:
+                    log(line)
+                summaries.append(summary)
+    return summaries
+
+
+def _run_task(fn, args: tuple) -> list[tuple[dict, str]]:
+    return fn(*args)
+
+
+def _rescan_task(root: str, scene_name: str, rescans: int, seed: int, out: str, sensor: Sensor,
+                 motion: Handheld) -> list[tuple[dict, str]]:
+    """Every copy of one real scene's re-scans: (summary, log line; "" when found made)."""
+    root, out = Path(root), Path(out)
+    bench = load_benchmark(root, "3DMatch")
+    scene = next(s for s in bench.scenes if s.name == scene_name)
+    common = settings(sensor, motion)
+    ids = sorted(set(scene.fragment_ids()) | _other_ids(root, scene.name))
+    surface = frags = poses = None
+    made = []
+    for copy in range(rescans):
+        name = f"{scene.name}.rescan{copy}"
+        meta = {"kind": "rescan", "source_scene": scene.name, "copy": copy, "seed": seed, **common}
         tag = _settings_tag(meta)
         if _done(out, name, tag):
-            summaries.append(json.loads((out / "fragments" / name / "scene.json").read_text()))
+            made.append((json.loads((out / "fragments" / name / "scene.json").read_text()), ""))
             continue
         t0 = time.perf_counter()
-        s = scene_seed(seed, name)
-        vertices, triangles, layout = make_room_mesh(s)
-        rng = np.random.default_rng(s + 1)
-        starts = room_path(layout, rooms_fragments, rng)
-        res = scan_scene(raycasting_scene(vertices, triangles), starts, seed=int(rng.integers(1 << 31)),
-                         sensor=sensor, motion=motion)
-        counts = write_layout(out, name, res, {**meta, "layout": layout, "settings_tag": tag,
+        if frags is None:  # read once for all of the scene's copies
+            frags = [bench.load_fragment(scene, k) for k in ids]
+            poses = [bench.fragment_pose(scene, k) for k in ids]
+        if any(p is None for p in poses):
+            raise InputError(f"{scene.name}: re-scanning needs every fragment's world pose (cloud_bin_K.info.txt)")
+        if surface is None:
+            surface = _surface(out, scene.name, frags, poses)
+        res = rescan(frags, poses, scene_seed(seed, name), sensor, motion, surface=surface)
+        counts = write_layout(out, name, res, {**meta, "settings_tag": tag,
                                                "seconds": round(time.perf_counter() - t0, 1)})
-        log(f"{name}: {counts} ({time.perf_counter() - t0:.0f} s)")
-        summaries.append({**meta, **counts})
-    return summaries
+        made.append(({**meta, **counts}, f"{name}: {counts} ({time.perf_counter() - t0:.0f} s)"))
+    return made
+
+
+def _room_task(r: int, seed: int, rooms_fragments: int, out: str, sensor: Sensor,
+               motion: Handheld) -> list[tuple[dict, str]]:
+    """One procedural room: [(summary, log line; "" when found made)]."""
+    out = Path(out)
+    name = f"procedural-room-{r:03d}"
+    meta = {"kind": "room", "source_scene": None, "room": r, "seed": seed, "fragments_asked": rooms_fragments,
+            **settings(sensor, motion)}
+    tag = _settings_tag(meta)
+    if _done(out, name, tag):
+        return [(json.loads((out / "fragments" / name / "scene.json").read_text()), "")]
+    t0 = time.perf_counter()
+    s = scene_seed(seed, name)
+    vertices, triangles, layout = make_room_mesh(s)
+    rng = np.random.default_rng(s + 1)
+    starts = room_path(layout, rooms_fragments, rng)
+    res = scan_scene(raycasting_scene(vertices, triangles), starts, seed=int(rng.integers(1 << 31)),
+                     sensor=sensor, motion=motion)
+    counts = write_layout(out, name, res, {**meta, "layout": layout, "settings_tag": tag,
+                                           "seconds": round(time.perf_counter() - t0, 1)})
+    return [({**meta, **counts}, f"{name}: {counts} ({time.perf_counter() - t0:.0f} s)")]
 
 
 def _other_ids(root: Path, scene: str) -> set[int]:
