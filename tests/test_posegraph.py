@@ -171,3 +171,43 @@ def test_unknown_solver_is_refused():
     assert "irls" in SOLVERS
     with pytest.raises(ValueError, match="solver"):
         solve_multiview(2, [], threshold=0.3, solver="ceres")
+
+
+def _two_rooms(rng):
+    """Scans 0-4 and 5-8, each group well registered inside (a ring of steps 1 and 2)."""
+    truth, edges = scene_graph(n=9, steps=(1, 2))
+    inside = [e for e in edges if {e.a, e.b} <= {0, 1, 2, 3, 4} or {e.a, e.b} <= {5, 6, 7, 8}]
+    right = Edge(4, 5, invert_transform(truth[4]) @ truth[5], 0.9)
+    return truth, inside, right
+
+
+def test_scattered_wrong_registrations_do_not_outvote_a_confident_right_one():
+    """Between the two groups: one confident right registration and three wrong ones, each
+    wrong its own way; together they weigh more than the right one, but no two agree."""
+    rng = np.random.default_rng(5)
+    truth, inside, right = _two_rooms(rng)
+    wrong = [Edge(a, b, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.6)
+             for a, b in ((0, 6), (2, 7), (3, 8))]
+    res = solve_multiview(9, inside + [right] + wrong, threshold=0.3)
+    assert res.component == [0] * 9
+    _check_poses(res, truth, range(9), rte_max=0.1)  # the groups' noise meets across one edge
+
+
+def test_a_coherent_alternative_keeps_the_groups_apart():
+    """The same, but the three wrong registrations agree with each other: the second group
+    turned 180 degrees about the vertical, as a symmetric room gives. One confident edge
+    against a consistent alternative is no evidence either way: two components."""
+    rng = np.random.default_rng(5)
+    truth, inside, right = _two_rooms(rng)
+    flip = make_transform(Rotation.from_euler("z", 180, degrees=True).as_matrix(), np.array([0.5, 0.0, 0.0]))
+    B_in_A_wrong = flip @ invert_transform(truth[0]) @ truth[5]  # group B placed turned, in scan 0's frame
+
+    def wrong_edge(a, b):  # maps b into a under the turned placement of group B
+        T_0_b = B_in_A_wrong @ invert_transform(truth[5]) @ truth[b]
+        return Edge(a, b, invert_transform(invert_transform(truth[0]) @ truth[a]) @ T_0_b, 0.6)
+
+    res = solve_multiview(9, inside + [right] + [wrong_edge(a, b) for a, b in ((0, 6), (2, 7), (3, 8))],
+                          threshold=0.3)
+    assert res.anchors == [0, 5] and res.component == [0] * 5 + [1] * 4
+    _check_poses(res, truth, range(5))
+    _check_poses(res, truth, range(5, 9), anchor=5)

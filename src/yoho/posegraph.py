@@ -178,15 +178,44 @@ def _components(n: int, pairs: list[tuple[int, int]]) -> NDArray[np.int64]:
     return connected_components(csr_matrix(adj), directed=False)[1]
 
 
+def _agrees(T: NDArray, U: NDArray, threshold: float, length_scale: float) -> bool:
+    """Whether two (4, 4) placements of one scan lie within ``threshold`` of each other."""
+    return sum(_error(invert_transform(T) @ U, length_scale)) <= threshold
+
+
+def best_alternative(cross: list[tuple[int, NDArray, NDArray]], agreeing: set[int], weights: NDArray,
+                     threshold: float, length_scale: float) -> float:
+    """The weight of the best-supported placement of cluster B in cluster A's frame other than
+    the one the edges ``agreeing`` support.
+
+    ``cross`` lists the edges between the clusters as (edge, Q, P): Q places the edge's scan of
+    B in A's frame, P is that scan's pose in B's frame, so the edge puts B at Q P^-1. Every
+    disagreeing edge of at least ``CONTRADICTING_WEIGHT`` proposes its placement; its support is
+    the summed weight of the disagreeing edges that agree with it. Wrong registrations scatter
+    (each wrong its own way) and count one by one; a coherent alternative (a symmetric room
+    taken 180 degrees turned, seen from many scans) gathers them all."""
+    others = [(f, Q, P) for f, Q, P in cross if f not in agreeing]
+    best = 0.0
+    for f, Q, P in others:
+        if weights[f] < CONTRADICTING_WEIGHT:
+            continue
+        B_in_A = Q @ invert_transform(P)
+        support = sum(weights[h] for h, Qh, Ph in others if _agrees(Qh, B_in_A @ Ph, threshold, length_scale))
+        best = max(best, float(support))
+    return best
+
+
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
     checked against every edge between the two clusters.
 
     An edge between two clusters proposes where one lies in the other's frame. The cross edges
-    that agree with it are its evidence; those of at least ``CONTRADICTING_WEIGHT`` that do not
-    are against it. A join needs an agreeing edge of weight ``single_edge_weight`` or more, and
-    more agreeing weight than weight against it. Many agreeing doubtful edges are not enough:
+    that agree with it are its evidence; against it stands the best-supported other placement
+    the cross edges propose (:func:`best_alternative`): scattered wrong registrations do not add
+    up against a right one, a coherent alternative does. A join needs an agreeing edge of
+    weight ``single_edge_weight`` or more, and more agreeing weight than the best alternative
+    has. Many agreeing doubtful edges are not enough:
     a cluster registered 180 degrees turned in a nearly symmetric room agrees with itself
     across all its scans at once (mit_lab's first 20 fragments), so only a confident
     registration vouches for a join.
@@ -205,20 +234,17 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         if A == B:
             continue
         T_AB = pose[e.a] @ e.T_a_b @ invert_transform(pose[e.b])  # frame of B into frame of A
-        agree, against = [], 0.0
+        cross = []  # (edge, its scan pb of B placed in A's frame, pb's pose in B's frame)
         for f, g in enumerate(edges):
-            ends = {cluster[g.a], cluster[g.b]}
-            if ends != {A, B} or g.a == g.b:
+            if {cluster[g.a], cluster[g.b]} != {A, B} or g.a == g.b:
                 continue
             pa, pb = (g.a, g.b) if cluster[g.a] == A else (g.b, g.a)
             T = g.T_a_b if pa == g.a else invert_transform(g.T_a_b)  # maps pb into pa
-            err = invert_transform(T) @ invert_transform(pose[pa]) @ T_AB @ pose[pb]
-            if sum(_error(err, length_scale)) <= threshold:
-                agree.append((pa, pb, f))
-            elif g.weight >= CONTRADICTING_WEIGHT:
-                against += g.weight
-        held = float(sum(weights[f] for _, _, f in agree))
-        strongest = max((weights[f] for _, _, f in agree), default=0.0)
+            cross.append((f, pose[pa] @ T, pose[pb]))
+        agree = [f for f, Q, P in cross if _agrees(Q, T_AB @ P, threshold, length_scale)]
+        against = best_alternative(cross, set(agree), weights, threshold, length_scale)
+        held = float(weights[agree].sum()) if agree else 0.0
+        strongest = float(weights[agree].max()) if agree else 0.0
         if not (strongest >= single_edge_weight and held > against):
             continue
         for m in members[B]:
