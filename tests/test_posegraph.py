@@ -211,3 +211,22 @@ def test_a_coherent_alternative_keeps_the_groups_apart():
     assert res.anchors == [0, 5] and res.component == [0] * 5 + [1] * 4
     _check_poses(res, truth, range(5))
     _check_poses(res, truth, range(5, 9), anchor=5)
+
+
+def test_a_confident_edge_to_an_unplaced_scan_does_not_unplace_its_neighbour():
+    """Scan 5 hangs on one confident right edge to the placed ring; its other edge, more likely
+    right than wrong but not confident enough to place anything, goes to scan 6, which nothing
+    else places. That edge says nothing about where 5 lies in the scene: 5 is placed (weakly),
+    6 is not. A confident edge to a placed scan that puts 5 elsewhere, as heavy as the right
+    one, leaves 5 unplaced."""
+    truth, edges = scene_graph(n=5, steps=(1, 2))
+    rng = np.random.default_rng(3)
+    truth = truth + [make_transform(random_rotations(1, rng)[0], rng.uniform(-3, 3, 3)) for _ in range(2)]
+    right = Edge(4, 5, invert_transform(truth[4]) @ truth[5], 0.9)
+    to_six = Edge(5, 6, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.6)
+    res = solve_multiview(7, edges + [right, to_six], threshold=0.3)
+    assert res.component[5] == 0 and res.weak[5] and res.component[6] is None
+    _check_poses(res, truth, range(6))
+    elsewhere = Edge(2, 5, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.9)
+    res = solve_multiview(7, edges + [right, to_six, elsewhere], threshold=0.3)
+    assert res.component[5] is None and ("elsewhere" in res.reasons[5] or "outweighed" in res.reasons[5])

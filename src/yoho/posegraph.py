@@ -17,8 +17,9 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
    Cauchy kernel of the mean of its residuals so far (the residual history).
 4. **Classification.** Edges with a final residual within the threshold agree. A scan is
    placed when two or more agreeing edges hold it (a loop) with a total weight of at least
-   ``single_edge_weight``, or one agreeing edge of that weight that no other confident edge
-   contradicts (flagged weakly supported); the others are left unplaced with the reason. The
+   ``single_edge_weight``, or one agreeing edge of that weight that outweighs the best-supported
+   other placement its edges to placed scans propose (:func:`best_alternative`; flagged weakly
+   supported); the others are left unplaced with the reason. The
    largest component is the scene; the rest are listed.
 
 Residuals combine rotation and translation: the rotation angle (radians) times
@@ -56,8 +57,9 @@ the smaller weight of its other two edges; :func:`triangle_support`), or when it
 reaches ``single_edge_weight``."""
 
 CONTRADICTING_WEIGHT = 0.5
-"""A single agreeing edge does not place a scan that has a disagreeing edge of at least this
-weight: one registration against another is no check."""
+"""A disagreeing edge of at least this weight proposes an alternative placement
+(:func:`best_alternative`), against which a join, or a scan held by a single agreeing edge,
+must weigh more: one registration against another is no check."""
 
 
 @dataclass
@@ -399,10 +401,18 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
             mine = [k for k in agree if i in (edges[k].a, edges[k].b)
                     and poses[edges[k].a] is not None and poses[edges[k].b] is not None]
             own = [k for k, e in enumerate(edges) if i in (e.a, e.b) and e.a != e.b]
-            against = [k for k in own if k not in mine and weights[k] >= CONTRADICTING_WEIGHT]
             held = float(weights[mine].sum()) if mine else 0.0
+            # against a single agreeing edge: the best-supported other placement of scan i that
+            # its edges to placed scans propose (edges to unplaced scans say nothing about it)
+            proposals = []
+            for k in own:
+                j = edges[k].a if edges[k].b == i else edges[k].b
+                if poses[j] is not None:
+                    T = edges[k].T_a_b if edges[k].a == j else invert_transform(edges[k].T_a_b)  # maps i into j
+                    proposals.append((k, poses[j] @ T, np.eye(4)))
+            against = best_alternative(proposals, set(mine), weights, threshold, length_scale) if len(mine) == 1 else 0.0
             if (len(mine) >= 2 and held >= single_edge_weight) or (
-                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and not against):
+                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and weights[mine[0]] > against):
                 weak[i] = len(mine) == 1
                 continue
             if not mine:
@@ -410,9 +420,9 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
             elif len(mine) >= 2:
                 reasons[i] = (f"the {len(mine)} registrations that agree with its placement are too doubtful "
                               f"together (confidence {held:.2f} < {single_edge_weight})")
-            elif against:
-                reasons[i] = (f"its registrations disagree: one agrees with the others' placement, {len(against)} "
-                              f"confident ones do not")
+            elif weights[mine[0]] >= single_edge_weight:
+                reasons[i] = (f"its registrations disagree: one (confidence {weights[mine[0]]:.2f}) agrees with the "
+                              f"others' placement, others of confidence {against:.2f} place it elsewhere")
             else:
                 reasons[i] = (f"held by one registration that no loop checks, of confidence "
                               f"{weights[mine[0]]:.2f} < {single_edge_weight}")
