@@ -67,11 +67,30 @@ def resolve_recipe(overrides: dict, generated_tag: str | None = None) -> dict:
 
     cfg = TrainConfig(data_root="", out="", **overrides)
     recipe = json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k not in RUN_FIELDS}))
-    if recipe["generated"]:
+    if recipe["generated"] and not recipe["generated"].startswith(GENERATED_PREFIX):
         from yoho.train.generate import dataset_tag
 
         recipe["generated"] = GENERATED_PREFIX + (generated_tag or dataset_tag(recipe["generated"]))
     return recipe
+
+
+def locate_generated(overrides: dict, folder: str | None) -> dict:
+    """The overrides a training takes: a recipe's ``generated: "scenes:TAG"`` replaced by
+    ``folder`` (``--generated``), which must hold those scenes. InputError, before any work,
+    when it is missing or holds other scenes."""
+    wanted = overrides.get("generated", "")
+    if not wanted.startswith(GENERATED_PREFIX):
+        return overrides
+    from yoho.train.generate import dataset_tag
+
+    if not folder:
+        raise InputError(f"this recipe trains on generated scenes {wanted}: give their folder with --generated DIR "
+                         "(yoho make-scenes makes it)")
+    found = dataset_tag(folder)
+    if GENERATED_PREFIX + found != wanted:
+        raise InputError(f"--generated {folder}: holds scenes {GENERATED_PREFIX}{found}, not the recipe's {wanted} "
+                         "(other make-scenes settings, seed or counts)")
+    return {**overrides, "generated": str(Path(folder).expanduser())}
 
 
 # Training options that do nothing at these values (their defaults). A recipe's hash leaves
@@ -118,10 +137,11 @@ def fold_weights(recipe: dict, scene: str, folder: Path = WEIGHTS_DIR) -> Path:
 
 
 def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder: Path, log,
-               allow_training: bool = True) -> tuple[Path, float]:
+               allow_training: bool = True, generated: str | None = None) -> tuple[Path, float]:
     """The fold model of ``recipe`` with ``scene`` held out and the seconds its training took
     here: the stored one (0 s) when its own recipe matches, else a new training (its summary
-    and log beside it), or an InputError when ``allow_training`` is off."""
+    and log beside it; ``generated``: the folder of the recipe's generated scenes), or an
+    InputError when ``allow_training`` is off."""
     from yoho.train.trainer import TrainConfig, train
 
     out = fold_weights(recipe, scene, folder)
@@ -131,6 +151,7 @@ def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder
         return out, 0.0
     if not allow_training:
         raise InputError(f"{out}: no stored fold model (--stored-only)")
+    overrides = locate_generated(overrides, generated)
     t0 = time.perf_counter()
     out.parent.mkdir(parents=True, exist_ok=True)
     cfg = TrainConfig(data_root=data_root, out=str(out), val_scene=scene, **overrides)
@@ -332,7 +353,8 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tu
     folds, records_all, gaps = {}, [], {}
     t_train = t_eval = 0.0
     for scene in scenes:
-        weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log, not args.stored_only)
+        weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log, not args.stored_only,
+                                 args.generated)
         t_train += dt
         recs = []
         for seed in args.seeds:
@@ -368,6 +390,9 @@ def main(argv=None) -> int:
     ap.add_argument("--screen", action="store_true",
                     help="the cheap screen: only the fold with the most pairs, seed 0 (judge by FMR, IR and "
                          "correct matches; TRAINING.md has its agreement with the full yardstick)")
+    ap.add_argument("--generated", default=None,
+                    help="the yoho make-scenes folder of a recipe that trains on generated scenes (named in the "
+                         "recipe by their tag, scenes:TAG)")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
     ap.add_argument("--stored-only", action="store_true",
                     help="train and register nothing: report the stored fold models and records only")
@@ -392,6 +417,8 @@ def main(argv=None) -> int:
         name = args.recipe or "set-" + recipe_hash(resolve_recipe(json.loads(args.set)))
         overrides = recipes[args.recipe]["set"] if args.recipe else json.loads(args.set)
         resolve_recipe(overrides)
+        if args.generated:  # a wrong folder is an error now, not after the first fold
+            locate_generated(overrides, args.generated)
         scenes = fold_scenes(args.benchmark_data)
     except (ValueError, TypeError) as exc:
         ap.error(f"the recipe: {exc}")

@@ -97,6 +97,15 @@ def test_generated_scenes_name_a_recipe_by_what_they_hold_not_where(tmp_path):
     assert folds.resolve_recipe({"generated": "/gone"}, ra["generated"][len(folds.GENERATED_PREFIX):]) == ra
     with pytest.raises(InputError, match="not a yoho make-scenes folder"):
         folds.resolve_recipe({"generated": str(tmp_path / "empty")})
+    # recipes.json names the scenes by tag; --generated says where they are, and is checked
+    named = {"generated": ra["generated"]}
+    assert folds.recipe_hash(folds.resolve_recipe(named)) == folds.recipe_hash(ra)
+    assert folds.locate_generated(named, str(b)) == {"generated": str(b)}
+    with pytest.raises(InputError, match="not the recipe's"):
+        folds.locate_generated(named, str(c))
+    with pytest.raises(InputError, match="--generated DIR"):
+        folds.locate_generated(named, None)
+    assert folds.locate_generated({"patches_per_pair": 128}, None) == {"patches_per_pair": 128}
 
 
 def test_inert_options_are_off_by_default():
