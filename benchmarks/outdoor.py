@@ -26,7 +26,7 @@ from statistics import median
 import numpy as np
 
 from common import write_report
-from yoho.errors import InputError
+from yoho.errors import InputError, YohoError
 from yoho.geometry import apply_transform, invert_transform, make_transform, random_rotations, transform_errors
 from yoho.io import read_point_cloud
 
@@ -52,21 +52,13 @@ def motions(n: int, seed: int, max_shift: float) -> list[np.ndarray]:
 
 
 def register_pair(method: str, source, target, voxel: float, refine: str, seed: int) -> tuple[np.ndarray, float]:
-    """The estimate T_target_source of one method and the seconds it took."""
+    """The estimate T_target_source of one method, as ``yoho register --method METHOD
+    --voxel-size VOXEL`` gives it (the peers at ``PEER_VOXEL_RATIO`` times the voxel), and the
+    seconds it took."""
+    from yoho.pipeline import register
+
     t0 = time.perf_counter()
-    if method.startswith("yoho"):
-        from yoho.pipeline import register
-
-        T = register(source, target, method=method, voxel_size=voxel, seed=seed, refine=refine).T_target_source
-        return T, time.perf_counter() - t0
-    from yoho.icp import final_alignment, prepare_icp_cloud
-    from yoho.methods import make_method
-
-    m = make_method(method, voxel_size=voxel)
-    fs, ft = m.extract(source, seed=seed), m.extract(target, seed=seed + 1)
-    T = m.register(fs, ft, seed=seed).T_target_source
-    if refine == "icp":
-        T = final_alignment(prepare_icp_cloud(source, voxel), prepare_icp_cloud(target, voxel), T, "icp")[0]
+    T = register(source, target, method=method, voxel_size=voxel, seed=seed, refine=refine).T_target_source
     return T, time.perf_counter() - t0
 
 
@@ -86,7 +78,10 @@ def main(argv=None) -> int:
         source, target, T_ts = load_pair(Path(args.data))
     except InputError as exc:
         ap.error(str(exc))
+    from yoho.pipeline import PEER_VOXEL_RATIO
+
     report: dict = {"data": args.data, "trials": args.trials, "seed": args.seed, "voxel_size": args.voxel_size,
+                    "peer_voxel_size": PEER_VOXEL_RATIO * args.voxel_size,
                     "success": {"rre_deg": SUCCESS[0], "rte_m": SUCCESS[1]}, "methods": {}}
     for method in args.methods:
         for refine in ("none", "icp"):
@@ -96,7 +91,7 @@ def main(argv=None) -> int:
                 T_gt = T_ts @ invert_transform(M)
                 try:
                     T, dt = register_pair(method, moved, target, args.voxel_size, refine, args.seed + k)
-                except ImportError as exc:
+                except YohoError as exc:  # a missing extra
                     print(f"{method}: skipped ({exc})")
                     break
                 rre, rte = transform_errors(T, T_gt)
