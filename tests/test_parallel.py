@@ -76,3 +76,13 @@ def test_benchmark_on_processes_and_dask_equals_sequential(tiny_bench):
         on_dask, _ = _bench(tiny_bench, scheduler=cluster.scheduler_address)
     assert on_dask == one
     assert any(p["n_inliers"] > 0 for p in one)  # real registrations, not empty outcomes
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_imap_yields_every_result_in_order(workers):
+    from yoho.parallel import runner
+
+    with runner(workers) as run:
+        lazy = run.imap(pow, [(2, k) for k in range(6)])
+        assert not isinstance(lazy, list)
+        assert list(lazy) == [2 ** k for k in range(6)] == run.map(pow, [(2, k) for k in range(6)])

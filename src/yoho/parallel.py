@@ -66,12 +66,17 @@ class Runner:
 
     def map(self, fn: Callable, args: Sequence[tuple]) -> list:
         """[fn(*a) for a in args], run where this runner runs things; results in order."""
+        return list(self.imap(fn, args))
+
+    def imap(self, fn: Callable, args: Sequence[tuple]) -> Iterator:
+        """fn(*a) for a in args, in order, each yielded as soon as it and those before it are
+        done (all are submitted at once), so a long run can report progress."""
         if self._client is not None:
             futures = [self._client.submit(one_thread, fn, *a, pure=False) for a in args]
-            return self._client.gather(futures)
+            return (f.result() for f in futures)
         if self._pool is not None:
-            return list(self._pool.map(_star, [(fn, a) for a in args]))
-        return [one_thread(fn, *a) for a in args]
+            return self._pool.map(_star, [(fn, a) for a in args])
+        return (one_thread(fn, *a) for a in args)
 
 
 def _star(job: tuple) -> Any:

@@ -83,7 +83,7 @@ def make_scenes(data: str | Path, out: str | Path, seed: int = 0, rescans: int =
     jobs += [(_room_task, (r, seed, rooms_fragments, str(out), sensor, motion)) for r in range(rooms)]
     summaries = []
     with runner(workers) as run:
-        for made in run.map(_run_task, [(fn, a) for fn, a in jobs]):
+        for made in run.imap(_run_task, [(fn, a) for fn, a in jobs]):  # logged as they finish
             for summary, line in made:
                 if line:
                     log(line)
