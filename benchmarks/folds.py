@@ -120,6 +120,17 @@ def stored_recipe(weights: Path) -> dict:
     return resolve_recipe(train_config, config.get("generated_tag"))
 
 
+def write_recipe_card(folder: Path, name: str, recipe: dict) -> None:
+    """``folder/recipe.json`` (name, about, resolved recipe) beside a recipe's fold models, so
+    that a folder named by a hash says what it holds; written once."""
+    card = folder / "recipe.json"
+    if card.exists():
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    about = load_recipes().get(name, {}).get("about", "")
+    card.write_text(json.dumps({"name": name, "about": about, "recipe": recipe}, indent=1) + "\n")
+
+
 def load_recipes(path: Path = RECIPES) -> dict[str, dict]:
     """{name: {"about": str, "set": overrides}} from the recipes file."""
     return json.loads(path.read_text())
@@ -350,6 +361,7 @@ def render(report: dict) -> str:
 def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tuple[dict, dict[tuple, dict]]:
     """Train or reuse the recipe's folds, evaluate or reuse them; (report, per-pair figures)."""
     recipe = resolve_recipe(overrides)
+    write_recipe_card(args.weights_dir / recipe_hash(recipe), name, recipe)
     folds, records_all, gaps = {}, [], {}
     t_train = t_eval = 0.0
     for scene in scenes:

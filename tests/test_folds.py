@@ -202,6 +202,8 @@ def test_folds_trains_scores_and_then_reuses(tmp_path, capsys):
     assert report["gap"]["synthetic-room"]["training_pairs"] is not None
     assert len(list((tmp_path / "w").glob("*/*.npz"))) == 2
     assert len(list((tmp_path / "r").glob("*/*.seed0.jsonl.gz"))) == 2
+    card = json.loads((tmp_path / "w" / report["hash"] / "recipe.json").read_text())  # what the hash holds
+    assert card["name"] == report["name"] and card["recipe"] == report["recipe"]
     capsys.readouterr()
     assert folds.main(argv) == 0  # everything stored: nothing trained or registered again
     again = json.loads((tmp_path / "out.json").read_text())
