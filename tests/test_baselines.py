@@ -46,15 +46,20 @@ def test_kiss_matcher_takes_its_voxel_size():
     assert rre < 5.0 and rte < 0.1
 
 
-def test_kiss_matcher_without_its_package_names_the_extra(monkeypatch):
+def _without(monkeypatch, module: str) -> None:
+    """Make ``import module`` fail, as on a machine without that extra."""
     real = builtins.__import__
 
     def missing(name, *a, **k):
-        if name == "kiss_matcher":
-            raise ImportError("no kiss_matcher")
+        if name == module:
+            raise ImportError(f"no {module}")
         return real(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", missing)
+
+
+def test_kiss_matcher_without_its_package_names_the_extra(monkeypatch):
+    _without(monkeypatch, "kiss_matcher")
     with pytest.raises(YohoError, match=r"yoho\[kiss\]"):
         make_method("kiss-matcher")
 
@@ -90,14 +95,7 @@ def test_register_refuses_a_budget_a_peer_does_not_have():
 
 
 def test_fpfh_ransac_without_open3d_fails_before_any_work(monkeypatch):
-    real = builtins.__import__
-
-    def missing(name, *a, **k):
-        if name == "open3d":
-            raise ImportError("no open3d")
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(builtins, "__import__", missing)
+    _without(monkeypatch, "open3d")
     with pytest.raises(YohoError, match=r"yoho\[baselines\]"):
         make_method("fpfh-ransac")
 
