@@ -2,7 +2,7 @@
 
 Reads the registrations ``benchmarks/multiview.py --pairs-dir DIR`` kept, re-assesses their
 confidence with today's model, solves the pose graph with today's rules
-(``yoho.multiway.place_scans``) and prints per scene: the scans placed and the components, the
+(``yoho.multiway.place_scans``, with the free-space test unless ``--no-free-space``) and prints per scene: the scans placed and the components, the
 multiview RR of both benchmarks (as multiview.py scores it), the registrations counted right
 against the fragments' recorded poses (within 5 degrees and 0.2 m) by confidence, the
 components that the right registrations alone form (the ceiling of the largest component) and,
@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="the 3DMatch-layout root the registrations came from")
     ap.add_argument("--pairs-dir", required=True, help="multiview.py --pairs-dir")
+    ap.add_argument("--no-free-space", action="store_true", help="solve without the free-space test")
     args = ap.parse_args(argv)
     benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
     files = sorted(Path(args.pairs_dir).glob("*.json"))
@@ -58,7 +59,8 @@ def main(argv=None) -> int:
                           for p in pairs])
         conf = np.array([p.confidence for p in pairs])
         n = len(ids)
-        res = place_scans([np.zeros((1, 3))] * n, pairs, REFERENCE_VOXEL)
+        clouds = [benches["3DMatch"].load_fragment(scene, k) for k in ids]
+        res = place_scans(clouds, pairs, REFERENCE_VOXEL, free_space=not args.no_free_space)
         rr = {}
         for b in BENCHMARKS:
             view = type("One", (), {"scenes": [s for s in benches[b].scenes if s.name == name],

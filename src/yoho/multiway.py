@@ -33,13 +33,16 @@ from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
                            ransac_evidence, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
-from yoho.posegraph import SOLVERS, Edge, PoseGraphResult, solve_multiview
+from yoho.posegraph import SOLVERS, Conflict, Edge, PoseGraphResult, solve_multiview
+from yoho.visibility import RangeImage, free_space_conflict
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
 AGREE_VOXELS = 8.0  # pose-graph residual within which an edge agrees (0.2 m at 0.025)
 LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many voxels (1 m at 0.025)
 MIN_EDGE_INLIERS = 3  # a registration with fewer inliers is no estimate and enters no graph
 MIN_EDGE_WEIGHT = 1e-3  # confidences are floored here as edge weights
+FREE_SPACE_MARGIN_VOXELS = 4.0  # a point this much nearer than a sensor's surface lies in its free space
+FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the free-space test
 
 
 def check_solver(name: str) -> None:
@@ -125,7 +128,8 @@ class MergeResult:
         for k, c in enumerate(self.component):
             if c is not None and c > 0:
                 out[k] = (f"placed in further component {c} (with scan {self.anchors[c]} as its frame): no "
-                          "agreeing registration joins it to the scene")
+                          "agreeing registration joins it to the scene, or the joins proposed put surface into "
+                          "space a sensor saw through")
         return dict(sorted(out.items()))
 
 
@@ -179,7 +183,7 @@ def check_merge_method(method: str) -> None:
 
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int | None = None, seed: int = 0, weights: str | None = None,
-                min_inliers: int = 10, refine: str = "icp", solver: str = "irls",
+                min_inliers: int = 10, refine: str = "icp", solver: str = "irls", free_space: bool = True,
                 top_k: int = 10, retry_k: int = 10, progress: bool = False, workers: int = 1,
                 scheduler: str | None = None) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
@@ -190,6 +194,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         iters: RANSAC hypotheses per pair (None: 1000).
         refine: "icp" refines every pairwise estimate (:mod:`yoho.icp`).
         solver: "irls" or "open3d" (:func:`yoho.posegraph.solve_multiview`).
+        free_space: refuse joins that put surface into a scan's free space (each scan's sensor at
+            its frame's origin; :func:`place_scans`).
         top_k: candidates per scan beyond ``ALL_PAIRS_UP_TO`` scans.
         retry_k: beyond ``ALL_PAIRS_UP_TO`` scans, every scan the first solve leaves outside
             the scene is registered with its next ``retry_k`` most similar scans too, and the
@@ -224,7 +230,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
 
         pairs = register(candidates)
-        result = place_scans(clouds, pairs, voxel_size, solver)
+        result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         outside = [k for k, c in enumerate(result.component) if c != 0]
         if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
             more = retry_pairs([f["descriptors"] for f in feats], outside, set(candidates), top_k, retry_k)
@@ -232,7 +238,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 retried = register(more)
                 for p in retried:
                     p.round = 1
-                result = place_scans(clouds, pairs + retried, voxel_size, solver)
+                result = place_scans(clouds, pairs + retried, voxel_size, solver, free_space)
         return result
 
 
@@ -277,20 +283,42 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
                       verdict.confidence, verdict.confident, rmse, evidence.to_dict())
 
 
+def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:
+    """The free-space test of scan pairs (:mod:`yoho.visibility`; each scan's sensor at the
+    origin of its frame): (a, b, T_a_b) -> (points of either scan in the other's claimed cells,
+    those in its free space), on the scans downsampled to ``FREE_SPACE_VOXELS`` voxels. Pairs
+    whose bounding spheres do not meet see nothing of each other: (0, 0)."""
+    points = [voxel_downsample(c, FREE_SPACE_VOXELS * voxel_size) for c in clouds]
+    images = [RangeImage.of_scan(p) for p in points]
+    centres = [p.mean(axis=0) if len(p) else np.zeros(3) for p in points]
+    radii = [float(np.linalg.norm(p - c, axis=1).max()) if len(p) else 0.0 for p, c in zip(points, centres)]
+    margin = FREE_SPACE_MARGIN_VOXELS * voxel_size
+
+    def test(a: int, b: int, T_a_b: NDArray) -> tuple[int, int]:
+        if np.linalg.norm(centres[a] - apply_transform(T_a_b, centres[b][None])[0]) > radii[a] + radii[b]:
+            return 0, 0
+        return free_space_conflict(images[a], points[a], images[b], points[b], T_a_b, margin)
+
+    return test
+
+
 def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,
-                solver: str = "irls") -> MergeResult:
+                solver: str = "irls", free_space: bool = True) -> MergeResult:
     """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
 
     Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge, weighted by its
     confidence; lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``,
-    ``LENGTH_SCALE_VOXELS``)."""
+    ``LENGTH_SCALE_VOXELS``). With ``free_space`` (each scan's sensor at its frame's origin), no
+    join of the solve may put one scan's surface into the space another scan's sensor saw
+    through (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS]
     edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, max(pairs[k].confidence, MIN_EDGE_WEIGHT))
              for k in usable]
+    test = free_space_test(clouds, voxel_size) if free_space else None
     graph: PoseGraphResult = solve_multiview(n, edges, AGREE_VOXELS * voxel_size,
-                                             LENGTH_SCALE_VOXELS * voxel_size, solver)
+                                             LENGTH_SCALE_VOXELS * voxel_size, solver, conflict=test)
     unplaced = dict(graph.reasons)
     for k in unplaced:
         own = [p for p in pairs if k in (p.a, p.b)]

@@ -10,7 +10,9 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
 2. **Clusters joined on confident evidence** (:func:`grow_clusters`). The trusted edges
    (triangle-verified, or confident enough on their own), most-supported first, join scans
    and clusters into rigid clusters; a join needs a confident agreeing edge among the cross
-   edges, and more agreeing weight than weight against it.
+   edges, and more agreeing weight than weight against it. Given a free-space test
+   (:mod:`yoho.visibility`), a join must also not put one scan's surface into the space
+   another scan's sensor saw through.
 3. **Iteratively reweighted least squares over every edge** of the component: rotations
    first (chordal averaging, linear in the rotations, then projected onto SO(3)), then
    translations (linear given the rotations). Each edge's weight is its own weight times a
@@ -29,6 +31,7 @@ is the alternative refinement of step 3 (``solver="open3d"``, the ``baselines`` 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,6 +63,15 @@ CONTRADICTING_WEIGHT = 0.5
 """A disagreeing edge of at least this weight proposes an alternative placement
 (:func:`best_alternative`), against which a join, or a scan held by a single agreeing edge,
 must weigh more: one registration against another is no check."""
+
+
+MAX_JOIN_CONFLICT = 0.05
+"""A join whose scan pairs put more than this fraction of the points they see into each other's
+free space is refused (:func:`grow_clusters`)."""
+
+Conflict = Callable[[int, int, NDArray], tuple[int, int]]
+"""(scan a, scan b, T_a_b (4, 4)) -> (points either scan has in the other's claimed cells, those
+in the other's free space): the free-space test of :mod:`yoho.visibility`."""
 
 
 @dataclass
@@ -207,8 +219,22 @@ def best_alternative(cross: list[tuple[int, NDArray, NDArray]], agreeing: set[in
     return best
 
 
+def join_conflict(conflict: Conflict, A: list[int], B: list[int], pose: list[NDArray], T_AB: NDArray) -> float:
+    """The pooled fraction of points in free space over every pair of scans (a in ``A``, b in
+    ``B``) when cluster B joins cluster A at ``T_AB`` (B's frame into A's; ``pose`` per node in
+    its cluster's frame): the summed conflicting points over the summed points seen, NaN when
+    no pair sees any."""
+    seen = bad = 0
+    for a in A:
+        for b in B:
+            s, c = conflict(a, b, invert_transform(pose[a]) @ T_AB @ pose[b])
+            seen, bad = seen + s, bad + c
+    return bad / seen if seen else float("nan")
+
+
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
-                  single_edge_weight: float = SINGLE_EDGE_WEIGHT) -> list[dict[int, NDArray]]:
+                  single_edge_weight: float = SINGLE_EDGE_WEIGHT, conflict: Conflict | None = None,
+                  max_conflict: float = MAX_JOIN_CONFLICT) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
     checked against every edge between the two clusters.
 
@@ -221,6 +247,11 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     a cluster registered 180 degrees turned in a nearly symmetric room agrees with itself
     across all its scans at once (mit_lab's first 20 fragments), so only a confident
     registration vouches for a join.
+
+    With ``conflict`` (scans a, b and ``T_a_b`` -> (points seen, points in free space), both
+    ways; :mod:`yoho.visibility`), a join that puts more than ``max_conflict`` of the points
+    its scan pairs see into each other's free space (:func:`join_conflict`) is refused: a
+    symmetric room joined turned fits its walls but fills the space its sensors saw through.
 
     Returns:
         The clusters of two or more nodes: node -> (4, 4) pose in the frame of the cluster's
@@ -248,6 +279,8 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         held = float(weights[agree].sum()) if agree else 0.0
         strongest = float(weights[agree].max()) if agree else 0.0
         if not (strongest >= single_edge_weight and held > against):
+            continue
+        if conflict is not None and join_conflict(conflict, members[A], members[B], pose, T_AB) > max_conflict:
             continue
         for m in members[B]:
             pose[m] = T_AB @ pose[m]
@@ -364,7 +397,8 @@ def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: 
 
 
 def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
-                    solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT) -> PoseGraphResult:
+                    solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
+                    conflict: Conflict | None = None) -> PoseGraphResult:
     """Place ``n`` nodes from ``edges`` by components (see the module docstring).
 
     Args:
@@ -373,6 +407,8 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
         length_scale: data units per radian of rotation error.
         solver: "irls" (:func:`irls`) or "open3d" (:func:`refine_open3d`).
         single_edge_weight: see :data:`SINGLE_EDGE_WEIGHT`.
+        conflict: the free-space test that every join must pass (:func:`grow_clusters`); None:
+            no such test.
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
@@ -383,7 +419,7 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                if e.a != e.b and (tri_weight[k] >= TRUSTED_TRIANGLE_WEIGHT or e.weight >= single_edge_weight)]
     order = sorted(trusted, key=lambda k: (-tri_weight[k], -weights[k], k))
     poses: list[NDArray | None] = [None] * n
-    for start in grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight):
+    for start in grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict):
         root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 import sys
 from pathlib import Path
 
@@ -44,7 +46,7 @@ def _cmd_merge(args) -> int:
     clouds, voxel_size = load_clouds(args.scans, args.voxel_size)
     merged = merge_scans(clouds, method=args.method, voxel_size=voxel_size, iters=args.iters,
                          seed=args.seed, weights=args.weights, refine=args.refine, solver=args.solver,
-                         progress=True, workers=args.workers, scheduler=args.scheduler)
+                         free_space=args.free_space, progress=True, workers=args.workers, scheduler=args.scheduler)
     names = [Path(p).name for p in args.scans]
     if len(set(names)) < len(names):
         names = [str(p) for p in args.scans]  # base names collide: key by the path as given
@@ -102,6 +104,11 @@ def add_parser(sub) -> None:
                    help="refinement of the multiview pose graph: irls (iteratively reweighted least "
                         "squares, numpy) or open3d (Open3D's global optimisation, baselines extra); "
                         "default irls")
+    p.add_argument("--free-space", action=argparse.BooleanOptionalAction, default=True,
+                   help="refuse a join that puts one scan's surface into the space another scan's sensor saw "
+                        "through, taking each scan's sensor at the origin of its file's frame, as for depth "
+                        "cameras, 3DMatch fragments and LiDAR sweeps (default on; --no-free-space for scans "
+                        "whose frame origin is not where they were taken from)")
     add_picture_options(p)
     add_refine_option(p, "icp")
     p.set_defaults(handler=_cmd_merge)
