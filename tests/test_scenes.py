@@ -65,6 +65,36 @@ def test_fusion_averages_the_noise_onto_the_surface(rng):
     assert len(scanner.fuse(depths[:1], poses[:1], sensor, min_weight=50)) == 0  # too few updates
 
 
+def test_the_windows_error_pattern_is_shared_by_its_frames_and_survives_fusion(rng):
+    """Independent noise averages out over a window's frames; the sensor's fixed error pattern,
+    which every frame of the window shares, does not: the fused wall is rougher with it, and two
+    frames' errors correlate."""
+    sensor = scanner.Sensor()
+    scene = _wall(2.0125)
+    poses = [make_transform(np.eye(3), np.array([0.002 * k, 0.0, 0.0])) for k in range(8)]
+    pattern = scanner.error_pattern(sensor, rng)
+    assert pattern.shape == (sensor.height, sensor.width)
+    assert scanner.error_pattern(scanner.Sensor(pattern_noise=0.0), rng) is None
+    rough = [scanner.render_depth(scene, T, sensor, rng, pattern) for T in poses]
+    plain = [scanner.render_depth(scene, T, sensor, rng) for T in poses]
+    both = (rough[0] > 0) & (rough[1] > 0)
+    assert np.corrcoef(rough[0][both] - 2.0125, rough[1][both] - 2.0125)[0, 1] > 0.5
+    both = (plain[0] > 0) & (plain[1] > 0)
+    assert abs(np.corrcoef(plain[0][both] - 2.0125, plain[1][both] - 2.0125)[0, 1]) < 0.3
+    assert scanner.fuse(rough, poses, sensor)[:, 2].std() > 1.5 * scanner.fuse(plain, poses, sensor)[:, 2].std()
+
+
+def test_fusion_poses_keep_the_first_camera_and_drift_the_others():
+    poses = [make_transform(np.eye(3), np.array([0.01 * k, 0.0, 0.0])) for k in range(50)]
+    drifted = scanner.fusion_poses(poses, scanner.Handheld(), np.random.default_rng(0))
+    assert np.array_equal(drifted[0], poses[0])
+    gaps = [np.linalg.norm((invert_transform(T) @ U)[:3, 3]) for T, U in zip(poses, drifted)]
+    assert 0 < gaps[1] < gaps[-1] < 0.05  # a random walk of about 1 mm a frame
+    still = scanner.fusion_poses(poses, scanner.Handheld(fusion_error_deg=0.0, fusion_error_m=0.0),
+                                 np.random.default_rng(0))
+    assert all(np.array_equal(a, b) for a, b in zip(still, poses))
+
+
 def _room_scan(seed: int, n: int = 3):
     v, t, layout = make_room_mesh(4)
     starts = room_path(layout, n, np.random.default_rng(1))

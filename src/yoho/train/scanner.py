@@ -14,7 +14,16 @@ Sensor model (:class:`Sensor`), per pixel of a ``width`` x ``height`` pinhole im
 * holes: at grazing incidence (none below ``grazing_start_deg``, all beyond
   ``grazing_end_deg``, linear between), on depth edges (a neighbour more than
   ``edge_jump`` of the depth nearer or farther, dilated by one pixel), and random dropout;
-* the range limits ``min_depth`` .. ``max_depth``.
+* the range limits ``min_depth`` .. ``max_depth``;
+* the sensor's fixed error pattern: per window of frames, a field of Gaussian values on a grid
+  of ``pattern_cells`` cells across the image (bilinearly interpolated) times
+  ``pattern_noise`` x the axial sigma(z), added to every frame of the window. A structured-light
+  sensor's error follows its projected pattern, which moves with the camera: the 50 frames of a
+  fragment share it, and fusing them does not average it away as it does independent noise.
+
+The fusion (:func:`fuse`) uses poses that drift from the true ones by a random walk of
+``Handheld.fusion_error_deg`` / ``fusion_error_m`` per frame, as a real reconstruction's camera
+poses do; the fragment's recorded pose stays the true pose of its first camera.
 
 Everything random takes a seed; the same seed gives the same fragments bit for bit.
 """
@@ -70,6 +79,11 @@ class Sensor:
     grazing_end_deg: float = 84.0
     edge_jump: float = 0.04  # a fraction of the depth
     dropout: float = 0.01
+    # 2.5 sigma on a grid of 2 pixels, with the fusion drift of Handheld: the re-scans' surface
+    # variation quartiles 0.009 / 0.033 / 0.103 against the real fragments' 0.011 / 0.034 / 0.093
+    # (mit_lab; without them 0.004 / 0.013 / 0.041)
+    pattern_noise: float = 2.5
+    pattern_cells: int = 80
 
     @property
     def cx(self) -> float:
@@ -86,13 +100,17 @@ class Handheld:
 
     Per window: a sweep of ``sweep_deg`` (uniform in the range) about the camera's up axis, a
     drift of ``drift_m`` along a random direction in the image plane, and jitter of
-    ``jitter_deg`` / ``jitter_m`` per frame, accumulated as a random walk."""
+    ``jitter_deg`` / ``jitter_m`` per frame, accumulated as a random walk. The poses the
+    window is fused with drift from the true ones by a random walk of ``fusion_error_deg`` /
+    ``fusion_error_m`` per frame (:func:`fusion_poses`)."""
 
     frames: int = 50
     sweep_deg: tuple[float, float] = (5.0, 40.0)
     drift_m: tuple[float, float] = (0.05, 0.4)
     jitter_deg: float = 0.25
     jitter_m: float = 0.003
+    fusion_error_deg: float = 0.05
+    fusion_error_m: float = 0.001
 
 
 @dataclass
@@ -122,8 +140,10 @@ def _rays_camera(sensor: Sensor, rng: np.random.Generator) -> NDArray[np.float32
     return np.stack([(u - sensor.cx) / sensor.fx, (v - sensor.cy) / sensor.fy, np.ones(u.size)], axis=1)
 
 
-def render_depth(scene, T_world_camera: NDArray, sensor: Sensor, rng: np.random.Generator) -> NDArray[np.float32]:
-    """One noisy depth image (H, W) in metres, 0 where the sensor has no return."""
+def render_depth(scene, T_world_camera: NDArray, sensor: Sensor, rng: np.random.Generator,
+                 pattern: NDArray | None = None) -> NDArray[np.float32]:
+    """One noisy depth image (H, W) in metres, 0 where the sensor has no return; ``pattern``
+    (H, W): the window's fixed error, in units of the axial sigma (:func:`error_pattern`)."""
     o3d = open3d()
     dirs_cam = _rays_camera(sensor, rng)
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
@@ -140,7 +160,10 @@ def render_depth(scene, T_world_camera: NDArray, sensor: Sensor, rng: np.random.
     p_hole = np.clip((angle - sensor.grazing_start_deg) / (sensor.grazing_end_deg - sensor.grazing_start_deg), 0, 1)
     keep = (z > 0) & (rng.random(z.size) >= p_hole) & (rng.random(z.size) >= sensor.dropout)
     # axial noise, then disparity quantisation
-    z = z + rng.normal(size=z.size) * (0.0012 + 0.0019 * (z - 0.4) ** 2)
+    sigma = 0.0012 + 0.0019 * (z - 0.4) ** 2
+    z = z + rng.normal(size=z.size) * sigma
+    if pattern is not None:
+        z = z + pattern.ravel() * sigma
     scale = FOCAL_FULL_PX * BASELINE_M
     with np.errstate(divide="ignore"):
         disparity = np.where(z > 0, scale / np.maximum(z, 1e-6), 0.0)
@@ -163,6 +186,39 @@ def render_depth(scene, T_world_camera: NDArray, sensor: Sensor, rng: np.random.
             edge |= pad[dy:dy + jump.shape[0], dx:dx + jump.shape[1]]
     depth[edge] = 0.0
     return depth.astype(np.float32)
+
+
+def error_pattern(sensor: Sensor, rng: np.random.Generator) -> NDArray[np.float64] | None:
+    """(H, W) a window's fixed error in units of the axial sigma: ``sensor.pattern_noise`` x
+    Gaussian values at the nodes of a grid of ``sensor.pattern_cells`` cells across the image,
+    bilinearly interpolated between them; None without pattern noise (no draw)."""
+    if sensor.pattern_noise <= 0:
+        return None
+    cells = max(1, sensor.pattern_cells)
+    rows = max(1, int(np.ceil(cells * sensor.height / sensor.width)))
+    nodes = rng.normal(size=(rows + 1, cells + 1))
+    y = (np.arange(sensor.height) + 0.5) / sensor.height * rows
+    x = (np.arange(sensor.width) + 0.5) / sensor.width * cells
+    y0, x0 = np.minimum(y.astype(int), rows - 1), np.minimum(x.astype(int), cells - 1)
+    fy, fx = (y - y0)[:, None], (x - x0)[None, :]
+    return sensor.pattern_noise * ((1 - fy) * (1 - fx) * nodes[y0][:, x0] + (1 - fy) * fx * nodes[y0][:, x0 + 1]
+                                   + fy * (1 - fx) * nodes[y0 + 1][:, x0] + fy * fx * nodes[y0 + 1][:, x0 + 1])
+
+
+def fusion_poses(poses: list[NDArray], motion: Handheld, rng: np.random.Generator) -> list[NDArray]:
+    """The poses a window is fused with: the true camera-to-world ``poses``, each after the
+    first moved by a random walk of ``motion.fusion_error_deg`` / ``fusion_error_m`` per frame
+    (in the first camera's frame), as the estimated poses of a real reconstruction drift."""
+    if motion.fusion_error_deg <= 0 and motion.fusion_error_m <= 0:
+        return list(poses)
+    n = len(poses)
+    rot = np.cumsum(rng.normal(0, np.deg2rad(motion.fusion_error_deg), (n, 3)), axis=0)
+    pos = np.cumsum(rng.normal(0, motion.fusion_error_m, (n, 3)), axis=0)
+    rot -= rot[0]
+    pos -= pos[0]
+    first = poses[0]
+    return [first @ make_transform(Rotation.from_rotvec(rot[k]).as_matrix(), pos[k]) @ invert_transform(first) @ T
+            for k, T in enumerate(poses)]
 
 
 def window_poses(T_world_start: NDArray, motion: Handheld, rng: np.random.Generator) -> list[NDArray]:
@@ -271,8 +327,9 @@ def scan_scene(scene, starts: list[NDArray], seed: int, sensor: Sensor = Sensor(
     frags, poses = [], []
     for start in starts:
         cams = window_poses(start, motion, rng)
-        depths = [render_depth(scene, T, sensor, rng) for T in cams]
-        pts = fuse(depths, cams, sensor)
+        pattern = error_pattern(sensor, rng)
+        depths = [render_depth(scene, T, sensor, rng, pattern) for T in cams]
+        pts = fuse(depths, fusion_poses(cams, motion, rng), sensor)
         lo, hi = np.asarray(FRAGMENT_BOX[0]), np.asarray(FRAGMENT_BOX[1])
         pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
         if len(pts) >= min_points:
