@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from yoho.confidence import FEATURES, Evidence, feature_vector, fit, precision_recall, reliability
+from yoho.confidence import (FEATURES, Evidence, alignment_evidence, feature_vector, fit, precision_recall,
+                             reliability)
 from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
@@ -53,13 +54,30 @@ def _records(path: str) -> list[dict]:
     return [{"method": res["method"], "benchmark": res["benchmark"], **r} for r in res["pairs"]]
 
 
-def _rows_from_pairs(path: str, method: str) -> list[dict]:
+def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
+    """The RR pairs of one pairs file as rows; evidence recorded before the geometric fields
+    existed gets them here from the fragments, the final estimate and the RANSAC one, as
+    ``yoho benchmark`` computes them (:func:`yoho.confidence.alignment_evidence`)."""
     rows = []
+    bench = None
+    clouds: dict = {}
     for r in _records(path):
         if r["method"] != method or "success" not in r or r.get("icp_fitness") is None or "evidence" not in r:
             continue
+        evidence = dict(r["evidence"])
+        if "fine_fitness" not in evidence:
+            if bench is None:
+                bench = load_benchmark(data, "3DMatch")
+                scenes = {sc.name: sc for sc in bench.scenes}
+            for k in (r["i"], r["j"]):
+                if (r["scene"], k) not in clouds:
+                    clouds[(r["scene"], k)] = prepare_icp_cloud(bench.load_fragment(scenes[r["scene"]], k), VOXEL)
+            coarse = r.get("unrefined", {}).get("T_target_source")
+            evidence.update(alignment_evidence(clouds[(r["scene"], r["j"])], clouds[(r["scene"], r["i"])],
+                                               np.array(r["T_target_source"]),
+                                               None if coarse is None else np.array(coarse), np.zeros(3), np.zeros(3)))
         rows.append({"scene": r["scene"], "kind": r["benchmark"], "label": int(r["success"]),
-                     "x": feature_vector(Evidence(**r["evidence"]), VOXEL, FEATURES).tolist()})
+                     "x": feature_vector(Evidence(**evidence), VOXEL, FEATURES).tolist()})
     return rows
 
 
@@ -114,7 +132,9 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
         fb, cb, _ = load(sb, kb)
         out = method.register(fb, fa, seed=int(rng.integers(1 << 30)))
         icp = refine_icp(cb, ca, out.T_target_source)
-        ev = Evidence(out.num_inliers, len(out.correspondences), icp.fitness, icp.rmse, **out.info["evidence"])
+        geometry = alignment_evidence(cb, ca, icp.T_target_source, out.T_target_source, np.zeros(3), np.zeros(3))
+        ev = Evidence(out.num_inliers, len(out.correspondences), icp.fitness, icp.rmse, **out.info["evidence"],
+                      **geometry)
         rows.append({"scene": scene_name, "kind": kind, "label": 0,
                      "x": feature_vector(ev, VOXEL, FEATURES).tolist()})
     return rows
@@ -164,7 +184,7 @@ def main(argv=None) -> int:
             used.setdefault(r["scene"], set()).update((r["i"], r["j"]))
     negatives_for: set[str] = set()
     for path, weights in zip(args.pairs, args.pair_weights):
-        own = _rows_from_pairs(path, args.method)
+        own = _rows_from_pairs(path, args.method, args.data)
         rows += own
         for scene in sorted({r["scene"] for r in own} - negatives_for):  # once per scene
             negatives_for.add(scene)

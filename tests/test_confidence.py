@@ -79,3 +79,45 @@ def test_runner_up_counts_only_hypotheses_far_from_the_result():
     counts = np.array([50, 7, 9])
     assert runner_up_inliers(hyps[:, :3, :3], hyps[:, :3, 3], counts, T, src, 0.075) == 9
     assert runner_up_inliers(hyps[:1, :3, :3], hyps[:1, :3, 3], counts[:1], T, src, 0.075) == 0
+
+
+def test_features_not_measured_count_as_the_mean():
+    """A model with the geometric features, given evidence that lacks them (None: no ICP, no
+    plausible sensor), predicts as if they sat at their means."""
+    names = ("log_inliers", "free_space_conflict", "log_icp_shift_voxels")
+    model = ConfidenceModel([1.0, -2.0, -1.0], 0.2, [3.0, 0.02, 1.0], [1.0, 0.05, 0.5], names)
+    ev = _evidence(num_inliers=60)
+    x = feature_vector(ev, 0.025, names)
+    assert np.isnan(x[1:]).all()
+    at_mean = model.predict(np.array([x[0], 0.02, 1.0]))
+    assert model.predict(x) == pytest.approx(at_mean)
+    conflicting = feature_vector(_evidence(num_inliers=60, free_space_conflict=0.3, icp_shift=0.0,
+                                           fine_fitness=0.3), 0.025, names)
+    assert model.predict(conflicting) < at_mean
+
+
+def test_alignment_evidence_sees_the_flipped_room_and_the_icp_shift():
+    """Two scans of a nearly symmetric room (tests/test_visibility.py): at the true pose little
+    lies in free space and most of the source sits within a voxel of the target; 180 degrees
+    turned, which fits the walls, the free-space conflict is large. The ICP shift is the RMS
+    move of the source's points between the two estimates; a georeferenced frame (its origin
+    far from the scan) leaves the conflict unmeasured."""
+    from test_visibility import FLIP, _poses, _scan
+
+    from yoho.confidence import alignment_evidence
+    from yoho.geometry import invert_transform
+    from yoho.icp import prepare_icp_cloud
+
+    (T_wt, T_ws) = _poses()
+    target, source = _scan(T_wt[:3, 3], seed=1), _scan(T_ws[:3, 3], seed=2)
+    ct, cs = prepare_icp_cloud(target, 0.05), prepare_icp_cloud(source, 0.05)
+    T = invert_transform(T_wt) @ T_ws
+    zero = np.zeros(3)
+    right = alignment_evidence(cs, ct, T, T, zero, zero)
+    assert right["free_space_conflict"] < 0.01 and right["fine_fitness"] > 0.5 and right["icp_shift"] == 0.0
+    flipped = alignment_evidence(cs, ct, invert_transform(T_wt) @ FLIP @ T_ws, None, zero, zero)
+    assert flipped["free_space_conflict"] > 0.05 and flipped["icp_shift"] is None
+    moved = make_transform(np.eye(3), np.array([0.03, 0.04, 0.0])) @ T
+    assert alignment_evidence(cs, ct, T, moved, zero, zero)["icp_shift"] == pytest.approx(0.05)
+    far = np.array([5e5, 4e6, 0.0])  # the sensors as a georeferenced file's frame would put them
+    assert alignment_evidence(cs, ct, T, T, far, zero)["free_space_conflict"] is None

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from yoho import __version__
 from yoho.datasets import BenchmarkScene, RegistrationBenchmark, load_benchmark
-from yoho.confidence import Evidence, assess
+from yoho.confidence import Evidence, alignment_evidence, assess
 from yoho.icp import IcpCloud, alignment_fitness, check_refine, prepare_icp_cloud, refine_icp
 from yoho.methods import PairOutcome, RegistrationMethod
 from yoho.parallel import Runner, one_thread, open_spilled, runner, spill_arrays
@@ -305,7 +305,9 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                             if k not in icp_clouds:
                                 icp_clouds[k] = prepare_icp_cloud(bench.load_fragment(scene, k), icp_voxel)
                     if evidence is not None and refine != "icp":  # the confidence as register gives it
-                        record.update(_confidence(outcome, evidence, *alignment_fitness(
+                        geometry = alignment_evidence(icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source,
+                                                      None, np.zeros(3), np.zeros(3))
+                        record.update(_confidence(outcome, {**evidence, **geometry}, *alignment_fitness(
                             icp_clouds[pair.j], icp_clouds[pair.i], outcome.T_target_source), icp_voxel))
                     if refine == "icp":
                         t0 = time.perf_counter()
@@ -316,7 +318,10 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
                                   **_pose_scores(icp.T_target_source, T_gt, info, pair),
                                   "icp_fitness": icp.fitness, "icp_rmse": icp.rmse}
                         if evidence is not None:
-                            record.update(_confidence(outcome, evidence, icp.fitness, icp.rmse, icp_voxel))
+                            geometry = alignment_evidence(icp_clouds[pair.j], icp_clouds[pair.i], icp.T_target_source,
+                                                          outcome.T_target_source, np.zeros(3), np.zeros(3))
+                            record.update(_confidence(outcome, {**evidence, **geometry}, icp.fitness, icp.rmse,
+                                                      icp_voxel))
                     pairs_out.append(record)
     if spill_dir is not None:
         spill_dir.cleanup()

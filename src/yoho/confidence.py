@@ -21,8 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
+from yoho.geometry import apply_transform, make_transform
+from yoho.icp import IcpCloud, alignment_fitness
+from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
+
 FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels", "overlap",
-            "log_inlier_spread_voxels", "runner_up_ratio", "rotation_agreement")
+            "log_inlier_spread_voxels", "runner_up_ratio", "rotation_agreement",
+            "fine_fitness_ratio", "log_icp_shift_voxels", "free_space_conflict")
 """Every feature :func:`feature_vector` can compute; a model uses those it names."""
 DEFAULT_PATH = Path(__file__).parent / "weights" / "confidence.json"
 THRESHOLD = 0.5  # confident when the probability reaches this
@@ -43,6 +48,14 @@ class Evidence:
         runner_up: inliers of the best hypothesis far from the result (:class:`yoho.ransac.RansacResult`).
         rotation_agreement: fraction of the inliers whose own refined rotation lies within
             ``yoho.ransac.AGREEMENT_DEG`` of the global one, in [0, 1].
+        fine_fitness: fraction of the source within 1 voxel of the target under the final
+            estimate (:func:`alignment_evidence`); None when not measured.
+        icp_shift: RMS distance (data units) the final estimate moves the source's points from
+            where the RANSAC estimate put them; None without ICP.
+        free_space_conflict: fraction of either cloud's points that the final estimate puts into
+            the space the other's sensor saw through (:mod:`yoho.visibility`); None where a
+            sensor is not near its cloud's frame origin.
+    Features not measured count as the model's mean (they move no prediction).
     """
 
     num_inliers: int
@@ -53,17 +66,26 @@ class Evidence:
     inlier_spread: float = 0.0
     runner_up: int = 0
     rotation_agreement: float = 0.0
+    fine_fitness: float | None = None
+    icp_shift: float | None = None
+    free_space_conflict: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def _measured(value: float | None) -> float:
+    """A measured value as a float; NaN for None (not measured)."""
+    return float("nan") if value is None else float(value)
 
 
 def feature_vector(evidence: Evidence, voxel_size: float, names: tuple[str, ...] = FEATURES
                    ) -> NDArray[np.float64]:
     """The features ``names`` of a registration, (len(names),): log(1 + inliers), inlier ratio,
     ICP fitness, ICP RMSE in voxels (no overlap at all counts as 2 voxels, the correspondence
-    gate), overlap, log(1 + inlier spread in voxels), runner-up / inliers (0 for no inliers)
-    and rotation agreement."""
+    gate), overlap, log(1 + inlier spread in voxels), runner-up / inliers (0 for no inliers),
+    rotation agreement, fine fitness over ICP fitness (0 without fitness), log(1 + ICP shift
+    in voxels) and the free-space conflict (the last three NaN where not measured)."""
     e = evidence
     rmse = e.icp_rmse / voxel_size if e.icp_rmse is not None and np.isfinite(e.icp_rmse) else 2.0
     values = {"log_inliers": np.log1p(e.num_inliers),
@@ -71,7 +93,11 @@ def feature_vector(evidence: Evidence, voxel_size: float, names: tuple[str, ...]
               "icp_fitness": e.icp_fitness, "icp_rmse_voxels": rmse, "overlap": e.overlap,
               "log_inlier_spread_voxels": np.log1p(e.inlier_spread / voxel_size),
               "runner_up_ratio": min(e.runner_up / e.num_inliers, 1.0) if e.num_inliers else 1.0,
-              "rotation_agreement": e.rotation_agreement}
+              "rotation_agreement": e.rotation_agreement,
+              "fine_fitness_ratio": _measured(e.fine_fitness) / e.icp_fitness if e.icp_fitness > 0 else (
+                  0.0 * _measured(e.fine_fitness)),
+              "log_icp_shift_voxels": np.log1p(_measured(e.icp_shift) / voxel_size),
+              "free_space_conflict": _measured(e.free_space_conflict)}
     return np.array([values[n] for n in names], dtype=np.float64)
 
 
@@ -89,8 +115,10 @@ class ConfidenceModel:
     def predict(self, x: NDArray) -> NDArray[np.float64]:
         """Probabilities (N,) for feature rows (N, F) in the order of ``features`` (or one
         (F,) row -> a 0-d array)."""
-        z = (np.asarray(x, dtype=np.float64) - self.mean) / self.scale @ np.asarray(self.coef) + self.intercept
-        return 1.0 / (1.0 + np.exp(-z))
+        z = (np.asarray(x, dtype=np.float64) - self.mean) / self.scale
+        z = np.where(np.isfinite(z), z, 0.0)  # a feature not measured counts as the mean
+        logit = z @ np.asarray(self.coef) + self.intercept
+        return 1.0 / (1.0 + np.exp(-logit))
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=1) + "\n")
@@ -110,13 +138,17 @@ def fit(x: NDArray, y: NDArray, l2: float = 1e-2, info: dict | None = None,
         features: tuple[str, ...] = FEATURES) -> ConfidenceModel:
     """Fit the logistic model to feature rows ``x`` (N, F) (the columns named ``features``)
     and labels ``y`` (N,) in {0, 1} by minimising the mean log-loss plus ``l2`` times the
-    squared coefficients."""
+    squared coefficients. NaN entries (not measured) count as their column's mean."""
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     if len(np.unique(y)) < 2:
         raise ValueError("fitting the confidence needs both successes and failures")
-    mean, scale = x.mean(axis=0), np.maximum(x.std(axis=0), 1e-9)
-    z = (x - mean) / scale
+    measured = np.isfinite(x)
+    count = np.maximum(measured.sum(axis=0), 1)
+    mean = np.where(measured, x, 0.0).sum(axis=0) / count  # over the measured values; 0 when none is
+    scale = np.sqrt(np.where(measured, (x - mean) ** 2, 0.0).sum(axis=0) / count)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    z = np.where(measured, (x - mean) / scale, 0.0)  # a feature not measured counts as the mean
 
     def loss(theta):
         w, b = theta[:-1], theta[-1]
@@ -151,6 +183,33 @@ def reliability(p: NDArray, y: NDArray, bins: int = 10) -> list[dict]:
             out.append({"lo": lo, "hi": hi, "n": int(m.sum()), "predicted": float(p[m].mean()),
                         "observed": float(y[m].mean())})
     return out
+
+
+def alignment_evidence(source: IcpCloud, target: IcpCloud, T_final: NDArray, T_coarse: NDArray | None,
+                       sensor_source: NDArray | None = None, sensor_target: NDArray | None = None) -> dict:
+    """The geometric evidence of a final estimate ``T_final`` (4, 4, source into target): the
+    :class:`Evidence` fields ``fine_fitness``, ``icp_shift`` (against ``T_coarse``, the RANSAC
+    estimate; None when that is None) and ``free_space_conflict`` (with the sensors' positions
+    in each cloud's frame, data units; None when either is None or far from its cloud,
+    :func:`yoho.visibility.sensor_is_plausible`). The range images are of the clouds' 2-voxel ICP
+    level."""
+    fine = alignment_fitness(source, target, T_final, distance_voxels=1.0)[0]
+    shift = None
+    pts = source.points[-1][:: max(1, len(source.points[-1]) // 2000)]
+    if T_coarse is not None and len(pts):
+        moved = apply_transform(T_final, pts) - apply_transform(np.asarray(T_coarse), pts)
+        shift = float(np.sqrt(np.mean(np.sum(moved ** 2, axis=1))))
+    conflict = None
+    level = 1  # the 2-voxel grid of yoho.icp.LEVELS
+    ps, pt = source.points[level], target.points[level]
+    if (sensor_source is not None and sensor_target is not None and sensor_is_plausible(ps, sensor_source)
+            and sensor_is_plausible(pt, sensor_target)):
+        ss, st = np.asarray(sensor_source, np.float64), np.asarray(sensor_target, np.float64)
+        T = make_transform(np.eye(3), -st) @ np.asarray(T_final) @ make_transform(np.eye(3), ss)  # about the sensors
+        seen, bad = free_space_conflict(RangeImage.of_scan(pt - st), pt - st, RangeImage.of_scan(ps - ss), ps - ss, T,
+                                        MARGIN_VOXELS * source.voxel_size)
+        conflict = bad / seen if seen else None
+    return {"fine_fitness": float(fine), "icp_shift": shift, "free_space_conflict": conflict}
 
 
 _LOADED: dict[str, ConfidenceModel | None] = {}

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from yoho.confidence import Evidence, assess
+from yoho.confidence import Evidence, alignment_evidence, assess
 from yoho.errors import InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
@@ -34,14 +34,13 @@ from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, 
                            ransac_evidence, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
 from yoho.posegraph import SOLVERS, Conflict, Edge, PoseGraphResult, solve_multiview
-from yoho.visibility import RangeImage, free_space_conflict
+from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
 AGREE_VOXELS = 8.0  # pose-graph residual within which an edge agrees (0.2 m at 0.025)
 LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many voxels (1 m at 0.025)
 MIN_EDGE_INLIERS = 3  # a registration with fewer inliers is no estimate and enters no graph
 MIN_EDGE_WEIGHT = 1e-3  # confidences are floored here as edge weights
-FREE_SPACE_MARGIN_VOXELS = 4.0  # a point this much nearer than a sensor's surface lies in its free space
 FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the free-space test
 
 
@@ -276,7 +275,8 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify)
     extra = ransac_evidence(nets, fb, fa, corr, res, verify)
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
-    evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra)
+    geometry = alignment_evidence(cb, ca, T, res.T_target_source if refine == "icp" else None, -origin_b, -origin_a)
+    evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
     verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
     T = from_local_origins(T, origin_b, origin_a)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
@@ -287,15 +287,18 @@ def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:
     """The free-space test of scan pairs (:mod:`yoho.visibility`; each scan's sensor at the
     origin of its frame): (a, b, T_a_b) -> (points of either scan in the other's claimed cells,
     those in its free space), on the scans downsampled to ``FREE_SPACE_VOXELS`` voxels. Pairs
-    whose bounding spheres do not meet see nothing of each other: (0, 0)."""
+    whose bounding spheres do not meet, or with a scan whose frame origin is far from it
+    (:func:`yoho.visibility.sensor_is_plausible`: a georeferenced cloud), claim nothing: (0, 0)."""
     points = [voxel_downsample(c, FREE_SPACE_VOXELS * voxel_size) for c in clouds]
     images = [RangeImage.of_scan(p) for p in points]
     centres = [p.mean(axis=0) if len(p) else np.zeros(3) for p in points]
     radii = [float(np.linalg.norm(p - c, axis=1).max()) if len(p) else 0.0 for p, c in zip(points, centres)]
-    margin = FREE_SPACE_MARGIN_VOXELS * voxel_size
+    sensed = [sensor_is_plausible(p, np.zeros(3)) for p in points]
+    margin = MARGIN_VOXELS * voxel_size
 
     def test(a: int, b: int, T_a_b: NDArray) -> tuple[int, int]:
-        if np.linalg.norm(centres[a] - apply_transform(T_a_b, centres[b][None])[0]) > radii[a] + radii[b]:
+        if not (sensed[a] and sensed[b]) or np.linalg.norm(
+                centres[a] - apply_transform(T_a_b, centres[b][None])[0]) > radii[a] + radii[b]:
             return 0, 0
         return free_space_conflict(images[a], points[a], images[b], points[b], T_a_b, margin)
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.confidence import Evidence, assess
+from yoho.confidence import Evidence, alignment_evidence, assess
 from yoho.errors import InputError
 from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
@@ -438,7 +438,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         timings["icp_s"] = time.perf_counter() - t3
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra), cfg.voxel_size,
+    geometry = alignment_evidence(src_icp, tgt_icp, T, res.T_target_source if refine == "icp" else None,
+                                  -o_src, -o_tgt)  # the sensors at the files' origins
+    verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra, **geometry), cfg.voxel_size,
                      min_inliers=cfg.min_inliers)
     conditioning = overlap_conditioning(src_icp, tgt_icp, T)
     degenerate = conditioning < DEGENERATE_CONDITIONING

@@ -27,6 +27,8 @@ from yoho.geometry import apply_transform
 
 CUBE_CELLS = 64
 """Cells along a cube-map face's side: about 1.4 degrees a cell."""
+MARGIN_VOXELS = 4.0
+"""A point this much (in voxels) nearer a sensor than the surface it saw lies in its free space."""
 
 
 def _cube_cells(directions: NDArray, cells: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
@@ -80,6 +82,16 @@ class RangeImage:
         claimed = self.claimed[face, row, col]
         inside = claimed > 0
         return int(inside.sum()), int(np.sum(rng[keep][inside] < claimed[inside] - margin))
+
+
+def sensor_is_plausible(points: NDArray, sensor: NDArray) -> bool:
+    """Whether ``sensor`` (3,) may be where ``points`` (N, 3) were taken from: within one
+    bounding-box diagonal of their box (a georeferenced cloud's frame origin is not)."""
+    if len(points) == 0:
+        return False
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - sensor, sensor - hi)))
+    return bool(gap <= np.linalg.norm(hi - lo))
 
 
 def free_space_conflict(image_a: RangeImage, points_a: NDArray, image_b: RangeImage, points_b: NDArray,
