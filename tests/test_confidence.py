@@ -121,3 +121,36 @@ def test_alignment_evidence_sees_the_flipped_room_and_the_icp_shift():
     assert alignment_evidence(cs, ct, T, moved, zero, zero)["icp_shift"] == pytest.approx(0.05)
     far = np.array([5e5, 4e6, 0.0])  # the sensors as a georeferenced file's frame would put them
     assert alignment_evidence(cs, ct, T, T, far, zero)["free_space_conflict"] is None
+
+
+def test_fit_confidence_gives_old_records_the_geometric_evidence(tmp_path):
+    """A pairs file recorded before the geometric fields existed: benchmarks/fit_confidence.py
+    computes them from the fragments and both estimates, as the benchmark does now, so the rows
+    carry finite values that tell the true pose from one 20 cm off."""
+    import gzip
+    import json
+    import sys
+    from pathlib import Path
+
+    from conftest import make_tiny_benchmark
+    from yoho.geometry import invert_transform
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from fit_confidence import _rows_from_pairs
+
+    _, poses = make_tiny_benchmark(tmp_path / "data", n_fragments=4)
+    T = invert_transform(poses[0]) @ poses[2]  # fragment 2 into fragment 0
+    off = make_transform(np.eye(3), np.array([0.2, 0.0, 0.0])) @ T
+    old = {"num_inliers": 30, "num_correspondences": 300, "icp_fitness": 0.5, "icp_rmse": 0.01, "overlap": 0.5,
+           "inlier_spread": 0.4, "runner_up": 3, "rotation_agreement": 0.8}
+    records = [{"method": "yoho-o", "benchmark": "3DMatch", "scene": "synthetic-room", "i": 0, "j": 2,
+                "success": s, "icp_fitness": 0.5, "T_target_source": M.tolist(),
+                "unrefined": {"T_target_source": T.tolist()}, "evidence": old}
+               for s, M in ((True, T), (False, off))]
+    path = tmp_path / "pairs.jsonl.gz"
+    with gzip.open(path, "wt") as fh:
+        fh.write(json.dumps({"header": True}) + "\n" + "".join(json.dumps(r) + "\n" for r in records))
+    right, wrong = (dict(zip(FEATURES, r["x"])) for r in _rows_from_pairs(str(path), "yoho-o", str(tmp_path / "data")))
+    assert right["log_icp_shift_voxels"] == 0.0 and wrong["log_icp_shift_voxels"] == pytest.approx(np.log1p(8.0))
+    assert right["fine_fitness_ratio"] > wrong["fine_fitness_ratio"]
+    assert np.isfinite(right["free_space_conflict"]) and np.isfinite(wrong["free_space_conflict"])
