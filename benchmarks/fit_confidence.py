@@ -18,6 +18,8 @@ Examples:
 
 Held-out report: the model is fitted on all scenes but one and scored on that one, for every
 scene in turn (3DMatch and 3DLoMatch pairs together); then the shipped model is fitted on all.
+Its threshold (``ConfidenceModel.threshold``, what ``confident`` means) is the lowest at which
+the held-out precision reaches ``--target-precision`` (0.95).
 """
 
 from __future__ import annotations
@@ -170,6 +172,9 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="yoho-o")
     ap.add_argument("--negatives", type=int, default=30, help="of each kind, per scene")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--target-precision", type=float, default=0.95,
+                    help="the model's threshold is the lowest at which the held-out precision reaches this "
+                         "(0.5 when none does)")
     ap.add_argument("--cache-dir", default=None, help="the benchmark feature cache the pairs files used")
     ap.add_argument("--out", required=True, help="model JSON")
     ap.add_argument("--report", default="benchmarks/results/confidence.json")
@@ -213,9 +218,15 @@ def main(argv=None) -> int:
     for t in np.round(np.arange(0.3, 0.96, 0.05), 2):
         pr, rc = precision_recall(held_p[ok], y[ok], t)
         sweep.append({"threshold": float(t), "precision": pr, "recall": rc})
+    # the model's own threshold: the lowest at which the held-out precision reaches the target
+    reaching = [t for t in np.round(np.arange(0.3, 0.99, 0.01), 2)
+                if precision_recall(held_p[ok], y[ok], t)[0] >= args.target_precision]
+    threshold = float(reaching[0]) if reaching else 0.5
+    at_threshold = precision_recall(held_p[ok], y[ok], threshold)
     kinds = sorted({r["kind"] for r in rows})
     by_kind = {k: {"n": int(sum(r["kind"] == k for r in rows)),
-                   "called_confident": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= 0.5))}
+                   "called_confident": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= 0.5)),
+                   "called_confident_at_threshold": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= threshold))}
                for k in kinds}
     by_scene = {}
     for sc in scenes:
@@ -226,7 +237,9 @@ def main(argv=None) -> int:
               "precision_at_0.5": precision, "recall_at_0.5": recall, "by_kind": by_kind,
               "features": list(FEATURES), "base_features": list(BASE_FEATURES),
               "base_precision_at_0.5": base_precision, "base_recall_at_0.5": base_recall,
-              "threshold_sweep": sweep,
+              "threshold_sweep": sweep, "threshold": threshold,
+              "threshold_reaches_target_precision": bool(reaching),
+              "precision_at_threshold": at_threshold[0], "recall_at_threshold": at_threshold[1],
               "reliability": reliability(held_p[ok], y[ok]), "target": "precision >= 0.95 at recall >= 0.8"}
     from hashlib import sha1
 
@@ -234,6 +247,7 @@ def main(argv=None) -> int:
                             "fitted_on_scenes": scenes, "n_pairs": len(rows),
                             "held_out_precision": precision, "held_out_recall": recall,
                             "command": " ".join(sys.argv)})
+    model.threshold = threshold
     model.save(args.out)
     for path in (args.report, args.plot):
         Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -154,3 +154,22 @@ def test_fit_confidence_gives_old_records_the_geometric_evidence(tmp_path):
     assert right["log_icp_shift_voxels"] == 0.0 and wrong["log_icp_shift_voxels"] == pytest.approx(np.log1p(8.0))
     assert right["fine_fitness_ratio"] > wrong["fine_fitness_ratio"]
     assert np.isfinite(right["free_space_conflict"]) and np.isfinite(wrong["free_space_conflict"])
+
+
+def test_confident_means_the_models_own_threshold():
+    """A model fitted to a target precision carries its threshold: a registration it gives 0.7
+    is confident under a threshold of 0.5 and not under 0.8, and the threshold survives a save."""
+    import dataclasses
+
+    names = ("log_inliers",)
+    logit = np.log(0.7 / 0.3)
+    model = ConfidenceModel([1.0], logit - (np.log(41) - 3.0), [3.0], [1.0], names)
+    assert assess(_evidence(), 0.025, model=model).confidence == pytest.approx(0.7)
+    assert assess(_evidence(), 0.025, model=model).confident
+    strict = dataclasses.replace(model, threshold=0.8)
+    verdict = assess(_evidence(), 0.025, model=strict)
+    assert not verdict.confident and "low confidence (0.70)" in verdict.message
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        strict.save(f"{d}/m.json")
+        assert ConfidenceModel.load(f"{d}/m.json").threshold == 0.8

@@ -30,7 +30,9 @@ FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels", "ov
             "fine_fitness_ratio", "log_icp_shift_voxels", "free_space_conflict")
 """Every feature :func:`feature_vector` can compute; a model uses those it names."""
 DEFAULT_PATH = Path(__file__).parent / "weights" / "confidence.json"
-THRESHOLD = 0.5  # confident when the probability reaches this
+THRESHOLD = 0.5
+"""Confident when the probability reaches this, unless the model carries its own threshold
+(:attr:`ConfidenceModel.threshold`: the one its held-out pairs reached the target precision at)."""
 
 
 @dataclass
@@ -111,6 +113,7 @@ class ConfidenceModel:
     scale: list[float]
     features: tuple[str, ...] = FEATURES
     info: dict = field(default_factory=dict)  # what it was fitted on, for whom, how it scores
+    threshold: float = THRESHOLD  # confident at or above this probability
 
     def predict(self, x: NDArray) -> NDArray[np.float64]:
         """Probabilities (N,) for feature rows (N, F) in the order of ``features`` (or one
@@ -225,7 +228,8 @@ def shipped_model() -> ConfidenceModel | None:
 @dataclass
 class Assessment:
     """How far to trust one registration: ``confidence`` in [0, 1], ``confident`` when it
-    reaches :data:`THRESHOLD`, and a one-line ``message`` with the reason when it does not."""
+    reaches the model's threshold (:data:`THRESHOLD` without a model), and a one-line
+    ``message`` with the reason when it does not."""
 
     confidence: float
     confident: bool
@@ -243,7 +247,7 @@ def assess(evidence: Evidence, voxel_size: float, model: ConfidenceModel | None 
         p = float(e.num_inliers >= min_inliers)
     else:
         p = float(model.predict(feature_vector(e, voxel_size, model.features)))
-    if p >= THRESHOLD:
+    if p >= (model.threshold if model is not None else THRESHOLD):
         return Assessment(p, True, "")
     why = []
     if e.num_inliers < min_inliers:
