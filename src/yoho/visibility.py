@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import minimum_filter
 
-from yoho.geometry import apply_transform
+from yoho.geometry import apply_transform, invert_transform
 
 CUBE_CELLS = 64
 """Cells along a cube-map face's side: about 1.4 degrees a cell."""
@@ -100,6 +100,6 @@ def free_space_conflict(image_a: RangeImage, points_a: NDArray, image_b: RangeIm
     when ``T_a_b`` (4, 4) maps scan b's frame into scan a's. ``points_*`` are in their own
     frames; ``margin`` in data units."""
     seen_ab, bad_ab = image_a.violations(apply_transform(T_a_b, points_b), margin)
-    T_b_a = np.linalg.inv(T_a_b)
+    T_b_a = invert_transform(T_a_b)
     seen_ba, bad_ba = image_b.violations(apply_transform(T_b_a, points_a), margin)
     return seen_ab + seen_ba, bad_ab + bad_ba
