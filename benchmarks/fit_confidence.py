@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from yoho.confidence import (FEATURES, Evidence, alignment_evidence, feature_vector, fit, precision_recall,
-                             reliability)
+                             reliability, shipped_model)
 from yoho.datasets import load_benchmark
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
@@ -213,6 +213,11 @@ def main(argv=None) -> int:
     # the same protocol with the first four features only (the model before the evidence grew)
     base_p = held_out([FEATURES.index(f) for f in BASE_FEATURES])
     base_precision, base_recall = precision_recall(base_p[ok], y[ok])
+    # and with the shipped model's features (what this fit would replace)
+    shipped = shipped_model()
+    shipped_features = list(shipped.features) if shipped is not None else list(BASE_FEATURES)
+    shipped_p = held_out([FEATURES.index(f) for f in shipped_features])
+    shipped_sweep = {float(t): precision_recall(shipped_p[ok], y[ok], t) for t in (0.5, 0.6, 0.7, 0.8, 0.9)}
     # the threshold at which the held-out precision reaches the target, and its recall there
     sweep = []
     for t in np.round(np.arange(0.3, 0.96, 0.05), 2):
@@ -237,6 +242,8 @@ def main(argv=None) -> int:
               "precision_at_0.5": precision, "recall_at_0.5": recall, "by_kind": by_kind,
               "features": list(FEATURES), "base_features": list(BASE_FEATURES),
               "base_precision_at_0.5": base_precision, "base_recall_at_0.5": base_recall,
+              "shipped_features": shipped_features,
+              "shipped_features_precision_recall": {str(t): v for t, v in shipped_sweep.items()},
               "threshold_sweep": sweep, "threshold": threshold,
               "threshold_reaches_target_precision": bool(reaching),
               "precision_at_threshold": at_threshold[0], "recall_at_threshold": at_threshold[1],
