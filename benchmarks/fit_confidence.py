@@ -229,9 +229,10 @@ def main(argv=None) -> int:
     threshold = float(reaching[0]) if reaching else 0.5
     at_threshold = precision_recall(held_p[ok], y[ok], threshold)
     kinds = sorted({r["kind"] for r in rows})
-    by_kind = {k: {"n": int(sum(r["kind"] == k for r in rows)),
-                   "called_confident": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= 0.5)),
-                   "called_confident_at_threshold": float(np.mean(held_p[[r["kind"] == k for r in rows]] >= threshold))}
+    kind_of = np.array([r["kind"] for r in rows])
+    by_kind = {k: {"n": int(np.sum(kind_of == k)),
+                   "called_confident": float(np.mean(held_p[kind_of == k] >= 0.5)),
+                   "called_confident_at_threshold": float(np.mean(held_p[kind_of == k] >= threshold))}
                for k in kinds}
     by_scene = {}
     for sc in scenes:

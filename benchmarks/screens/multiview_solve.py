@@ -2,13 +2,13 @@
 
 Reads the registrations ``benchmarks/multiview.py --pairs-dir DIR`` kept, re-assesses their
 confidence with today's model, solves the pose graph with today's rules
-(``yoho.multiway.place_scans``, with the free-space test unless ``--no-free-space``) and prints per scene: the scans placed and the components, the
-multiview RR of both benchmarks (as multiview.py scores it), the registrations counted right
-against the fragments' recorded poses (within 5 degrees and 0.2 m) by confidence, the
-components that the right registrations alone form (the ceiling of the largest component) and,
-per component, the scans whose pose is wrong against the recorded poses (a group joined turned
-shows as a run of ~180-degree errors). To compare two versions of the rules, run it from both
-commits on the same DIR.
+(``yoho.multiway.place_scans``, with the free-space test unless ``--no-free-space``) and
+prints per scene: the scans placed and the components, the multiview RR of both benchmarks
+(as multiview.py scores it), the registrations counted right against the fragments' recorded
+poses (within 5 degrees and 0.2 m) by confidence, the components that the right registrations
+alone form (the ceiling of the largest component) and, per component, the scans whose pose is
+wrong against the recorded poses (a group joined turned shows as a run of ~180-degree
+errors). To compare two versions of the rules, run it from both commits on the same DIR.
 
     python benchmarks/screens/multiview_solve.py --data ../shared/data/3dmatch_test_predator \
         --pairs-dir /tmp/mv2

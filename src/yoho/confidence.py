@@ -90,14 +90,14 @@ def feature_vector(evidence: Evidence, voxel_size: float, names: tuple[str, ...]
     in voxels) and the free-space conflict (the last three NaN where not measured)."""
     e = evidence
     rmse = e.icp_rmse / voxel_size if e.icp_rmse is not None and np.isfinite(e.icp_rmse) else 2.0
+    fine = _measured(e.fine_fitness)
     values = {"log_inliers": np.log1p(e.num_inliers),
               "inlier_ratio": e.num_inliers / e.num_correspondences if e.num_correspondences else 0.0,
               "icp_fitness": e.icp_fitness, "icp_rmse_voxels": rmse, "overlap": e.overlap,
               "log_inlier_spread_voxels": np.log1p(e.inlier_spread / voxel_size),
               "runner_up_ratio": min(e.runner_up / e.num_inliers, 1.0) if e.num_inliers else 1.0,
               "rotation_agreement": e.rotation_agreement,
-              "fine_fitness_ratio": _measured(e.fine_fitness) / e.icp_fitness if e.icp_fitness > 0 else (
-                  0.0 * _measured(e.fine_fitness)),
+              "fine_fitness_ratio": fine / e.icp_fitness if e.icp_fitness > 0 else (0.0 if np.isfinite(fine) else fine),
               "log_icp_shift_voxels": np.log1p(_measured(e.icp_shift) / voxel_size),
               "free_space_conflict": _measured(e.free_space_conflict)}
     return np.array([values[n] for n in names], dtype=np.float64)
