@@ -299,3 +299,18 @@ def test_scans_left_outside_get_their_next_most_similar_scans(rng):
     assert set(more) == expected and len(more) >= 1
     assert not set(more) & first and all(7 in p for p in more)
     assert retry_pairs(descs, [], first, 3, 4) == []
+
+
+def test_merge_refuses_a_bad_scan_before_any_features(monkeypatch):
+    """A scan of only NaN coordinates, anywhere in the list, is a one-line error before the
+    first scan's features are computed."""
+    from yoho.errors import InputError
+    from yoho.multiway import merge_scans
+    from yoho.pipeline import YohoExtractor
+
+    calls = []
+    monkeypatch.setattr(YohoExtractor, "extract", lambda self, *a, **k: calls.append(1))
+    good = np.random.default_rng(0).uniform(0, 2, (500, 3))
+    with pytest.raises(InputError, match="scan 2: every point has a NaN"):
+        merge_scans([good, good, np.full((50, 3), np.nan)])
+    assert calls == []

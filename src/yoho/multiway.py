@@ -209,6 +209,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     check_merge_method(method)
     check_refine(refine)
     check_solver(solver)
+    clouds = [validate_points(c, f"scan {k}") for k, c in enumerate(clouds)]  # every scan, before any work
     voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers)
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
@@ -256,8 +257,9 @@ def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str
                   by_path: bool) -> tuple[dict, IcpCloud, NDArray]:
     """Features of one scan, its group features spilled to ``spill_stem`` (referenced by path
     when ``by_path``, for other processes), and the scan prepared for ICP, both computed with
-    the scan moved to its local origin (:func:`yoho.pointops.local_origin`), and that origin."""
-    pts = validate_points(cloud, name)
+    the scan moved to its local origin (:func:`yoho.pointops.local_origin`), and that origin.
+    ``cloud`` is validated (:func:`merge_scans`)."""
+    pts = np.asarray(cloud, dtype=np.float64)
     origin = local_origin(pts, cfg.voxel_size)
     pts = pts - origin
     feats = YohoExtractor(_networks(weights), cfg).extract(pts, seed, name)
