@@ -99,7 +99,8 @@ def locate_generated(overrides: dict, folder: str | None) -> dict:
 # committed fold models still sit under their recipes' hashes (which a new option missing here
 # would break).
 INERT = {"keypoint_jitter": 0.0, "batch_pairs": 0, "negative_radius": 0.0, "max_icp_shift": 0.0,
-         "generated": "", "generated_pairs_per_scene": 0}
+         "generated": "", "generated_pairs_per_scene": 0, "generated_kinds": ["rescan", "room"],
+         "use_match": True, "init": ""}
 
 
 def recipe_hash(recipe: dict) -> str:

@@ -187,6 +187,22 @@ def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(t
     from yoho.train.generate import dataset_tag
 
     assert result["generated_tag"] == dataset_tag(out)
+    # a pre-training stage on the procedural rooms alone (the real pairs only validate), and a
+    # fine-tuning on the real pairs that starts from its checkpoint
+    from yoho.train.trainer import checkpoint_path
+
+    lines.clear()
+    pre = tmp_path / "pre.npz"
+    train(TrainConfig(data_root=str(data), out=str(pre), quick=True, batch_size=4, use_rgbd=False, use_bunny=False,
+                      generated=str(out), generated_kinds=("room",), use_match=False), lines.append)
+    assert any(line.startswith("3DMatch-layout pairs: 0 train, ") for line in lines)
+    assert any(line.startswith("generated pairs: ") and "from 1 scenes" in line for line in lines)
+    assert checkpoint_path(pre).exists()
+    lines.clear()
+    tuned = train(TrainConfig(data_root=str(data), out=str(tmp_path / "tuned.npz"), quick=True, batch_size=4,
+                              use_rgbd=False, use_bunny=False, init=str(checkpoint_path(pre))),
+                  lines.append)
+    assert f"started from {checkpoint_path(pre)}" in lines and len(tuned["init_sha1"]) == 12
 
 
 def test_the_fused_surface_lies_on_the_fragments():
@@ -228,3 +244,40 @@ def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz"),
                  "--generated", str(tmp_path / "missing")]) == 2
     assert "not a yoho make-scenes folder" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz"), "--generated-only"]) == 2
+    assert "--generated-only needs --generated" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz"),
+                 "--init", str(tmp_path / "pre.pt")]) == 2
+    assert "checkpoint not found" in capsys.readouterr().err
+
+
+def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
+    """A training stopped after every epoch (a time limit of 0 s: inside the first stage, then
+    at a stage's end) and resumed from its state writes the same weights as one that ran
+    through; a missing init checkpoint fails before any work."""
+    pytest.importorskip("torch")
+    from yoho.train.trainer import TrainConfig, resume_path, train
+
+    data = tmp_path / "data"
+    make_tiny_benchmark(data)
+
+    def config(name, **kw):
+        return TrainConfig(data_root=str(data), out=str(tmp_path / name), epochs=(2, 1, 1), patches_per_pair=8,
+                           val_patches_per_pair=8, batch_size=4, use_rgbd=False, use_bunny=False, **kw)
+
+    whole = train(config("whole.npz"), lambda m: None)
+    assert len(whole["history"]) == 4
+    part = train(config("parts.npz"), lambda m: None, time_limit_s=0.0)
+    assert part["stopped"] and len(part["history"]) == 1 and resume_path(tmp_path / "parts.npz").exists()
+    for epochs_done in (2, 3):
+        part = train(config("parts.npz"), lambda m: None, resume=True, time_limit_s=0.0)
+        assert part["stopped"] and len(part["history"]) == epochs_done
+    rest = train(config("parts.npz"), lambda m: None, resume=True)
+    assert [h["loss"] for h in rest["history"]] == [h["loss"] for h in whole["history"]]
+    with np.load(tmp_path / "whole.npz") as a, np.load(tmp_path / "parts.npz") as b:
+        assert all(np.array_equal(a[k], b[k]) for k in a.files if k != "config")
+    assert not resume_path(tmp_path / "parts.npz").exists()
+    with pytest.raises(SystemExit, match="init checkpoint"):
+        train(config("x.npz", init=str(tmp_path / "missing.pt")), lambda m: None)
+    with pytest.raises(ValueError, match="generated_kinds"):
+        config("x.npz", generated_kinds=("castle",))

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from yoho.cli.options import positive_int
 from yoho.errors import InputError
+from yoho.train.sources import GENERATED_KINDS
 
 
 def _cmd_train(args) -> int:
@@ -18,11 +19,22 @@ def _cmd_train(args) -> int:
         raise InputError(f"training needs the train extra (pip install 'yoho[train]'): {exc}") from exc
     if args.generated and not (Path(args.generated) / "fragments").is_dir():
         raise InputError(f"--generated {args.generated}: not a yoho make-scenes folder (no fragments/)")
-    cfg = TrainConfig(data_root=args.data, out=args.out, val_scene=args.val_scene, seed=args.seed,
-                      quick=args.quick, generated=args.generated or "")
+    if args.generated_only and not args.generated:
+        raise InputError("--generated-only needs --generated (the scenes to pre-train on)")
+    if args.init and not Path(args.init).is_file():
+        raise InputError(f"--init {args.init}: checkpoint not found (the .pt written beside a trained .npz)")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise InputError(f"--time-limit must be > 0 minutes, got {args.time_limit}")
+    try:
+        cfg = TrainConfig(data_root=args.data, out=args.out, val_scene=args.val_scene, seed=args.seed,
+                          quick=args.quick, generated=args.generated or "",
+                          generated_kinds=tuple(args.generated_kinds), use_match=not args.generated_only,
+                          use_rgbd=not args.generated_only, use_bunny=not args.generated_only, init=args.init or "")
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     if args.epochs:
         cfg.epochs = tuple(args.epochs)
-    log_file = open(args.log, "w") if args.log else None
+    log_file = open(args.log, "a" if args.resume else "w") if args.log else None
 
     def log(msg: str) -> None:
         print(msg, flush=True, file=sys.stderr if args.json else sys.stdout)
@@ -30,7 +42,9 @@ def _cmd_train(args) -> int:
             log_file.write(msg + "\n")
             log_file.flush()
 
-    result = train(cfg, log)
+    result = train(cfg, log, resume=args.resume, time_limit_s=None if args.time_limit is None else 60 * args.time_limit)
+    if result.get("stopped"):
+        print(f"stopped; continue with the same command and --resume ({result['resume']})")
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "history"}, indent=1))
     if args.log:
@@ -82,6 +96,19 @@ def add_parser(sub) -> None:
     p.add_argument("--epochs", type=positive_int, nargs=3, default=None, help="epochs per stage")
     p.add_argument("--generated", default=None,
                    help="a yoho make-scenes folder whose scenes join the training pairs")
+    p.add_argument("--generated-kinds", nargs="+", default=list(GENERATED_KINDS), choices=GENERATED_KINDS,
+                   help="which of the generated scenes train (default: all; 'room' alone holds no development "
+                        "scene, so one pre-training on it serves every fold)")
+    p.add_argument("--generated-only", action="store_true",
+                   help="a pre-training stage: only the generated scenes train; the 3DMatch-layout pairs "
+                        "validate (the held-out scene's, or all of them), the RGB-D and bunny pairs are left out")
+    p.add_argument("--init", default=None,
+                   help="start from this checkpoint (the .pt written beside every trained .npz): fine-tuning "
+                        "after a pre-training stage")
+    p.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
+                   help="stop after the first epoch that ends past this many minutes; --resume continues")
+    p.add_argument("--resume", action="store_true",
+                   help="continue a stopped training from the state beside --out (OUT.resume.pt)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
     p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")

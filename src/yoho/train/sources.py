@@ -19,6 +19,10 @@ from yoho.icp import IcpCloud, prepare_icp_cloud, refine_icp
 from yoho.pointops import capped_subset, voxel_downsample
 from yoho.train.scanner import overlap
 
+GENERATED_KINDS = ("rescan", "room")
+"""The kinds of scene ``yoho make-scenes`` writes (``scene.json`` "kind"): re-scans of the
+development scenes, and procedural rooms (which hold no development scene)."""
+
 
 @dataclass
 class FragmentPair:
@@ -53,11 +57,13 @@ def threedmatch_pairs(root: Path, scenes: list[str] | None, benchmarks=("3DMatch
     return out
 
 
-def generated_pairs(root: Path, held_out: str | None, max_pairs_per_scene: int | None = None) -> list[FragmentPair]:
+def generated_pairs(root: Path, held_out: str | None, max_pairs_per_scene: int | None = None,
+                    kinds: tuple[str, ...] | None = None) -> list[FragmentPair]:
     """The pairs of a ``yoho make-scenes`` folder (both benchmarks; at most ``max_pairs_per_scene``
     of each scene, evenly spread), less every scene made from
     the real scene ``held_out`` (its ``scene.json`` records it as ``source_scene``): a fold's
-    held-out scene reaches its training neither as itself nor as a re-scan."""
+    held-out scene reaches its training neither as itself nor as a re-scan. ``kinds``: only
+    the scenes of these kinds (``scene.json`` "kind": "rescan", "room"); None: all."""
     import json
 
     frag_root = Path(root) / "fragments"
@@ -65,8 +71,8 @@ def generated_pairs(root: Path, held_out: str | None, max_pairs_per_scene: int |
         raise InputError(f"{root}: not a yoho make-scenes folder (no fragments/)")
     keep = []
     for meta in sorted(frag_root.glob("*/scene.json")):
-        source = json.loads(meta.read_text()).get("source_scene")
-        if held_out is None or source != held_out:
+        card = json.loads(meta.read_text())
+        if (held_out is None or card.get("source_scene") != held_out) and (kinds is None or card.get("kind") in kinds):
             keep.append(meta.parent.name)
     pairs = threedmatch_pairs(Path(root), keep)
     if not max_pairs_per_scene:

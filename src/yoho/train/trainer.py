@@ -30,8 +30,8 @@ from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotation
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
 from yoho.train.models import DEFAULT_ARCH, MULTIPLICATION_T, YohoModel, export_weights
-from yoho.train.sources import (FragmentPair, bunny_pairs, generated_pairs, icp_shifts_from_truth, rgbd_pairs,
-                                threedmatch_pairs)
+from yoho.train.sources import (GENERATED_KINDS, FragmentPair, bunny_pairs, generated_pairs, icp_shifts_from_truth,
+                                rgbd_pairs, threedmatch_pairs)
 
 LAMBDA_DESCRIPTOR = 5.0
 
@@ -62,6 +62,15 @@ class TrainConfig:
     # pairs, less the re-scans of the held-out scene. "": none.
     generated: str = ""
     generated_pairs_per_scene: int = 0  # at most this many pairs of each generated scene (0: all)
+    # The kinds of generated scenes that train: "rescan" (of the development scenes), "room"
+    # (procedural rooms, which hold no development scene: one pre-training serves every fold).
+    generated_kinds: tuple[str, ...] = GENERATED_KINDS
+    # False: the 3DMatch-layout pairs of data_root do not train (a pre-training stage on the
+    # generated scenes); they validate instead, the held-out scene's or, without one, all.
+    use_match: bool = True
+    # A checkpoint (.pt, written beside every trained .npz) whose weights this training starts
+    # from: fine-tuning after a pre-training stage. "": from scratch.
+    init: str = ""
     val_patches_per_pair: int = 48
     epochs: tuple[int, int, int] = (1, 1, 1)
     batch_size: int = 128
@@ -78,6 +87,11 @@ class TrainConfig:
 
     def __post_init__(self):
         PatchConfig(**self.patch)  # a bad patch setting fails here (ValueError / TypeError), before the work
+        self.generated_kinds = tuple(self.generated_kinds)
+        unknown = set(self.generated_kinds) - set(GENERATED_KINDS)
+        if unknown or not self.generated_kinds:
+            raise ValueError(f"generated_kinds must be some of {', '.join(GENERATED_KINDS)}, got "
+                             f"{', '.join(self.generated_kinds) or 'none'}")
         if not self.max_icp_shift >= 0:
             raise ValueError(f"max_icp_shift must be >= 0 metres, got {self.max_icp_shift}")
 
@@ -325,6 +339,8 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
     all_pairs = threedmatch_pairs(match_root, None, max_pairs_per_scene=limit)
     val = [p for p in all_pairs if cfg.val_scene and p.group == cfg.val_scene]
     train = [p for p in all_pairs if not (cfg.val_scene and p.group == cfg.val_scene)]
+    if not cfg.use_match:  # pre-training: the real pairs only validate
+        val, train = (val or train), []
     log(f"3DMatch-layout pairs: {len(train)} train, {len(val)} validation ({match_root})")
     if cfg.use_rgbd:
         rgbd_root = next((p for p in sorted(root.iterdir()) if p.is_dir() and any(p.glob("*/frame-*.depth.png"))), None)
@@ -339,7 +355,8 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
             train += extra[:4] if cfg.quick else extra
             log(f"bunny pairs (x20): {len(extra)} ({bunny_root})")
     if cfg.generated:
-        extra = generated_pairs(Path(cfg.generated).expanduser(), cfg.val_scene, cfg.generated_pairs_per_scene or None)
+        extra = generated_pairs(Path(cfg.generated).expanduser(), cfg.val_scene, cfg.generated_pairs_per_scene or None,
+                                cfg.generated_kinds)
         train += extra[:8] if cfg.quick else extra
         log(f"generated pairs: {len(extra)} from {len({p.group for p in extra})} scenes ({cfg.generated})")
     if cfg.max_icp_shift > 0:
@@ -355,14 +372,62 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
     return train, val
 
 
-def train(cfg: TrainConfig, log=print) -> dict:
-    """Run all three stages and export numpy weights to ``cfg.out``; returns the log."""
+def checkpoint_path(out: str | Path) -> Path:
+    """The torch checkpoint written beside the weights ``out`` (.npz): the model's state, for
+    ``TrainConfig.init``."""
+    return Path(out).with_suffix(".pt")
+
+
+def resume_path(out: str | Path) -> Path:
+    """Where a training to ``out`` keeps its state after every epoch, for ``train(resume=True)``."""
+    return Path(out).with_suffix(".resume.pt")
+
+
+def _file_sha1(path: str | Path) -> str:
+    import hashlib
+
+    return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
+
+
+def load_init(model: YohoModel, path: str | Path) -> None:
+    """Load the weights of the checkpoint ``path`` (:func:`checkpoint_path`) into ``model``;
+    ValueError when it was trained with another architecture or patch encoding."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if state["arch"] != model.arch:
+        raise ValueError(f"{path}: trained with another architecture or patch encoding than this training's "
+                         f"({json.dumps(state['arch'], sort_keys=True)} against {json.dumps(model.arch, sort_keys=True)})")
+    model.load_state_dict(state["model"])
+
+
+def check_init(cfg: TrainConfig) -> None:
+    """A one-line error (SystemExit) for an ``init`` checkpoint that is missing, before any work."""
+    if cfg.init and not Path(cfg.init).is_file():
+        raise SystemExit(f"yoho train: init checkpoint {cfg.init} not found (a .pt written beside a trained .npz)")
+
+
+def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float | None = None) -> dict:
+    """Run all three stages and export numpy weights to ``cfg.out`` and the model's checkpoint
+    beside it (:func:`checkpoint_path`); returns the log.
+
+    After every epoch the state (model, optimiser, schedule, history) goes to
+    :func:`resume_path`; with ``resume`` a training continues from there, with the same result
+    as an uninterrupted one (the patch pairs are drawn again from the same seeds). With
+    ``time_limit_s`` it stops after the first epoch that ends past that many seconds and
+    returns ``{"stopped": True, ...}``: one part of a long (pre-)training.
+    """
+    check_init(cfg)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     rng = np.random.default_rng(cfg.seed)
     t_start = time.time()
     patch = PatchConfig(**cfg.patch)
     ycfg = YohoConfig(patch_reference=patch)
+    saved = None
+    if resume and resume_path(cfg.out).exists():
+        saved = torch.load(resume_path(cfg.out), map_location="cpu", weights_only=False)
+        if saved["train_config"] != json.loads(json.dumps(asdict(cfg))):
+            raise SystemExit(f"yoho train: {resume_path(cfg.out)} belongs to another training configuration; "
+                             "remove it to start again")
     train_pairs, val_pairs = _collect_pairs(cfg, log)
     per_pair = 8 if cfg.quick else cfg.patches_per_pair
     val_per_pair = 8 if cfg.quick else cfg.val_patches_per_pair
@@ -379,20 +444,38 @@ def train(cfg: TrainConfig, log=print) -> dict:
         f"{len(seen_data['g'])} fresh of training pairs ({time.time() - t_start:.0f} s)")
     arch = {**DEFAULT_ARCH, **cfg.arch, "bin_features": patch.bin_features, "patch": asdict(patch)}
     model = YohoModel(arch)
+    if cfg.init:
+        load_init(model, cfg.init)
+        log(f"started from {cfg.init}")
     history = []
     epochs = (1, 1, 1) if cfg.quick else cfg.epochs
+    done = (0, 0)  # (stage, epochs of it) finished
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        history, done = saved["history"], tuple(saved["done"])
+        if done[0] >= 1:  # the point network was frozen after the backbone stage
+            for data in (train_data, val_data, seen_data):
+                _bin_learned_channels(model, data)
+        log(f"resumed from {resume_path(cfg.out)} after stage {done[0] + 1} epoch {done[1]}")
     # the point network of the learned channels trains with the backbone, in stage 1
     first = [model.backbone] + ([model.point_mlp] if model.point_mlp is not None else [])
     parts = [torch.nn.ModuleList(first), model.embedder, model.regressor]
     n = len(train_data["g"])
     steps_per_epoch = max(1, n // cfg.batch_size)
     for stage, (name, module) in enumerate(zip(("backbone", "embedder", "regressor"), parts)):
+        if stage < done[0]:
+            continue
         for other in parts:
             other.requires_grad_(other is module)
         opt = torch.optim.Adam(module.parameters(), lr=cfg.lr[stage])
         sched = torch.optim.lr_scheduler.StepLR(
             opt, step_size=max(1, int(cfg.decay_every * steps_per_epoch)), gamma=0.5)
-        for epoch in range(epochs[stage]):
+        first_epoch = 0
+        if saved is not None and stage == done[0] and done[1] > 0:  # resumed inside this stage
+            opt.load_state_dict(saved["optimizer"])
+            sched.load_state_dict(saved["schedule"])
+            first_epoch = done[1]
+        for epoch in range(first_epoch, epochs[stage]):
             model.train()
             for other in parts:  # frozen stages keep their BatchNorm statistics
                 if other is not module:
@@ -418,6 +501,16 @@ def train(cfg: TrainConfig, log=print) -> dict:
                      "elapsed_s": round(time.time() - t_start, 1), **val, **on_train}
             history.append(entry)
             log(json.dumps(entry))
+            last = epoch + 1 == epochs[stage]
+            # the state after this epoch; at a stage's end, the start of the next one
+            done = (stage + 1, 0) if last else (stage, epoch + 1)
+            torch.save({"train_config": json.loads(json.dumps(asdict(cfg))), "model": model.state_dict(),
+                        "optimizer": opt.state_dict(), "schedule": sched.state_dict(), "history": history,
+                        "done": list(done)}, resume_path(cfg.out))
+            if time_limit_s is not None and time.time() - t_start > time_limit_s and done[0] < len(parts):
+                log(f"stopped after stage {stage + 1} epoch {epoch + 1} ({time.time() - t_start:.0f} s); "
+                    f"continue with resume ({resume_path(cfg.out)})")
+                return {"stopped": True, "history": history, "resume": str(resume_path(cfg.out))}
         if stage == 0:
             for data in (train_data, val_data, seen_data):
                 _bin_learned_channels(model, data)
@@ -434,8 +527,12 @@ def train(cfg: TrainConfig, log=print) -> dict:
         from yoho.train.generate import dataset_tag
 
         meta["generated_tag"] = dataset_tag(cfg.generated)
+    if cfg.init:
+        meta["init_sha1"] = _file_sha1(cfg.init)
     Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
     export_weights(model, cfg.out, meta)
+    torch.save({"arch": model.arch, "model": model.state_dict(), "meta": meta}, checkpoint_path(cfg.out))
+    resume_path(cfg.out).unlink(missing_ok=True)
     log(f"wrote {cfg.out} ({time.time() - t_start:.0f} s); validation {json.dumps(final_val)}; "
         f"on fresh patches of training pairs {json.dumps(final_seen)}")
     return {"history": history, **meta}
