@@ -34,6 +34,8 @@ def _cmd_train(args) -> int:
         raise InputError(str(exc)) from None
     if args.epochs:
         cfg.epochs = tuple(args.epochs)
+    if args.patches_per_pair:
+        cfg.patches_per_pair = args.patches_per_pair
     log_file = open(args.log, "a" if args.resume else "w") if args.log else None
 
     def log(msg: str) -> None:
@@ -94,6 +96,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output weights .npz")
     p.add_argument("--val-scene", default=None, help="3DMatch scene held out for validation")
     p.add_argument("--epochs", type=positive_int, nargs=3, default=None, help="epochs per stage")
+    p.add_argument("--patches-per-pair", type=positive_int, default=None,
+                   help="patch pairs drawn from each fragment pair (default: the shipped recipe's)")
     p.add_argument("--generated", default=None,
                    help="a yoho make-scenes folder whose scenes join the training pairs")
     p.add_argument("--generated-kinds", nargs="+", default=list(GENERATED_KINDS), choices=GENERATED_KINDS,
