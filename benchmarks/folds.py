@@ -110,12 +110,22 @@ def recipe_hash(recipe: dict) -> str:
     return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
 
 
+def repository_path(path: str) -> str:
+    """``path`` relative to the repository when it lies inside it (as recipes name files), else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(ROOT.parent))
+    except ValueError:
+        return path
+
+
 def stored_recipe(weights: Path) -> dict:
     """The resolved recipe that trained ``weights`` (from the train_config the weights carry),
     fields the trainer has gained since filled with today's defaults."""
     with np.load(weights) as data:
         config = json.loads(str(data["config"]))
     train_config = {k: v for k, v in config["train_config"].items() if k not in RUN_FIELDS}
+    if train_config.get("init"):  # recipes name their start checkpoint relative to the repository
+        train_config["init"] = repository_path(train_config["init"])
     if train_config.get("generated") and not config.get("generated_tag"):
         raise InputError(f"{weights}: trained on generated scenes without recording their tag")
     return resolve_recipe(train_config, config.get("generated_tag"))
@@ -164,6 +174,8 @@ def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder
     if not allow_training:
         raise InputError(f"{out}: no stored fold model (--stored-only)")
     overrides = locate_generated(overrides, generated)
+    if overrides.get("init"):  # a recipe's start checkpoint, relative to the repository, from any folder
+        overrides = {**overrides, "init": str(ROOT.parent / overrides["init"])}
     t0 = time.perf_counter()
     out.parent.mkdir(parents=True, exist_ok=True)
     cfg = TrainConfig(data_root=data_root, out=str(out), val_scene=scene, **overrides)

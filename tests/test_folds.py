@@ -76,6 +76,15 @@ def test_a_recipe_is_named_by_what_it_resolves_to():
         folds.resolve_recipe({"no_such_field": 1})
 
 
+def test_a_start_checkpoint_is_named_relative_to_the_repository(tmp_path):
+    """A recipe names its init checkpoint relative to the repository; the absolute path a fold
+    training is given maps back to it, so the stored model matches its recipe's hash."""
+    name = "benchmarks/weights/pretrain/x.pt"
+    assert folds.repository_path(str(folds.ROOT.parent / name)) == name
+    assert folds.repository_path(str(tmp_path / "x.pt")) == str(tmp_path / "x.pt")
+    assert folds.recipe_hash(folds.resolve_recipe({"init": name})) != folds.recipe_hash(folds.resolve_recipe({}))
+
+
 def _fake_scenes(root: Path, tags: dict[str, str]) -> Path:
     for name, tag in tags.items():
         (root / "fragments" / name).mkdir(parents=True)
