@@ -413,8 +413,8 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", default="shipped", help="recipe compared against (a name; 'none': no comparison)")
     ap.add_argument("--folds", nargs="*", default=None, help="held-out scenes (default: every development scene)")
     ap.add_argument("--screen", action="store_true",
-                    help="the cheap screen: only the fold with the most pairs, seed 0 (judge by FMR, IR and "
-                         "correct matches; TRAINING.md has its agreement with the full yardstick)")
+                    help="the cheap screen: only the fold with the most pairs, seed 0 (judge by its RR "
+                         "difference; it ranked four recipes as the four folds do: TRAINING.md)")
     ap.add_argument("--generated", default=None,
                     help="the yoho make-scenes folder of a recipe that trains on generated scenes (named in the "
                          "recipe by their tag, scenes:TAG)")
