@@ -254,7 +254,7 @@ def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
 def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
     """A training stopped after every epoch (a time limit of 0 s: inside the first stage, then
     at a stage's end) and resumed from its state writes the same weights as one that ran
-    through; a missing init checkpoint fails before any work."""
+    through; a missing init checkpoint and an unwritable output fail before any work."""
     pytest.importorskip("torch")
     from yoho.train.trainer import TrainConfig, resume_path, train
 
@@ -279,5 +279,8 @@ def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
     assert not resume_path(tmp_path / "parts.npz").exists()
     with pytest.raises(SystemExit, match="init checkpoint"):
         train(config("x.npz", init=str(tmp_path / "missing.pt")), lambda m: None)
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(SystemExit, match="cannot write to"):
+        train(config("a_file/x.npz"), lambda m: None)
     with pytest.raises(ValueError, match="generated_kinds"):
         config("x.npz", generated_kinds=("castle",))

@@ -416,6 +416,11 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
     returns ``{"stopped": True, ...}``: one part of a long (pre-)training.
     """
     check_init(cfg)
+    try:  # the state after every epoch goes beside the output: an unwritable folder fails now
+        Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        why = "not a folder" if Path(cfg.out).parent.exists() else exc.strerror
+        raise SystemExit(f"yoho train: cannot write to {Path(cfg.out).parent} ({why})") from None
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     rng = np.random.default_rng(cfg.seed)
@@ -423,6 +428,8 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
     patch = PatchConfig(**cfg.patch)
     ycfg = YohoConfig(patch_reference=patch)
     saved = None
+    if resume and not resume_path(cfg.out).exists():
+        log(f"no saved state at {resume_path(cfg.out)}: starting from the beginning")
     if resume and resume_path(cfg.out).exists():
         saved = torch.load(resume_path(cfg.out), map_location="cpu", weights_only=False)
         if saved["train_config"] != json.loads(json.dumps(asdict(cfg))):
@@ -529,7 +536,6 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
         meta["generated_tag"] = dataset_tag(cfg.generated)
     if cfg.init:
         meta["init_sha1"] = _file_sha1(cfg.init)
-    Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
     export_weights(model, cfg.out, meta)
     torch.save({"arch": model.arch, "model": model.state_dict(), "meta": meta}, checkpoint_path(cfg.out))
     resume_path(cfg.out).unlink(missing_ok=True)
