@@ -57,13 +57,23 @@ FIGURES = ("RR", "RR_icp", "FMR", "IR")  # the paired figures, per pair
 GENERATED_PREFIX = "scenes:"  # a recipe's generated scenes, by their make-scenes dataset tag
 
 
-def resolve_recipe(overrides: dict, generated_tag: str | None = None) -> dict:
+INIT_PREFIX = "sha1:"  # a recipe's start checkpoint, by the sha1 of its file
+
+
+def init_file(path: str) -> Path:
+    """A recipe's start checkpoint: relative paths are relative to the repository."""
+    return Path(path) if Path(path).is_absolute() else ROOT.parent / path
+
+
+def resolve_recipe(overrides: dict, generated_tag: str | None = None, init_sha1: str | None = None) -> dict:
     """The full training recipe: ``TrainConfig`` with ``overrides``, less the per-run fields
     (data, output, held-out scene), as JSON-ready values. A make-scenes folder (``generated``)
     is named by what it holds, ``scenes:TAG`` (:func:`yoho.train.generate.dataset_tag`, or
-    ``generated_tag`` when given: the one a trained model recorded), not by its path. Raises
-    ValueError / TypeError / InputError for a bad override, before any work."""
-    from yoho.train.trainer import TrainConfig
+    ``generated_tag`` when given: the one a trained model recorded), not by its path; a start
+    checkpoint (``init``) likewise, ``sha1:HASH`` of its file (or ``init_sha1``, the one a
+    trained model recorded). Raises ValueError / TypeError / InputError for a bad override, or
+    a missing checkpoint, before any work."""
+    from yoho.train.trainer import TrainConfig, file_sha1
 
     cfg = TrainConfig(data_root="", out="", **overrides)
     recipe = json.loads(json.dumps({k: v for k, v in dataclasses.asdict(cfg).items() if k not in RUN_FIELDS}))
@@ -71,6 +81,10 @@ def resolve_recipe(overrides: dict, generated_tag: str | None = None) -> dict:
         from yoho.train.generate import dataset_tag
 
         recipe["generated"] = GENERATED_PREFIX + (generated_tag or dataset_tag(recipe["generated"]))
+    if recipe["init"] and not recipe["init"].startswith(INIT_PREFIX):
+        if init_sha1 is None and not init_file(recipe["init"]).is_file():
+            raise InputError(f"init checkpoint {recipe['init']} not found")
+        recipe["init"] = INIT_PREFIX + (init_sha1 or file_sha1(init_file(recipe["init"])))
     return recipe
 
 
@@ -110,25 +124,17 @@ def recipe_hash(recipe: dict) -> str:
     return hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def repository_path(path: str) -> str:
-    """``path`` relative to the repository when it lies inside it (as recipes name files), else as given."""
-    try:
-        return str(Path(path).resolve().relative_to(ROOT.parent))
-    except ValueError:
-        return path
-
-
 def stored_recipe(weights: Path) -> dict:
     """The resolved recipe that trained ``weights`` (from the train_config the weights carry),
     fields the trainer has gained since filled with today's defaults."""
     with np.load(weights) as data:
         config = json.loads(str(data["config"]))
     train_config = {k: v for k, v in config["train_config"].items() if k not in RUN_FIELDS}
-    if train_config.get("init"):  # recipes name their start checkpoint relative to the repository
-        train_config["init"] = repository_path(train_config["init"])
+    if train_config.get("init") and not config.get("init_sha1"):
+        raise InputError(f"{weights}: trained from a checkpoint without recording its sha1")
     if train_config.get("generated") and not config.get("generated_tag"):
         raise InputError(f"{weights}: trained on generated scenes without recording their tag")
-    return resolve_recipe(train_config, config.get("generated_tag"))
+    return resolve_recipe(train_config, config.get("generated_tag"), config.get("init_sha1"))
 
 
 def write_recipe_card(folder: Path, name: str, recipe: dict) -> None:
@@ -175,7 +181,7 @@ def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder
         raise InputError(f"{out}: no stored fold model (--stored-only)")
     overrides = locate_generated(overrides, generated)
     if overrides.get("init"):  # a recipe's start checkpoint, relative to the repository, from any folder
-        overrides = {**overrides, "init": str(ROOT.parent / overrides["init"])}
+        overrides = {**overrides, "init": str(init_file(overrides["init"]))}
     t0 = time.perf_counter()
     out.parent.mkdir(parents=True, exist_ok=True)
     cfg = TrainConfig(data_root=data_root, out=str(out), val_scene=scene, **overrides)

@@ -76,13 +76,23 @@ def test_a_recipe_is_named_by_what_it_resolves_to():
         folds.resolve_recipe({"no_such_field": 1})
 
 
-def test_a_start_checkpoint_is_named_relative_to_the_repository(tmp_path):
-    """A recipe names its init checkpoint relative to the repository; the absolute path a fold
-    training is given maps back to it, so the stored model matches its recipe's hash."""
-    name = "benchmarks/weights/pretrain/x.pt"
-    assert folds.repository_path(str(folds.ROOT.parent / name)) == name
-    assert folds.repository_path(str(tmp_path / "x.pt")) == str(tmp_path / "x.pt")
-    assert folds.recipe_hash(folds.resolve_recipe({"init": name})) != folds.recipe_hash(folds.resolve_recipe({}))
+def test_a_start_checkpoint_names_a_recipe_by_its_content(tmp_path):
+    """A recipe's init checkpoint is named by the sha1 of its file, wherever it lies (relative
+    paths are relative to the repository), as a trained model records it; a missing one fails
+    before any work."""
+    from yoho.errors import InputError
+    from yoho.train.trainer import file_sha1
+
+    (tmp_path / "a.pt").write_bytes(b"one")
+    (tmp_path / "b.pt").write_bytes(b"one")
+    (tmp_path / "c.pt").write_bytes(b"two")
+    a, b, c = (folds.resolve_recipe({"init": str(tmp_path / n)}) for n in ("a.pt", "b.pt", "c.pt"))
+    assert a == b and a["init"] == "sha1:" + file_sha1(tmp_path / "a.pt")
+    assert folds.recipe_hash(a) != folds.recipe_hash(c) != folds.recipe_hash(folds.resolve_recipe({}))
+    assert folds.resolve_recipe({"init": "/elsewhere/a.pt"}, init_sha1=file_sha1(tmp_path / "a.pt")) == a
+    assert folds.init_file("benchmarks/x.pt") == folds.ROOT.parent / "benchmarks" / "x.pt"
+    with pytest.raises(InputError, match="not found"):
+        folds.resolve_recipe({"init": str(tmp_path / "missing.pt")})
 
 
 def _fake_scenes(root: Path, tags: dict[str, str]) -> Path:

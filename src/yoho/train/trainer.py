@@ -383,7 +383,8 @@ def resume_path(out: str | Path) -> Path:
     return Path(out).with_suffix(".resume.pt")
 
 
-def _file_sha1(path: str | Path) -> str:
+def file_sha1(path: str | Path) -> str:
+    """The first 12 hex digits of the sha1 of a file (how a trained model names its init checkpoint)."""
     import hashlib
 
     return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
@@ -535,7 +536,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
 
         meta["generated_tag"] = dataset_tag(cfg.generated)
     if cfg.init:
-        meta["init_sha1"] = _file_sha1(cfg.init)
+        meta["init_sha1"] = file_sha1(cfg.init)
     export_weights(model, cfg.out, meta)
     torch.save({"arch": model.arch, "model": model.state_dict(), "meta": meta}, checkpoint_path(cfg.out))
     resume_path(cfg.out).unlink(missing_ok=True)
