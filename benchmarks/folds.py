@@ -42,6 +42,7 @@ from yoho.benchmark import DEFAULT_CACHE, run_benchmark
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.metrics import FMR_INLIER_RATIO, paired_bootstrap
+from yoho.train.sources import GENERATED_KINDS
 
 ROOT = Path(__file__).resolve().parent
 RECIPES = ROOT / "recipes.json"
@@ -113,7 +114,7 @@ def locate_generated(overrides: dict, folder: str | None) -> dict:
 # committed fold models still sit under their recipes' hashes (which a new option missing here
 # would break).
 INERT = {"keypoint_jitter": 0.0, "batch_pairs": 0, "negative_radius": 0.0, "max_icp_shift": 0.0,
-         "generated": "", "generated_pairs_per_scene": 0, "generated_kinds": ["rescan", "room"],
+         "generated": "", "generated_pairs_per_scene": 0, "generated_kinds": list(GENERATED_KINDS),
          "use_match": True, "init": ""}
 
 

@@ -428,14 +428,15 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
     t_start = time.time()
     patch = PatchConfig(**cfg.patch)
     ycfg = YohoConfig(patch_reference=patch)
+    config = json.loads(json.dumps(asdict(cfg)))  # as the resumable state records it
     saved = None
-    if resume and not resume_path(cfg.out).exists():
-        log(f"no saved state at {resume_path(cfg.out)}: starting from the beginning")
     if resume and resume_path(cfg.out).exists():
         saved = torch.load(resume_path(cfg.out), map_location="cpu", weights_only=False)
-        if saved["train_config"] != json.loads(json.dumps(asdict(cfg))):
+        if saved["train_config"] != config:
             raise SystemExit(f"yoho train: {resume_path(cfg.out)} belongs to another training configuration; "
                              "remove it to start again")
+    elif resume:
+        log(f"no saved state at {resume_path(cfg.out)}: starting from the beginning")
     train_pairs, val_pairs = _collect_pairs(cfg, log)
     per_pair = 8 if cfg.quick else cfg.patches_per_pair
     val_per_pair = 8 if cfg.quick else cfg.val_patches_per_pair
@@ -512,7 +513,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
             last = epoch + 1 == epochs[stage]
             # the state after this epoch; at a stage's end, the start of the next one
             done = (stage + 1, 0) if last else (stage, epoch + 1)
-            torch.save({"train_config": json.loads(json.dumps(asdict(cfg))), "model": model.state_dict(),
+            torch.save({"train_config": config, "model": model.state_dict(),
                         "optimizer": opt.state_dict(), "schedule": sched.state_dict(), "history": history,
                         "done": list(done)}, resume_path(cfg.out))
             if time_limit_s is not None and time.time() - t_start > time_limit_s and done[0] < len(parts):
