@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from yoho.geometry import invert_transform, make_transform, random_rotations, transform_errors
-from yoho.posegraph import Edge, SOLVERS, solve_multiview, triangle_support
+from yoho.posegraph import Edge, SOLVERS, grow_clusters, solve_multiview, triangle_support
 
 AVAILABLE = ["irls"]
 try:
@@ -193,10 +193,10 @@ def test_scattered_wrong_registrations_do_not_outvote_a_confident_right_one():
     _check_poses(res, truth, range(9), rte_max=0.1)  # the groups' noise meets across one edge
 
 
-def test_a_coherent_alternative_keeps_the_groups_apart():
-    """The same, but the three wrong registrations agree with each other: the second group
-    turned 180 degrees about the vertical, as a symmetric room gives. One confident edge
-    against a consistent alternative is no evidence either way: two components."""
+def _turned_alternative(weight, between=((0, 6), (2, 7), (3, 8))):
+    """The two groups of :func:`_two_rooms` with their confident right edge, and edges of
+    ``weight`` between the scans ``between`` that agree with each other: the second group
+    turned 180 degrees about the vertical, as a symmetric room gives."""
     rng = np.random.default_rng(5)
     truth, inside, right = _two_rooms(rng)
     flip = make_transform(Rotation.from_euler("z", 180, degrees=True).as_matrix(), np.array([0.5, 0.0, 0.0]))
@@ -204,13 +204,29 @@ def test_a_coherent_alternative_keeps_the_groups_apart():
 
     def wrong_edge(a, b):  # maps b into a under the turned placement of group B
         T_0_b = B_in_A_wrong @ invert_transform(truth[5]) @ truth[b]
-        return Edge(a, b, invert_transform(invert_transform(truth[0]) @ truth[a]) @ T_0_b, 0.6)
+        return Edge(a, b, invert_transform(invert_transform(truth[0]) @ truth[a]) @ T_0_b, weight)
 
-    res = solve_multiview(9, inside + [right] + [wrong_edge(a, b) for a, b in ((0, 6), (2, 7), (3, 8))],
-                          threshold=0.3)
+    return truth, inside + [right] + [wrong_edge(a, b) for a, b in between]
+
+
+def test_a_confident_alternative_as_heavy_keeps_the_groups_apart():
+    """One confident edge against a confident edge of the same weight that places the group
+    turned is no evidence either way: two components, each right in its own frame."""
+    truth, edges = _turned_alternative(0.9, between=((0, 6),))
+    res = solve_multiview(9, edges, threshold=0.3)
     assert res.anchors == [0, 5] and res.component == [0] * 5 + [1] * 4
     _check_poses(res, truth, range(5))
     _check_poses(res, truth, range(5, 9), anchor=5)
+
+
+def test_a_coherent_doubtful_alternative_does_not_veto_a_confident_join():
+    """The same alternative from doubtful edges (0.6, below CONTRADICTING_WEIGHT) does not
+    stand against the confident right edge, however many agree (a room turned that way is the
+    free-space test's to refuse: tests/test_visibility.py): one component, placed right."""
+    truth, edges = _turned_alternative(0.6)
+    res = solve_multiview(9, edges, threshold=0.3)
+    assert res.component == [0] * 9
+    _check_poses(res, truth, range(9), rte_max=0.1)
 
 
 def test_a_confident_edge_to_an_unplaced_scan_does_not_unplace_its_neighbour():
@@ -230,3 +246,26 @@ def test_a_confident_edge_to_an_unplaced_scan_does_not_unplace_its_neighbour():
     elsewhere = Edge(2, 5, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.9)
     res = solve_multiview(7, edges + [right, to_six, elsewhere], threshold=0.3)
     assert res.component[5] is None and ("elsewhere" in res.reasons[5] or "outweighed" in res.reasons[5])
+
+
+def test_a_cluster_bent_along_a_chain_is_straightened_before_the_next_join():
+    """Scans 0-3 along a corridor, each chain edge turned 0.03 rad the same way; a right loop
+    edge 0-3 and two right edges to scan 4. Unrefined, the bent cluster places scan 3 0.18 off,
+    so the two right edges to scan 4 disagree and it stays out; straightened after each join,
+    scan 4 joins and every pose lies near the truth."""
+    truth = [make_transform(np.eye(3), np.array([float(k), 0.0, 0.0])) for k in range(5)]
+    turn = make_transform(Rotation.from_rotvec([0.0, 0.0, 0.03]).as_matrix(), np.zeros(3))
+
+    def rel(a, b):
+        return invert_transform(truth[a]) @ truth[b]
+
+    edges = [Edge(k, k + 1, rel(k, k + 1) @ turn, 0.9) for k in range(3)]
+    edges += [Edge(0, 3, rel(0, 3), 0.9), Edge(3, 4, rel(3, 4), 0.9), Edge(0, 4, rel(0, 4), 0.9)]
+    order = list(range(len(edges)))
+    bent = grow_clusters(5, edges, order, 0.2, 1.0, refine_joins=False)
+    assert [sorted(c) for c in bent] == [[0, 1, 2, 3]]
+    straight = grow_clusters(5, edges, order, 0.2, 1.0, refine_joins=True)
+    assert [sorted(c) for c in straight] == [[0, 1, 2, 3, 4]]
+    for k, T in straight[0].items():
+        rot_deg, shift = transform_errors(T, truth[k])
+        assert rot_deg < 1.5 and shift < 0.05, (k, rot_deg, shift)

@@ -12,7 +12,9 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
    and clusters into rigid clusters; a join needs a confident agreeing edge among the cross
    edges, and more agreeing weight than weight against it. Given a free-space test
    (:mod:`yoho.visibility`), a join must also not put one scan's surface into the space
-   another scan's sensor saw through.
+   another scan's sensor saw through. After each join the cluster is straightened by the
+   refinement of step 3 over the edges inside it, so that errors added up along a chain do not
+   turn away the right edges of the next join.
 3. **Iteratively reweighted least squares over every edge** of the component: rotations
    first (chordal averaging, linear in the rotations, then projected onto SO(3)), then
    translations (linear given the rotations). Each edge's weight is its own weight times a
@@ -59,10 +61,15 @@ TRUSTED_TRIANGLE_WEIGHT = 0.5
 the smaller weight of its other two edges; :func:`triangle_support`), or when its own weight
 reaches ``single_edge_weight``."""
 
-CONTRADICTING_WEIGHT = 0.5
-"""A disagreeing edge of at least this weight proposes an alternative placement
-(:func:`best_alternative`), against which a join, or a scan held by a single agreeing edge,
-must weigh more: one registration against another is no check."""
+CONTRADICTING_WEIGHT = 0.8
+"""A disagreeing edge of at least this weight (one confident enough to place a scan alone)
+proposes an alternative placement (:func:`best_alternative`), against which a join, or a scan
+held by a single agreeing edge, must weigh more: one registration against another is no check.
+Doubtful edges (below it) do not veto, however many agree: on the development scenes a coherent
+doubtful alternative was as often the truth (hotel_umd3) as a flat turned 90 degrees (home_at,
+13 registrations of 0.50-0.68 against two right ones of 0.96-0.99). A symmetric room joined
+turned is refused by the free-space test instead (:mod:`yoho.visibility`); at 0.5 home_at's
+groups stayed apart (benchmarks/RESULTS.md)."""
 
 
 MAX_JOIN_CONFLICT = 0.05
@@ -234,7 +241,7 @@ def join_conflict(conflict: Conflict, A: list[int], B: list[int], pose: list[NDA
 
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT, conflict: Conflict | None = None,
-                  max_conflict: float = MAX_JOIN_CONFLICT) -> list[dict[int, NDArray]]:
+                  max_conflict: float = MAX_JOIN_CONFLICT, refine_joins: bool = True) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
     checked against every edge between the two clusters.
 
@@ -252,6 +259,11 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     ways; :mod:`yoho.visibility`), a join that puts more than ``max_conflict`` of the points
     its scan pairs see into each other's free space (:func:`join_conflict`) is refused: a
     symmetric room joined turned fits its walls but fills the space its sensors saw through.
+
+    With ``refine_joins``, each joined cluster's poses are refined by :func:`irls` over every
+    edge inside it before the next join is weighed: a cluster grown along a chain of edges
+    bends (each edge's error adds up along it), and its far scans then disagree with right
+    cross edges that a straightened cluster would accept.
 
     Returns:
         The clusters of two or more nodes: node -> (4, 4) pose in the frame of the cluster's
@@ -286,6 +298,12 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
             pose[m] = T_AB @ pose[m]
             cluster[m] = A
         members[A] += members.pop(B)
+        if refine_joins and len(members[A]) > 2:
+            inside = [f for f, g in enumerate(edges) if g.a != g.b and cluster[g.a] == A and cluster[g.b] == A]
+            if len(inside) >= len(members[A]):  # a loop: something to straighten
+                refined = irls({m: pose[m] for m in members[A]}, A, edges, inside, threshold, length_scale)
+                for m, T in refined.items():
+                    pose[m] = T
     out = []
     for root in sorted(members):
         if len(members[root]) < 2:
@@ -398,7 +416,7 @@ def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: 
 
 def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                     solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
-                    conflict: Conflict | None = None) -> PoseGraphResult:
+                    conflict: Conflict | None = None, refine_joins: bool = True) -> PoseGraphResult:
     """Place ``n`` nodes from ``edges`` by components (see the module docstring).
 
     Args:
@@ -409,6 +427,8 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
         single_edge_weight: see :data:`SINGLE_EDGE_WEIGHT`.
         conflict: the free-space test that every join must pass (:func:`grow_clusters`); None:
             no such test.
+        refine_joins: straighten each cluster by :func:`irls` after every join
+            (:func:`grow_clusters`).
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
@@ -419,7 +439,8 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                if e.a != e.b and (tri_weight[k] >= TRUSTED_TRIANGLE_WEIGHT or e.weight >= single_edge_weight)]
     order = sorted(trusted, key=lambda k: (-tri_weight[k], -weights[k], k))
     poses: list[NDArray | None] = [None] * n
-    for start in grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict):
+    for start in grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict,
+                               refine_joins=refine_joins):
         root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
