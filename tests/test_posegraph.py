@@ -269,3 +269,20 @@ def test_a_cluster_bent_along_a_chain_is_straightened_before_the_next_join():
     for k, T in straight[0].items():
         rot_deg, shift = transform_errors(T, truth[k])
         assert rot_deg < 1.5 and shift < 0.05, (k, rot_deg, shift)
+
+
+def test_doubtful_registrations_that_agree_still_stand_against_a_single_scan():
+    """Scan 5 hangs on one confident right edge (0.9) to the ring; two doubtful edges (0.6)
+    from other ring scans agree with each other on another place for it. A scan joining alone
+    has no loop to check it, so they outweigh the one (CONTRADICTING_WEIGHT_SCAN): unplaced,
+    with the reason; the ring stays placed."""
+    truth, edges = scene_graph(n=5, steps=(1, 2))
+    rng = np.random.default_rng(4)
+    truth = truth + [make_transform(random_rotations(1, rng)[0], rng.uniform(-3, 3, 3))]
+    right = Edge(4, 5, invert_transform(truth[4]) @ truth[5], 0.9)
+    elsewhere = make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)) @ truth[5]  # world pose
+    doubtful = [Edge(a, 5, invert_transform(truth[a]) @ elsewhere, 0.6) for a in (1, 2)]
+    res = solve_multiview(6, edges + [right] + doubtful, threshold=0.3)
+    assert res.component[:5] == [0] * 5 and res.component[5] is None and 5 in res.reasons
+    alone = solve_multiview(6, edges + [right], threshold=0.3)
+    assert alone.component[5] == 0 and alone.weak[5]  # without them it is placed, weakly

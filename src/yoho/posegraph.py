@@ -62,14 +62,20 @@ the smaller weight of its other two edges; :func:`triangle_support`), or when it
 reaches ``single_edge_weight``."""
 
 CONTRADICTING_WEIGHT = 0.8
-"""A disagreeing edge of at least this weight (one confident enough to place a scan alone)
-proposes an alternative placement (:func:`best_alternative`), against which a join, or a scan
-held by a single agreeing edge, must weigh more: one registration against another is no check.
-Doubtful edges (below it) do not veto, however many agree: on the development scenes a coherent
-doubtful alternative was as often the truth (hotel_umd3) as a flat turned 90 degrees (home_at,
-13 registrations of 0.50-0.68 against two right ones of 0.96-0.99). A symmetric room joined
-turned is refused by the free-space test instead (:mod:`yoho.visibility`); at 0.5 home_at's
-groups stayed apart (benchmarks/RESULTS.md)."""
+"""Against a join of two clusters, a disagreeing edge of at least this weight (one confident
+enough to place a scan alone) proposes an alternative placement (:func:`best_alternative`),
+which the join must outweigh: one registration against another is no check. Doubtful edges do
+not veto such a join, however many agree: on the development scenes a coherent doubtful
+alternative was as often the truth (hotel_umd3) as a flat turned 90 degrees (home_at, 13
+registrations of 0.50-0.68 against two right ones of 0.96-0.99). Two clusters joined turned
+(a symmetric room) are refused by the free-space test over all their scan pairs instead
+(:mod:`yoho.visibility`)."""
+
+CONTRADICTING_WEIGHT_SCAN = 0.5
+"""The same for a single scan, joining a cluster or held by one agreeing edge at the end: it has
+no loop and little free-space evidence of its own, so any edge more likely right than wrong
+that places it elsewhere proposes an alternative (a scan of hotel_umd3 was placed 180 degrees
+turned at 0.8)."""
 
 
 MAX_JOIN_CONFLICT = 0.05
@@ -205,20 +211,20 @@ def _agrees(T: NDArray, U: NDArray, threshold: float, length_scale: float) -> bo
 
 
 def best_alternative(cross: list[tuple[int, NDArray, NDArray]], agreeing: set[int], weights: NDArray,
-                     threshold: float, length_scale: float) -> float:
+                     threshold: float, length_scale: float, min_weight: float = CONTRADICTING_WEIGHT) -> float:
     """The weight of the best-supported placement of cluster B in cluster A's frame other than
     the one the edges ``agreeing`` support.
 
     ``cross`` lists the edges between the clusters as (edge, Q, P): Q places the edge's scan of
     B in A's frame, P is that scan's pose in B's frame, so the edge puts B at Q P^-1. Every
-    disagreeing edge of at least ``CONTRADICTING_WEIGHT`` proposes its placement; its support is
+    disagreeing edge of at least ``min_weight`` proposes its placement; its support is
     the summed weight of the disagreeing edges that agree with it. Wrong registrations scatter
     (each wrong its own way) and count one by one; a coherent alternative (a symmetric room
     taken 180 degrees turned, seen from many scans) gathers them all."""
     others = [(f, Q, P) for f, Q, P in cross if f not in agreeing]
     best = 0.0
     for f, Q, P in others:
-        if weights[f] < CONTRADICTING_WEIGHT:
+        if weights[f] < min_weight:
             continue
         B_in_A = Q @ invert_transform(P)
         support = sum(weights[h] for h, Qh, Ph in others if _agrees(Qh, B_in_A @ Ph, threshold, length_scale))
@@ -287,7 +293,11 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
             T = g.T_a_b if pa == g.a else invert_transform(g.T_a_b)  # maps pb into pa
             cross.append((f, pose[pa] @ T, pose[pb]))
         agree = [f for f, Q, P in cross if _agrees(Q, T_AB @ P, threshold, length_scale)]
-        against = best_alternative(cross, set(agree), weights, threshold, length_scale)
+        # a scan joining alone has no loop and no free-space evidence beyond its own edges:
+        # any registration more likely right than wrong that places it elsewhere stands against
+        alone = len(members[A]) == 1 or len(members[B]) == 1
+        against = best_alternative(cross, set(agree), weights, threshold, length_scale,
+                                   CONTRADICTING_WEIGHT_SCAN if alone else CONTRADICTING_WEIGHT)
         held = float(weights[agree].sum()) if agree else 0.0
         strongest = float(weights[agree].max()) if agree else 0.0
         if not (strongest >= single_edge_weight and held > against):
@@ -467,7 +477,8 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                 if poses[j] is not None:
                     T = edges[k].T_a_b if edges[k].a == j else invert_transform(edges[k].T_a_b)  # maps i into j
                     proposals.append((k, poses[j] @ T, np.eye(4)))
-            against = best_alternative(proposals, set(mine), weights, threshold, length_scale) if len(mine) == 1 else 0.0
+            against = best_alternative(proposals, set(mine), weights, threshold, length_scale,
+                                       CONTRADICTING_WEIGHT_SCAN) if len(mine) == 1 else 0.0
             if (len(mine) >= 2 and held >= single_edge_weight) or (
                     len(mine) == 1 and weights[mine[0]] >= single_edge_weight and weights[mine[0]] > against):
                 weak[i] = len(mine) == 1
