@@ -12,7 +12,12 @@ over pairs and as the mean over folds:
 * the median count of correct mutual matches per RR pair;
 * the held-out against training-pair validation of every fold model (the gap);
 * the paired difference from the baseline recipe (default: the shipped one), pair by pair and
-  averaged over seeds, with a bootstrap 95 % interval that resamples pairs within each fold.
+  averaged over seeds, with a bootstrap 95 % interval that resamples pairs within each fold;
+* the same intervals widened by the spread between two trainings of one recipe, which the pairs
+  do not see (each fold model is one training): measured on the stored fold models of the
+  recipes in ``recipes.json`` that differ by their training seed alone (shipped and
+  shipped-seed1, ...), and combined in quadrature (:func:`widen`). The verdict is read from
+  these where such twins are stored.
 
     python benchmarks/folds.py --data ../shared/data --recipe 128x3 --workers 2
 
@@ -327,6 +332,84 @@ def verdict(diff: dict) -> str:
     return "tie"
 
 
+def mean_difference(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, fig: str) -> float | None:
+    """The candidate's minus the baseline's ``fig`` averaged over the pairs of ``benchmarks``
+    both scored (None: no such pair)."""
+    keys = [k for k in base.keys() & cand.keys() if k[0] in benchmarks and fig in base[k]]
+    return float(np.mean([cand[k][fig] - base[k][fig] for k in keys])) if keys else None
+
+
+SPREAD_SCOPES = {"3DMatch": ("3DMatch",), "3DLoMatch": ("3DLoMatch",), "both": BENCHMARKS}
+
+
+def seed_twins(recipes: dict[str, dict]) -> list[tuple[str, str]]:
+    """The pairs of named recipes that resolve to the same recipe but for the training seed."""
+    resolved = {}
+    for name in sorted(recipes):
+        try:
+            r = resolve_recipe(recipes[name]["set"])
+        except (ValueError, TypeError, InputError):  # e.g. a start checkpoint not in this clone
+            continue
+        resolved[name] = (r.pop("seed"), r)
+    names = sorted(resolved)
+    return [(a, b) for k, a in enumerate(names) for b in names[k + 1:]
+            if resolved[a][0] != resolved[b][0] and resolved[a][1] == resolved[b][1]]
+
+
+def training_spread(recipes: dict[str, dict], scenes: list[str], weights_dir: Path, records_dir: Path) -> dict | None:
+    """The spread between two trainings of one recipe, from what is stored: for every pair of
+    seed twins (:func:`seed_twins`) and every fold of ``scenes`` where both have a fold model and
+    records of evaluation seed 0, the paired difference over that fold's pairs, per figure and
+    scope ("3DMatch", "3DLoMatch", "both"). ``sd``: their root mean square, the standard
+    deviation of the difference between two fold models trained alike (its evaluation noise
+    on those pairs included). None when no fold has such a pair."""
+    samples = []
+    for a, b in seed_twins(recipes):
+        for scene in scenes:
+            figures = []
+            for name in (a, b):
+                weights = fold_weights(resolve_recipe(recipes[name]["set"]), scene, weights_dir)
+                if not weights.exists():
+                    break
+                stored = read_records(records_path(weights, scene, 0, records_dir), _weights_sha1(weights))
+                if stored is None:
+                    break
+                figures.append(per_pair(stored))
+            if len(figures) < 2:
+                continue
+            diff = {scope: {f: mean_difference(figures[0], figures[1], benches, f) for f in FIGURES}
+                    for scope, benches in SPREAD_SCOPES.items()}
+            samples.append({"recipes": [a, b], "fold": scene, "diff": diff})
+    if not samples:
+        return None
+    sd = {scope: {f: float(np.sqrt(np.mean([x["diff"][scope][f] ** 2 for x in samples
+                                             if x["diff"][scope][f] is not None] or [np.nan])))
+                  for f in FIGURES} for scope in SPREAD_SCOPES}
+    return {"samples": samples, "sd": sd}
+
+
+def widen(diffs: dict[str, dict], spread: dict, fold_pairs: dict[str, dict[str, int]]) -> dict[str, dict]:
+    """The paired intervals of ``diffs`` (scope -> figure -> diff, low, high) widened by the
+    training spread: each side's half-width combined in quadrature with 1.96 times the spread
+    of the scope's mean, ``sd`` x sqrt(sum of the folds' squared weights), every fold's model a
+    training of its own. Weights: each fold's share of the scope's pairs (``fold_pairs``: fold
+    -> benchmark -> pairs), or an equal share for a "mean of scenes" scope."""
+    out = {}
+    for scope, diff in diffs.items():
+        benches = [b for b in BENCHMARKS if scope.startswith(b)] or list(BENCHMARKS)
+        base_scope = benches[0] if len(benches) == 1 else "both"
+        counts = np.array([sum(p.get(b, 0) for b in benches) for p in fold_pairs.values()], dtype=np.float64)
+        counts = counts[counts > 0]
+        w = np.full(len(counts), 1.0 / len(counts)) if scope.endswith("mean of scenes") else counts / counts.sum()
+        scale = float(np.sqrt(np.sum(w ** 2)))
+        out[scope] = {}
+        for f, x in diff.items():
+            extra = 1.96 * spread["sd"][base_scope][f] * scale
+            out[scope][f] = {**x, "low": x["diff"] - float(np.hypot(x["diff"] - x["low"], extra)),
+                             "high": x["diff"] + float(np.hypot(x["high"] - x["diff"], extra))}
+    return out
+
+
 def gap(train_json: Path) -> dict | None:
     """Held-out against fresh-training-pair validation of a fold model (top-1, coarse
     rotation, residual degrees); None where the training did not record it."""
@@ -372,7 +455,18 @@ def render(report: dict) -> str:
         lines.append("|---|---|---|---|---|")
         for scope, diff in p["diffs"].items():
             lines.append(f"| {scope} | " + " | ".join(_fmt_diff(diff[f]) for f in FIGURES) + " |")
-        lines.append(f"verdict (both benchmarks pooled): {p['verdict']}")
+        if p.get("diffs_with_spread"):
+            sd = p["training_spread"]["sd"]["both"]
+            lines.append(f"\nwith the spread between two trainings of one recipe ({len(p['training_spread']['samples'])} "
+                         "stored pairs of seed twins; sd of a fold-model difference, both benchmarks: "
+                         + ", ".join(f"{f} {100 * sd[f]:.1f}" for f in FIGURES) + " points):")
+            lines.append("| pairs of | RR none | RR icp | FMR | IR |")
+            lines.append("|---|---|---|---|---|")
+            for scope, diff in p["diffs_with_spread"].items():
+                lines.append(f"| {scope} | " + " | ".join(_fmt_diff(diff[f]) for f in FIGURES) + " |")
+            lines.append(f"verdict over pairs alone: {p['verdict_over_pairs']}")
+        lines.append(f"verdict (both benchmarks pooled{', with the training spread' if p.get('diffs_with_spread') else ''}): "
+                     f"{p['verdict']}")
     lines.append(f"time: training {report['time']['train_s']:.0f} s, evaluation "
                  f"{report['time']['evaluate_s']:.0f} s (0 where stored results were reused)")
     return "\n".join(lines)
@@ -500,6 +594,13 @@ def main(argv=None) -> int:
                 diffs[f"{b}, mean of scenes"] = paired(base_pairs, pairs, (b,), args.bootstrap, 0, per_scene=True)
             report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
+            spread = training_spread(recipes, scenes, args.weights_dir, args.records_dir)
+            if spread is not None:
+                fold_pairs = {s: {b: report["folds"][s][b]["n_rr_pairs"] for b in BENCHMARKS} for s in scenes}
+                wide = widen(diffs, spread, fold_pairs)
+                report["paired"].update({"training_spread": spread, "diffs_with_spread": wide,
+                                         "verdict_over_pairs": report["paired"]["verdict"],
+                                         "verdict": verdict(wide["both"])})
     report["wall_s"] = time.perf_counter() - t0
     print(render(report))
     write_report(out, report)

@@ -185,6 +185,28 @@ def test_paired_difference_and_verdict():
     assert folds.paired(base, better, ("3DLoMatch",), n_boot=500, seed=0)["RR"]["n"] == 0
 
 
+def test_seed_twins_differ_by_the_training_seed_alone():
+    recipes = {"a": {"set": {}}, "b": {"set": {"seed": 1}}, "c": {"set": {"patches_per_pair": 128}},
+               "d": {"set": {"patches_per_pair": 128, "seed": 2}}, "e": {"set": {"seed": 0}}}
+    assert folds.seed_twins(recipes) == [("a", "b"), ("b", "e"), ("c", "d")]  # a and e are one recipe
+
+
+def test_the_training_spread_widens_the_intervals_in_quadrature():
+    diffs = {"both": {f: {"diff": 0.02, "low": 0.005, "high": 0.04, "n": 100} for f in folds.FIGURES},
+             "3DMatch, mean of scenes": {f: {"diff": 0.02, "low": 0.005, "high": 0.04, "n": 50} for f in folds.FIGURES}}
+    sd = {scope: {f: 0.01 for f in folds.FIGURES} for scope in folds.SPREAD_SCOPES}
+    fold_pairs = {"x": {"3DMatch": 30, "3DLoMatch": 30}, "y": {"3DMatch": 10, "3DLoMatch": 10}}
+    wide = folds.widen(diffs, {"sd": sd}, fold_pairs)
+    scale = np.sqrt(0.75 ** 2 + 0.25 ** 2)  # the folds' shares of the pooled pairs
+    extra = 1.96 * 0.01 * scale
+    assert wide["both"]["RR"]["low"] == pytest.approx(0.02 - np.hypot(0.015, extra))
+    assert wide["both"]["RR"]["high"] == pytest.approx(0.02 + np.hypot(0.02, extra))
+    assert wide["both"]["RR"]["diff"] == 0.02  # the estimate itself does not move
+    extra_mean = 1.96 * 0.01 * np.sqrt(0.5)  # the mean of scenes: equal shares
+    assert wide["3DMatch, mean of scenes"]["IR"]["low"] == pytest.approx(0.02 - np.hypot(0.015, extra_mean))
+    assert folds.verdict(diffs["both"]) == "better" and folds.verdict(wide["both"]) == "tie"
+
+
 def test_stored_records_are_reused_only_for_their_own_weights(tmp_path):
     path = tmp_path / "scene.seed0.jsonl.gz"
     folds.write_records(path, {"weights_sha1": "abc"}, [{"x": 1}, {"x": 2}])
