@@ -303,6 +303,14 @@ def summarise(records: list[dict]) -> dict:
     return out
 
 
+def _differences(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, fig: str
+                 ) -> tuple[list[tuple], np.ndarray]:
+    """The pairs of ``benchmarks`` both scored with ``fig`` (sorted) and the candidate's minus
+    the baseline's figure on each."""
+    keys = sorted(k for k in base.keys() & cand.keys() if k[0] in benchmarks and fig in base[k])
+    return keys, np.array([cand[k][fig] - base[k][fig] for k in keys])
+
+
 def paired(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, n_boot: int, seed: int,
            per_scene: bool = False) -> dict:
     """The candidate's minus the baseline's figures over the pairs both scored (per-pair means
@@ -312,8 +320,7 @@ def paired(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, n_boot:
     instead of the mean over pairs."""
     out = {}
     for fig in FIGURES:
-        keys = sorted(k for k in base.keys() & cand.keys() if k[0] in benchmarks and fig in base[k])
-        d = np.array([cand[k][fig] - base[k][fig] for k in keys])
+        keys, d = _differences(base, cand, benchmarks, fig)
         mean, low, high = paired_bootstrap(d, np.array([k[1] for k in keys]), n_boot=n_boot, seed=seed,
                                            per_stratum=per_scene)
         out[fig] = {"diff": mean, "low": low, "high": high, "n": len(keys)}
@@ -335,8 +342,8 @@ def verdict(diff: dict) -> str:
 def mean_difference(base: dict[tuple, dict], cand: dict[tuple, dict], benchmarks, fig: str) -> float | None:
     """The candidate's minus the baseline's ``fig`` averaged over the pairs of ``benchmarks``
     both scored (None: no such pair)."""
-    keys = [k for k in base.keys() & cand.keys() if k[0] in benchmarks and fig in base[k]]
-    return float(np.mean([cand[k][fig] - base[k][fig] for k in keys])) if keys else None
+    _, d = _differences(base, cand, benchmarks, fig)
+    return float(d.mean()) if len(d) else None
 
 
 SPREAD_SCOPES = {"3DMatch": ("3DMatch",), "3DLoMatch": ("3DLoMatch",), "both": BENCHMARKS}
@@ -365,10 +372,11 @@ def training_spread(recipes: dict[str, dict], scenes: list[str], weights_dir: Pa
     on those pairs included). None when no fold has such a pair."""
     samples = []
     for a, b in seed_twins(recipes):
+        twins = [resolve_recipe(recipes[name]["set"]) for name in (a, b)]  # once, not per fold
         for scene in scenes:
             figures = []
-            for name in (a, b):
-                weights = fold_weights(resolve_recipe(recipes[name]["set"]), scene, weights_dir)
+            for recipe in twins:
+                weights = fold_weights(recipe, scene, weights_dir)
                 if not weights.exists():
                     break
                 stored = read_records(records_path(weights, scene, 0, records_dir), _weights_sha1(weights))
