@@ -35,9 +35,9 @@ from common import write_report
 from yoho.confidence import Evidence, assess
 from yoho.datasets import load_benchmark
 from yoho.geometry import invert_transform, transform_errors
-from yoho.multiway import PairRecord, merge_scans, place_scans
+from yoho.multiway import PairRecord, join_components, merge_scans, place_scans
 from yoho.nn import DEFAULT_WEIGHTS
-from yoho.pipeline import REFERENCE_VOXEL
+from yoho.pipeline import REFERENCE_VOXEL, YohoConfig
 
 CORRECT = (5.0, 0.2)  # degrees, metres
 WRONG = (15.0, 0.5)
@@ -55,9 +55,11 @@ def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refin
 
 
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
-                pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None):
+                pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
+                join: bool = True):
     """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
-    registrations kept under ``pairs_dir``: (MergeResult, fragment ids, clouds, seconds,
+    registrations kept under ``pairs_dir`` (the component joins, ``join``, are made again from
+    them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
     registered here)."""
     ids = ids if ids is not None else scene.fragment_ids()
     ids = ids[:first] if first else ids
@@ -70,15 +72,19 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
             if p.evidence:
                 verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL)
                 p.confidence, p.confident = verdict.confidence, verdict.confident
+        pairs = [p for p in pairs if p.round < 2]  # joins are made again, from today's components
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
+        if join:
+            res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL), "yoho-o", weights, refine, seed,
+                                  solver)
         registered = False
     else:
-        res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine)
+        res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join)
         registered = True
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)
             cached.write_text(json.dumps({"scene": scene.name, "fragments": ids,
-                                          "pairs": [p.to_dict() for p in res.pairs]}) + "\n")
+                                          "pairs": [p.to_dict() for p in res.pairs if p.round < 2]}) + "\n")
     return res, ids, clouds, time.perf_counter() - t0, registered
 
 

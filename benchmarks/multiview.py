@@ -9,7 +9,8 @@ components, fails. Reported per scene and as the mean over scenes: RR of both be
 pairs lost to an unplaced or split scan, the fraction of scans placed (in the scene, and in
 any component), the rotation and translation error ECDF of the RR pairs, time and peak memory,
 and the same for the first round of registrations alone (the merge before scans left outside
-get more candidates: ``first_round``);
+get more candidates: ``first_round``) and for all pairwise registrations without the component
+joins (``before_joins``: :func:`yoho.multiway.join_components`);
 with ``--pair-icp`` also the RR after re-registering every placed pair by ICP started at its
 merged pose (how many pairs the merge turns right that way).
 
@@ -151,6 +152,8 @@ def main(argv=None) -> int:
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids)
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
+        before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)
+        joins = [p for p in res.pairs if p.round == 2]
         row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights) == name
                if weights else False, "n_fragments": len(ids),
                "placed_in_scene": float(np.mean(res.connected)),
@@ -166,18 +169,24 @@ def main(argv=None) -> int:
 
         row["first_round"] = {"placed_in_scene": float(np.mean(first.connected)), "components": len(first.anchors),
                               "n_pairs": sum(p.round == 0 for p in res.pairs)}
-        row["n_pairs_registered"] = len(res.pairs)
+        row["before_joins"] = {"placed_in_scene": float(np.mean(before.connected)), "components": len(before.anchors)}
+        row["joins"] = [{"a": ids[p.a], "b": ids[p.b], "confidence": p.confidence, "num_inliers": p.num_inliers,
+                         "used": any(res.pairs[k] is p for k in res.edges_used)} for p in joins]
+        row["n_pairs_registered"] = len(res.pairs) - len(joins)
         for b, scene in per_bench.items():
             one = type(benches[b])(benches[b].root, b, [scene])
             row[b] = score_pairs(res, ids, one, icp_cloud if args.pair_icp else None)
             row["first_round"][b] = {k: v for k, v in score_pairs(first, ids, one).items() if k != "pairs"}
+            row["before_joins"][b] = {k: v for k, v in score_pairs(before, ids, one).items() if k != "pairs"}
         out["scenes"][name] = row
         print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
               f"({row['components']} components): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
               f"{row['3DMatch']['lost_unplaced']} + {row['3DMatch']['lost_split']} of {row['3DMatch']['n_rr_pairs']}), "
               f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s; first round alone "
               f"{row['first_round']['placed_in_scene']:.2f} placed, RR {row['first_round']['3DMatch']['RR']:.3f} / "
-              f"{row['first_round'].get('3DLoMatch', {}).get('RR', float('nan')):.3f}"
+              f"{row['first_round'].get('3DLoMatch', {}).get('RR', float('nan')):.3f}; without the "
+              f"{len(joins)} component joins RR {row['before_joins']['3DMatch']['RR']:.3f} / "
+              f"{row['before_joins'].get('3DLoMatch', {}).get('RR', float('nan')):.3f}"
               + (f"; ICP from the merged poses RR {row['3DMatch']['RR_icp']:.3f} / "
                  f"{row.get('3DLoMatch', {}).get('RR_icp', float('nan')):.3f}" if args.pair_icp else ""), flush=True)
     rows = out["scenes"].values()
@@ -186,8 +195,8 @@ def main(argv=None) -> int:
         out["mean"].update({f"RR_icp_{b}": float(np.mean([r[b]["RR_icp"] for r in rows if b in r]))
                             for b in BENCHMARKS})
     out["mean"]["placed_in_scene"] = float(np.mean([r["placed_in_scene"] for r in rows]))
-    out["mean"]["first_round"] = {f"RR_{b}": float(np.mean([r["first_round"][b]["RR"] for r in rows if b in r]))
-                                  for b in BENCHMARKS}
+    for part in ("first_round", "before_joins"):
+        out["mean"][part] = {f"RR_{b}": float(np.mean([r[part][b]["RR"] for r in rows if b in r])) for b in BENCHMARKS}
     out["wall_s"] = time.perf_counter() - t_all
     print(f"mean over {len(out['scenes'])} scenes: RR 3DMatch {out['mean']['RR_3DMatch']:.3f}, "
           f"3DLoMatch {out['mean']['RR_3DLoMatch']:.3f}; placed {out['mean']['placed_in_scene']:.2f}")

@@ -206,6 +206,29 @@ def test_merge_places_the_largest_component_and_lists_the_rest(rng):
         assert rre < 1.0 and rte < 0.03
 
 
+def test_join_components_registers_a_group_and_a_scan_onto_the_scene(rng):
+    """Five scans: two groups with no registration between them, and a scan with none at all.
+    The first solve leaves two components and an unplaced scan; registering the group's merged
+    cloud and the scan onto the scene's cloud places all five right, each join recorded as a
+    round-2 registration from the scene's first scan."""
+    from yoho.geometry import invert_transform
+    from yoho.multiway import join_components, place_scans
+    from yoho.pipeline import YohoConfig
+
+    poses, clouds = _room_scans(n=5, step=0.25)
+    records = [r for r in _true_records(poses, 5, rng) if (r.a, r.b) in {(0, 1), (3, 4)}]
+    before = place_scans(clouds, records, 0.025)
+    assert before.component == [0, 0, None, 1, 1]
+    res = join_components(clouds, records, before, YohoConfig(0.025), "yoho-o", None, "icp", 0)
+    assert res.component == [0] * 5 and res.anchors == [0]
+    joins = [p for p in res.pairs if p.round == 2]
+    assert [(p.a, p.b) for p in joins] == [(0, 3), (0, 2)] and all(p.confident for p in joins)
+    for k in range(5):
+        rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
+        assert rre < 2.0 and rte < 0.05, (k, rre, rte)
+    assert join_components(clouds, res.pairs, res, YohoConfig(0.025), "yoho-o", None, "icp", 0) is res
+
+
 def test_merge_fails_fast_on_unwritable_outputs_and_missing_extras(tmp_path, monkeypatch, capsys):
     """Before any work: --poses into a missing folder, --out a folder, --plot without
     matplotlib are one-line errors (exit 2), not a traceback after the merge."""

@@ -13,6 +13,8 @@ components are listed in their own frames, and every scan left out has a reason.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import functools
 import tempfile
 from dataclasses import dataclass, field
@@ -42,6 +44,8 @@ LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many vox
 MIN_EDGE_INLIERS = 3  # a registration with fewer inliers is no estimate and enters no graph
 MIN_EDGE_WEIGHT = 1e-3  # confidences are floored here as edge weights
 FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the free-space test
+JOIN_MIN_SCANS = 2  # a further component of at least this many scans is registered onto the scene whole
+JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a component's cloud: the scans' own count per scan, up to this
 
 
 def check_solver(name: str) -> None:
@@ -69,7 +73,8 @@ class PairRecord:
     confident: bool  # confidence >= the confidence threshold
     icp_rmse: float | None = None
     evidence: dict = field(default_factory=dict)  # yoho.confidence.Evidence as a dict
-    round: int = 0  # 0: a first candidate; 1: registered for a scan the first solve left out
+    round: int = 0  # 0: a first candidate; 1: registered for a scan the first solve left out;
+    # 2: a further component or an unplaced scan registered onto the scene's cloud (join_components)
 
     def to_dict(self) -> dict:
         return {"a": self.a, "b": self.b, "T_a_b": self.T_a_b.tolist(), "num_inliers": self.num_inliers,
@@ -183,8 +188,8 @@ def check_merge_method(method: str) -> None:
 def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float | str = REFERENCE_VOXEL,
                 iters: int | None = None, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls", free_space: bool = True,
-                top_k: int = 10, retry_k: int = 10, progress: bool = False, workers: int = 1,
-                scheduler: str | None = None) -> MergeResult:
+                top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
+                workers: int = 1, scheduler: str | None = None) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -199,6 +204,9 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         retry_k: beyond ``ALL_PAIRS_UP_TO`` scans, every scan the first solve leaves outside
             the scene is registered with its next ``retry_k`` most similar scans too, and the
             graph is solved again with all registrations (0: one round).
+        join: register every further component of ``JOIN_MIN_SCANS`` or more scans and every
+            unplaced scan onto the scene's cloud, and solve again with those registrations
+            (:func:`join_components`).
         progress: show progress bars (features, pairs).
         workers, scheduler: run feature extraction and the pairwise registrations on local
             processes or on a Dask cluster (:mod:`yoho.parallel`); the result is the same.
@@ -238,8 +246,70 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 retried = register(more)
                 for p in retried:
                     p.round = 1
-                result = place_scans(clouds, pairs + retried, voxel_size, solver, free_space)
+                pairs = pairs + retried
+                result = place_scans(clouds, pairs, voxel_size, solver, free_space)
+        if join:
+            result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
+                                     free_space, run)
         return result
+
+
+def component_cloud(clouds: list[NDArray], result: MergeResult, c: int, voxel_size: float) -> NDArray[np.float64]:
+    """The scans of component ``c`` of ``result`` in the frame of its first scan, as one cloud
+    (M, 3), voxel-downsampled at ``voxel_size``."""
+    placed = [apply_transform(result.T_component_scan[k], cloud) for k, cloud in enumerate(clouds)
+              if result.component[k] == c]
+    return voxel_downsample(np.concatenate(placed), voxel_size)
+
+
+def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: MergeResult, cfg: YohoConfig,
+                    method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
+                    free_space: bool = True, run=None) -> MergeResult:
+    """Register what the solve left outside the scene onto the scene as one cloud: each further
+    component of ``JOIN_MIN_SCANS`` or more scans, merged into one cloud, and each unplaced scan.
+    The scene's cloud and the components' have the scans' keypoint count per scan (up to
+    ``JOIN_MAX_KEYPOINTS``). The pose graph is then solved again over ``pairs`` and these
+    registrations (``round`` 2, from the scene's first scan to the component's first scan or
+    the unplaced scan).
+
+    A component is what a consistent group of scans agrees on, but the registrations between
+    two groups can all be wrong (low overlap between any two of their scans, or a symmetric room
+    taken turned) while the groups' clouds, each much larger than a scan, overlap well; a scan
+    that overlaps each other scan a little can overlap the scene a lot. A join is evidence like
+    any registration: weighted by its confidence, checked by the free-space test over every
+    scan pair, and outweighed by a better-supported other placement
+    (:func:`yoho.posegraph.grow_clusters`).
+
+    Returns ``result`` unchanged when the scene is empty or everything is in it, else the new
+    solve, whose ``pairs`` end with the joins.
+    """
+    if not result.anchors:
+        return result
+    outside = [(result.anchors[c], component_cloud(clouds, result, c, cfg.voxel_size), size)
+               for c in range(1, len(result.anchors))
+               if (size := sum(k == c for k in result.component)) >= JOIN_MIN_SCANS]
+    outside += [(k, clouds[k], 1) for k, c in enumerate(result.component) if c is None]
+    if not outside:
+        return result
+    parts = [(result.anchors[0], component_cloud(clouds, result, 0, cfg.voxel_size),
+              sum(c == 0 for c in result.component))] + outside
+    with contextlib.ExitStack() as stack:
+        if run is None:
+            run = stack.enter_context(runner(1, None))
+        spill = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="yoho-join-")))
+        jobs = [(weights, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * size, JOIN_MAX_KEYPOINTS)),
+                 cloud, seed, f"scan {b} and its component", str(spill / str(n)), run.parallel)
+                for n, (b, cloud, size) in enumerate(parts)]
+        prepared = run.map(_extract_task, jobs)
+        feats = [run.share(load_spilled(f) if run.scheduler else f) for f, _, _ in prepared]
+        icp = [run.share(c) for _, c, _ in prepared]
+        origins = [o for _, _, o in prepared]
+        todo = [(weights, cfg, method, refine, feats[0], feats[n], icp[0], icp[n], parts[0][0], b, seed,
+                 origins[0], origins[n], False) for n, (b, _, _) in enumerate(parts) if n]
+        joins = run.map(_pair_task, todo)
+    for p in joins:
+        p.round = 2
+    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space)
 
 
 _NETWORKS: dict = {}
@@ -267,9 +337,10 @@ def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str
 
 
 def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,
-               a: int, b: int, seed: int, origin_a: NDArray, origin_b: NDArray) -> PairRecord:
+               a: int, b: int, seed: int, origin_a: NDArray, origin_b: NDArray, sensed: bool = True) -> PairRecord:
     """Register scan b onto scan a (``T_a_b``, between the scans' own frames, computed between
-    their local origins) and assess it."""
+    their local origins) and assess it. ``sensed``: each cloud was taken from the origin of its
+    frame (a scan, not a component's merged cloud), which the free-space evidence needs."""
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
     nets = _networks(weights)
@@ -277,7 +348,8 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify)
     extra = ransac_evidence(nets, fb, fa, corr, res, verify)
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
-    geometry = alignment_evidence(cb, ca, T, res.T_target_source if refine == "icp" else None, -origin_b, -origin_a)
+    geometry = alignment_evidence(cb, ca, T, res.T_target_source if refine == "icp" else None,
+                                  -origin_b if sensed else None, -origin_a if sensed else None)
     evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
     verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
     T = from_local_origins(T, origin_b, origin_a)
