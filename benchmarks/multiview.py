@@ -170,8 +170,12 @@ def main(argv=None) -> int:
         row["first_round"] = {"placed_in_scene": float(np.mean(first.connected)), "components": len(first.anchors),
                               "n_pairs": sum(p.round == 0 for p in res.pairs)}
         row["before_joins"] = {"placed_in_scene": float(np.mean(before.connected)), "components": len(before.anchors)}
+        truth = {k: benches["3DMatch"].fragment_pose(per_bench["3DMatch"], k) for k in ids}
         row["joins"] = [{"a": ids[p.a], "b": ids[p.b], "confidence": p.confidence, "num_inliers": p.num_inliers,
-                         "used": any(res.pairs[k] is p for k in res.edges_used)} for p in joins]
+                         "used": any(res.pairs[k] is p for k in res.edges_used),
+                         **({} if truth[ids[p.a]] is None or truth[ids[p.b]] is None else  # errors against the
+                            dict(zip(("RRE_deg", "RTE_m"), transform_errors(  # fragments' recorded poses
+                                p.T_a_b, invert_transform(truth[ids[p.a]]) @ truth[ids[p.b]]))))} for p in joins]
         row["n_pairs_registered"] = len(res.pairs) - len(joins)
         for b, scene in per_bench.items():
             one = type(benches[b])(benches[b].root, b, [scene])

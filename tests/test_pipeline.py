@@ -207,16 +207,21 @@ def test_merge_places_the_largest_component_and_lists_the_rest(rng):
 
 
 def test_join_components_registers_a_group_and_a_scan_onto_the_scene(rng):
-    """Five scans: two groups with no registration between them, and a scan with none at all.
-    The first solve leaves two components and an unplaced scan; registering the group's merged
-    cloud and the scan onto the scene's cloud places all five right, each join recorded as a
-    round-2 registration from the scene's first scan."""
+    """Five scans: two groups, and a scan, whose registrations with each other found next to
+    nothing. The first solve leaves two components and an unplaced scan; registering the
+    group's merged cloud and the scan onto the merged scans of the scene they share inliers
+    with places all five right, each join recorded as a round-2 registration from the scene's
+    first scan."""
     from yoho.geometry import invert_transform
     from yoho.multiway import join_components, place_scans
     from yoho.pipeline import YohoConfig
 
     poses, clouds = _room_scans(n=5, step=0.25)
+    from yoho.multiway import PairRecord
+
     records = [r for r in _true_records(poses, 5, rng) if (r.a, r.b) in {(0, 1), (3, 4)}]
+    records += [PairRecord(a, b, np.eye(4), 4, 0.001, 0.0, 0.01, False, None)  # found next to nothing
+                for a in range(5) for b in range(a + 1, 5) if (a, b) not in {(0, 1), (3, 4)}]
     before = place_scans(clouds, records, 0.025)
     assert before.component == [0, 0, None, 1, 1]
     res = join_components(clouds, records, before, YohoConfig(0.025), "yoho-o", None, "icp", 0)

@@ -132,6 +132,17 @@ def test_two_components_are_listed_in_their_own_frames():
     assert all(T is None for T in res.T_world_scan[5:])
 
 
+def test_a_registration_between_two_clusters_frames_joins_nothing():
+    """Two clusters are solved each in the frame of its first scan; an edge between them that
+    happens to fit those two arbitrary frames (here an identity registration between the two
+    first scans, of no weight) is no evidence that they belong together."""
+    truth, edges = scene_graph(n=9, steps=(1, 2))
+    edges = [e for e in edges if {e.a, e.b} <= {0, 1, 2, 3, 4} or {e.a, e.b} <= {5, 6, 7, 8}]
+    res = solve_multiview(len(truth), edges + [Edge(0, 5, np.eye(4), 0.01)], threshold=0.3)
+    assert res.anchors == [0, 5] and [res.component[i] for i in range(9)] == [0] * 5 + [1] * 4
+    assert len(edges) not in res.inlier_edges and np.isnan(res.residuals[len(edges)])
+
+
 def test_single_edges_weak_when_confident_unplaced_otherwise():
     truth, edges = scene_graph(n=6)
     edges = [e for e in edges if 5 not in (e.a, e.b)]

@@ -44,8 +44,9 @@ LENGTH_SCALE_VOXELS = 40.0  # a radian of rotation error counts as this many vox
 MIN_EDGE_INLIERS = 3  # a registration with fewer inliers is no estimate and enters no graph
 MIN_EDGE_WEIGHT = 1e-3  # confidences are floored here as edge weights
 FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the free-space test
-JOIN_MIN_SCANS = 2  # a further component of at least this many scans is registered onto the scene whole
-JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a component's cloud: the scans' own count per scan, up to this
+JOIN_MIN_SCANS = 2  # a further component of at least this many scans is joined to the scene as a whole
+JOIN_NEIGHBOURS = 3  # scans of the scene (and of a component) merged into one cloud for a join
+JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count per scan, up to this
 
 
 def check_solver(name: str) -> None:
@@ -254,59 +255,83 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         return result
 
 
-def component_cloud(clouds: list[NDArray], result: MergeResult, c: int, voxel_size: float) -> NDArray[np.float64]:
-    """The scans of component ``c`` of ``result`` in the frame of its first scan, as one cloud
-    (M, 3), voxel-downsampled at ``voxel_size``."""
-    placed = [apply_transform(result.T_component_scan[k], cloud) for k, cloud in enumerate(clouds)
-              if result.component[k] == c]
-    return voxel_downsample(np.concatenate(placed), voxel_size)
+def component_cloud(clouds: list[NDArray], result: MergeResult, scans: list[int], voxel_size: float
+                    ) -> NDArray[np.float64]:
+    """The ``scans`` of one component of ``result``, in the frame of its first scan, as one
+    cloud (M, 3), voxel-downsampled at ``voxel_size``."""
+    return voxel_downsample(np.concatenate([apply_transform(result.T_component_scan[k], clouds[k]) for k in scans]),
+                            voxel_size)
+
+
+def join_neighbours(pairs: list[PairRecord], part: list[int], scene: list[int], count: int = JOIN_NEIGHBOURS
+                    ) -> list[int]:
+    """The ``count`` scans of ``scene`` that overlap the scans ``part`` most, by the inliers of
+    their best registration with any of them (most first; none registered: none)."""
+    best: dict[int, int] = {}
+    members, placed = set(part), set(scene)
+    for p in pairs:
+        for x, y in ((p.a, p.b), (p.b, p.a)):
+            if x in members and y in placed:
+                best[y] = max(best.get(y, 0), p.num_inliers)
+    return sorted(best, key=lambda k: (-best[k], k))[:count]
 
 
 def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: MergeResult, cfg: YohoConfig,
                     method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
                     free_space: bool = True, run=None) -> MergeResult:
-    """Register what the solve left outside the scene onto the scene as one cloud: each further
-    component of ``JOIN_MIN_SCANS`` or more scans, merged into one cloud, and each unplaced scan.
-    The scene's cloud and the components' have the scans' keypoint count per scan (up to
-    ``JOIN_MAX_KEYPOINTS``). The pose graph is then solved again over ``pairs`` and these
-    registrations (``round`` 2, from the scene's first scan to the component's first scan or
-    the unplaced scan).
+    """Register what the solve left outside the scene onto the part of the scene it overlaps,
+    as one cloud each: every further component of ``JOIN_MIN_SCANS`` or more scans and every
+    unplaced scan, onto its ``JOIN_NEIGHBOURS`` scene scans that its registrations found most
+    inliers with (:func:`join_neighbours`), merged in the scene's frame. Of a component, its
+    ``JOIN_NEIGHBOURS`` scans that overlap those most are merged, in the component's frame.
+    Each cloud has the scans' keypoint count per scan (up to ``JOIN_MAX_KEYPOINTS``), so
+    keypoints are as dense as in a scan. The pose graph is then solved again over ``pairs`` and
+    these registrations (``round`` 2, from the scene's first scan to the component's first
+    scan or the unplaced scan).
 
     A component is what a consistent group of scans agrees on, but the registrations between
-    two groups can all be wrong (low overlap between any two of their scans, or a symmetric room
-    taken turned) while the groups' clouds, each much larger than a scan, overlap well; a scan
-    that overlaps each other scan a little can overlap the scene a lot. A join is evidence like
-    any registration: weighted by its confidence, checked by the free-space test over every
-    scan pair, and outweighed by a better-supported other placement
+    two groups can all be wrong (little overlap between any two of their scans, or a symmetric
+    room taken turned) while the clouds of several scans on each side overlap well. A join is
+    evidence like any registration: weighted by its confidence, checked by the free-space test
+    over every scan pair, and outweighed by a better-supported other placement
     (:func:`yoho.posegraph.grow_clusters`).
 
-    Returns ``result`` unchanged when the scene is empty or everything is in it, else the new
-    solve, whose ``pairs`` end with the joins.
+    Returns ``result`` unchanged when nothing outside the scene has a registration with it,
+    else the new solve, whose ``pairs`` end with the joins.
     """
     if not result.anchors:
         return result
-    outside = [(result.anchors[c], component_cloud(clouds, result, c, cfg.voxel_size), size)
-               for c in range(1, len(result.anchors))
-               if (size := sum(k == c for k in result.component)) >= JOIN_MIN_SCANS]
-    outside += [(k, clouds[k], 1) for k, c in enumerate(result.component) if c is None]
-    if not outside:
+    scene = [k for k, c in enumerate(result.component) if c == 0]
+    outside = [[k for k, kc in enumerate(result.component) if kc == c] for c in range(1, len(result.anchors))]
+    outside = [part for part in outside if len(part) >= JOIN_MIN_SCANS]
+    outside += [[k] for k, c in enumerate(result.component) if c is None]
+    todo = [(join_neighbours(pairs, near, part), near) for part in outside
+            if (near := join_neighbours(pairs, part, scene))]  # (its scans that overlap them most, those)
+    if not todo:
         return result
-    parts = [(result.anchors[0], component_cloud(clouds, result, 0, cfg.voxel_size),
-              sum(c == 0 for c in result.component))] + outside
+    # per join, the scene's cloud (in the frame of the scene's first scan) and the part's (in the
+    # frame of its component's first scan, or the unplaced scan's own); T_a_b maps one into the other
+    clouds_to_extract, frames = [], []
+    for part, near in todo:
+        c = result.component[part[0]]
+        clouds_to_extract += [(component_cloud(clouds, result, near, cfg.voxel_size), len(near)),
+                              (clouds[part[0]] if c is None else component_cloud(clouds, result, part, cfg.voxel_size),
+                               len(part))]
+        frames.append(part[0] if c is None else result.anchors[c])
     with contextlib.ExitStack() as stack:
         if run is None:
             run = stack.enter_context(runner(1, None))
         spill = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="yoho-join-")))
-        jobs = [(weights, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * size, JOIN_MAX_KEYPOINTS)),
-                 cloud, seed, f"scan {b} and its component", str(spill / str(n)), run.parallel)
-                for n, (b, cloud, size) in enumerate(parts)]
-        prepared = run.map(_extract_task, jobs)
+        prepared = run.map(_extract_task, [
+            (weights, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * size, JOIN_MAX_KEYPOINTS)),
+             cloud, seed, f"join cloud {n}", str(spill / str(n)), run.parallel)
+            for n, (cloud, size) in enumerate(clouds_to_extract)])
         feats = [run.share(load_spilled(f) if run.scheduler else f) for f, _, _ in prepared]
         icp = [run.share(c) for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
-        todo = [(weights, cfg, method, refine, feats[0], feats[n], icp[0], icp[n], parts[0][0], b, seed,
-                 origins[0], origins[n], False) for n, (b, _, _) in enumerate(parts) if n]
-        joins = run.map(_pair_task, todo)
+        joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[2 * n], feats[2 * n + 1], icp[2 * n],
+                                      icp[2 * n + 1], result.anchors[0], b, seed, origins[2 * n],
+                                      origins[2 * n + 1], False) for n, b in enumerate(frames)])
     for p in joins:
         p.round = 2
     return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space)

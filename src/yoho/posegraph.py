@@ -449,13 +449,15 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                if e.a != e.b and (tri_weight[k] >= TRUSTED_TRIANGLE_WEIGHT or e.weight >= single_edge_weight)]
     order = sorted(trusted, key=lambda k: (-tri_weight[k], -weights[k], k))
     poses: list[NDArray | None] = [None] * n
-    for start in grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict,
-                               refine_joins=refine_joins):
+    cluster = [-1] * n
+    for c, start in enumerate(grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict,
+                                            refine_joins=refine_joins)):
         root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
-            poses[i] = T
+            poses[i], cluster[i] = T, c
     res = edge_residuals(poses, edges, length_scale)
+    res[[k for k, e in enumerate(edges) if cluster[e.a] != cluster[e.b]]] = np.nan  # frames unrelated
     agree = [k for k in range(len(edges)) if res[k] <= threshold]
     reasons: dict[int, str] = {}
     weak = [False] * n
