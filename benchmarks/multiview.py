@@ -171,7 +171,8 @@ def main(argv=None) -> int:
                               "n_pairs": sum(p.round == 0 for p in res.pairs)}
         row["before_joins"] = {"placed_in_scene": float(np.mean(before.connected)), "components": len(before.anchors)}
         truth = {k: benches["3DMatch"].fragment_pose(per_bench["3DMatch"], k) for k in ids}
-        row["joins"] = [{"a": ids[p.a], "b": ids[p.b], "confidence": p.confidence, "num_inliers": p.num_inliers,
+        row["joins"] = [{"a": ids[p.a], "b": ids[p.b], "T_a_b": p.T_a_b.tolist(), "confidence": p.confidence,
+                         "num_inliers": p.num_inliers,
                          "used": any(res.pairs[k] is p for k in res.edges_used),
                          **({} if truth[ids[p.a]] is None or truth[ids[p.b]] is None else  # errors against the
                             dict(zip(("RRE_deg", "RTE_m"), transform_errors(  # fragments' recorded poses

@@ -47,6 +47,12 @@ FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the
 JOIN_MIN_SCANS = 2  # a further component of at least this many scans is joined to the scene as a whole
 JOIN_NEIGHBOURS = 3  # scans of the scene (and of a component) merged into one cloud for a join
 JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count per scan, up to this
+JOIN_MIN_CONFIDENCE = 0.5
+"""A join (:func:`join_components`) enters the graph when at least this confident (more likely
+right than wrong). A doubtful join adds little for, and its mistakes are not independent: in a
+nearly symmetric room the merged clouds fit turned better than two scans do (mit_lab: the joins
+of 0.14-0.30 were the room turned 170-177 degrees, and as support of that turned alternative
+they kept a scan out of the scene)."""
 
 
 def check_solver(name: str) -> None:
@@ -296,8 +302,9 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
     over every scan pair, and outweighed by a better-supported other placement
     (:func:`yoho.posegraph.grow_clusters`).
 
-    Returns ``result`` unchanged when nothing outside the scene has a registration with it,
-    else the new solve, whose ``pairs`` end with the joins.
+    Returns ``result`` unchanged when nothing outside the scene has a registration with it, else
+    the new solve, whose ``pairs`` end with the joins (those below ``JOIN_MIN_CONFIDENCE`` kept
+    out of the graph: :func:`place_scans`).
     """
     if not result.anchors:
         return result
@@ -408,14 +415,15 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
                 solver: str = "irls", free_space: bool = True) -> MergeResult:
     """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
 
-    Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge, weighted by its
-    confidence; lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``,
-    ``LENGTH_SCALE_VOXELS``). With ``free_space`` (each scan's sensor at its frame's origin), no
+    Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge (a join of
+    :func:`join_components` only from ``JOIN_MIN_CONFIDENCE``), weighted by its confidence;
+    lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``, ``LENGTH_SCALE_VOXELS``). With ``free_space`` (each scan's sensor at its frame's origin), no
     join of the solve may put one scan's surface into the space another scan's sensor saw
     through (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
     check_solver(solver)
     n = len(clouds)
-    usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS]
+    usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
+              and (p.round < 2 or p.confidence >= JOIN_MIN_CONFIDENCE)]
     edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, max(pairs[k].confidence, MIN_EDGE_WEIGHT))
              for k in usable]
     test = free_space_test(clouds, voxel_size) if free_space else None
