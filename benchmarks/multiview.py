@@ -7,7 +7,9 @@ the two scans' poses in their component c, and scored by the official RR test (R
 gt.info <= 0.2 m, pairs with j - i > 1). A pair with an unplaced scan, or with its scans in two
 components, fails. Reported per scene and as the mean over scenes: RR of both benchmarks, the
 pairs lost to an unplaced or split scan, the fraction of scans placed (in the scene, and in
-any component), the rotation and translation error ECDF of the RR pairs, time and peak memory,
+any component), the scans placed wrong (more than 15 degrees or 0.5 m from their recorded
+pose relative to their component's first scan), the rotation and translation error ECDF of
+the RR pairs, time and peak memory,
 and the same for the first round of registrations alone (the merge before scans left outside
 get more candidates: ``first_round``) and for all pairwise registrations without the component
 joins (``before_joins``: :func:`yoho.multiway.join_components`);
@@ -34,7 +36,7 @@ import numpy as np
 
 from common import write_report
 from evidence.harness import held_out_scene, peak_rss_mb
-from merge_eval import merge_scene
+from merge_eval import WRONG, merge_scene
 from yoho.multiway import place_scans
 from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
@@ -99,6 +101,22 @@ def score_pairs(result, ids: list[int], bench, icp_cloud=None) -> dict:
                 "icp_turned_right": sum(r.get("success_icp", False) and not r["success"] for r in rows),
                 "icp_turned_wrong": sum(r["success"] and not r.get("success_icp", False) for r in rows
                                         if "success_icp" in r)} if icp_cloud is not None else {})}
+
+
+def placed_wrong(result, truth: list) -> int | None:
+    """How many placed scans lie more than ``WRONG`` (15 degrees or 0.5 m) from their recorded
+    pose (``truth``: per merged scan, its (4, 4) world pose or None), each relative to its
+    component's first scan; None when a placed scan has no recorded pose."""
+    wrong = 0
+    for n, c in enumerate(result.component):
+        if c is None:
+            continue
+        anchor = result.anchors[c]
+        if truth[n] is None or truth[anchor] is None:
+            return None
+        rre, rte = transform_errors(result.T_component_scan[n], invert_transform(truth[anchor]) @ truth[n])
+        wrong += bool(rre > WRONG[0] or rte > WRONG[1])
+    return wrong
 
 
 def scene_weights(scene: str, weights: str | None) -> str | None:
@@ -171,6 +189,7 @@ def main(argv=None) -> int:
                               "n_pairs": sum(p.round == 0 for p in res.pairs)}
         row["before_joins"] = {"placed_in_scene": float(np.mean(before.connected)), "components": len(before.anchors)}
         truth = {k: benches["3DMatch"].fragment_pose(per_bench["3DMatch"], k) for k in ids}
+        row["placed_wrong"] = placed_wrong(res, [truth[k] for k in ids])
         row["joins"] = [{"a": ids[p.a], "b": ids[p.b], "T_a_b": p.T_a_b.tolist(), "confidence": p.confidence,
                          "num_inliers": p.num_inliers,
                          "used": any(res.pairs[k] is p for k in res.edges_used),
@@ -185,7 +204,7 @@ def main(argv=None) -> int:
             row["before_joins"][b] = {k: v for k, v in score_pairs(before, ids, one).items() if k != "pairs"}
         out["scenes"][name] = row
         print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
-              f"({row['components']} components): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
+              f"({row['components']} components, {row['placed_wrong']} placed wrong): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
               f"{row['3DMatch']['lost_unplaced']} + {row['3DMatch']['lost_split']} of {row['3DMatch']['n_rr_pairs']}), "
               f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s; first round alone "
               f"{row['first_round']['placed_in_scene']:.2f} placed, RR {row['first_round']['3DMatch']['RR']:.3f} / "
@@ -200,6 +219,8 @@ def main(argv=None) -> int:
         out["mean"].update({f"RR_icp_{b}": float(np.mean([r[b]["RR_icp"] for r in rows if b in r]))
                             for b in BENCHMARKS})
     out["mean"]["placed_in_scene"] = float(np.mean([r["placed_in_scene"] for r in rows]))
+    wrong = [r["placed_wrong"] for r in rows]
+    out["placed_wrong"] = None if None in wrong else int(sum(wrong))  # a total over the scenes, not a mean
     for part in ("first_round", "before_joins"):
         out["mean"][part] = {f"RR_{b}": float(np.mean([r[part][b]["RR"] for r in rows if b in r])) for b in BENCHMARKS}
     out["wall_s"] = time.perf_counter() - t_all

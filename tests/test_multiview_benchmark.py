@@ -52,6 +52,21 @@ def test_pairs_from_true_poses_all_register_and_lost_pairs_are_counted(tmp_path)
     assert s["RR"] == 1 / 3 and s["translation_ecdf"]["0.5"] == 1 / 3
 
 
+def test_scans_placed_wrong_are_counted_against_their_components_first_scan(tmp_path):
+    _, ids, truth, poses = _tiny_truth(tmp_path)
+    world = [truth[k] for k in ids]
+    res = _result(poses, [0, 0, 0, 0])
+    res.anchors = [0]
+    assert multiview.placed_wrong(res, world) == 0
+    res.T_component_scan[2] = make_transform(np.eye(3), np.array([0.6, 0, 0])) @ poses[2]  # 0.6 m off
+    assert multiview.placed_wrong(res, world) == 1
+    # scans 1 and 3 in a further component, right in the frame of scan 1: not wrong
+    split = _result({**poses, 1: np.eye(4), 3: invert_transform(truth[ids[1]]) @ truth[ids[3]]}, [0, 1, 0, 1])
+    split.anchors = [0, 1]
+    assert multiview.placed_wrong(split, world) == 0
+    assert multiview.placed_wrong(split, [None] * 4) is None
+
+
 def test_multiview_merges_and_scores_a_tiny_scene(tmp_path, capsys):
     make_tiny_benchmark(tmp_path / "data")
     out = tmp_path / "mv.json"
