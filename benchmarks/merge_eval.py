@@ -37,6 +37,7 @@ from yoho.datasets import load_benchmark
 from yoho.geometry import invert_transform, transform_errors
 from yoho.multiway import PairRecord, join_components, merge_scans, place_scans
 from yoho.nn import DEFAULT_WEIGHTS
+from yoho.parallel import runner
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig
 
 CORRECT = (5.0, 0.2)  # degrees, metres
@@ -75,8 +76,9 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
         pairs = [p for p in pairs if p.round < 2]  # joins are made again, from today's components
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
-            res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL), "yoho-o", weights, refine, seed,
-                                  solver)
+            with runner(workers) as run:
+                res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL), "yoho-o", weights, refine,
+                                      seed, solver, run=run)
         registered = False
     else:
         res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join)

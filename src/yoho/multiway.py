@@ -317,28 +317,31 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
     if not todo:
         return result
     # per join, the scene's cloud (in the frame of the scene's first scan) and the part's (in the
-    # frame of its component's first scan, or the unplaced scan's own); T_a_b maps one into the other
-    clouds_to_extract, frames = [], []
+    # frame of its component's first scan, or the unplaced scan's own); T_a_b maps one into the
+    # other. Each set of scans is extracted once (several scans can share their neighbours).
+    sets: list[tuple[int, ...]] = []
     for part, near in todo:
-        c = result.component[part[0]]
-        clouds_to_extract += [(component_cloud(clouds, result, near, cfg.voxel_size), len(near)),
-                              (clouds[part[0]] if c is None else component_cloud(clouds, result, part, cfg.voxel_size),
-                               len(part))]
-        frames.append(part[0] if c is None else result.anchors[c])
+        for scans in (tuple(sorted(near)), tuple(sorted(part))):
+            if scans not in sets:
+                sets.append(scans)
+    frames = [part[0] if result.component[part[0]] is None else result.anchors[result.component[part[0]]]
+              for part, _ in todo]
     with contextlib.ExitStack() as stack:
         if run is None:
             run = stack.enter_context(runner(1, None))
         spill = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="yoho-join-")))
         prepared = run.map(_extract_task, [
-            (weights, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * size, JOIN_MAX_KEYPOINTS)),
-             cloud, seed, f"join cloud {n}", str(spill / str(n)), run.parallel)
-            for n, (cloud, size) in enumerate(clouds_to_extract)])
+            (weights, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * len(scans), JOIN_MAX_KEYPOINTS)),
+             clouds[scans[0]] if result.component[scans[0]] is None else component_cloud(
+                 clouds, result, list(scans), cfg.voxel_size), seed, f"join cloud {n}", str(spill / str(n)),
+             run.parallel) for n, scans in enumerate(sets)])
         feats = [run.share(load_spilled(f) if run.scheduler else f) for f, _, _ in prepared]
         icp = [run.share(c) for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
-        joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[2 * n], feats[2 * n + 1], icp[2 * n],
-                                      icp[2 * n + 1], result.anchors[0], b, seed, origins[2 * n],
-                                      origins[2 * n + 1], False) for n, b in enumerate(frames)])
+        index = [(sets.index(tuple(sorted(near))), sets.index(tuple(sorted(part)))) for part, near in todo]
+        joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[t], feats[q], icp[t], icp[q],
+                                      result.anchors[0], b, seed, origins[t], origins[q], False)
+                                     for (t, q), b in zip(index, frames)])
     for p in joins:
         p.round = 2
     return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space)
