@@ -91,9 +91,9 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
 
 
 def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
-                   pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp") -> dict:
+                   pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", join: bool = True) -> dict:
     res, ids, clouds, seconds, registered = merge_scene(bench, scene, first, weights, seed, solver, pairs_dir,
-                                                        workers, refine)
+                                                        workers, refine, join=join)
     truth = [bench.fragment_pose(scene, k) for k in ids]
     anchor = res.anchors[0] if res.anchors else 0
     right = [p for p in res.pairs
@@ -151,18 +151,20 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="irls")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
+    ap.add_argument("--join", action=argparse.BooleanOptionalAction, default=True,
+                    help="join what the solve leaves outside (yoho.multiway.join_components; default on)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     per_scene = dict(s.split("=", 1) for s in (args.scene_weights or []))
     bench = load_benchmark(args.data, "3DMatch")
     out = {"first": args.first, "weights": args.weights or "shipped", "scene_weights": per_scene,
-           "solver": args.solver, "scenes": []}
+           "solver": args.solver, "join": args.join, "scenes": []}
     for scene in bench.scenes:
         if args.scenes and scene.name not in args.scenes:
             continue
         weights = per_scene.get(scene.name, args.weights)
         r = evaluate_scene(bench, scene, args.first, weights, args.seed, args.solver,
-                           Path(args.pairs_dir) if args.pairs_dir else None, args.workers)
+                           Path(args.pairs_dir) if args.pairs_dir else None, args.workers, join=args.join)
         r["weights"] = weights or "shipped"
         out["scenes"].append(r)
         n = r["n_fragments"] - 1

@@ -49,10 +49,10 @@ JOIN_NEIGHBOURS = 3  # scans of the scene (and of a component) merged into one c
 JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count per scan, up to this
 JOIN_MIN_CONFIDENCE = 0.5
 """A join (:func:`join_components`) enters the graph when at least this confident (more likely
-right than wrong). A doubtful join adds little for, and its mistakes are not independent: in a
-nearly symmetric room the merged clouds fit turned better than two scans do (mit_lab: the joins
-of 0.14-0.30 were the room turned 170-177 degrees, and as support of that turned alternative
-they kept a scan out of the scene)."""
+right than wrong). A doubtful join adds little for a placement, and its mistakes are not
+independent of the rest: in a nearly symmetric room the merged clouds fit turned better than
+two scans do (mit_lab: the joins of 0.14-0.30 were the room turned 170-177 degrees, and as
+support of that turned alternative they kept a scan out of the scene)."""
 
 
 def check_solver(name: str) -> None:
@@ -81,7 +81,7 @@ class PairRecord:
     icp_rmse: float | None = None
     evidence: dict = field(default_factory=dict)  # yoho.confidence.Evidence as a dict
     round: int = 0  # 0: a first candidate; 1: registered for a scan the first solve left out;
-    # 2: a further component or an unplaced scan registered onto the scene's cloud (join_components)
+    # 2: a further component or an unplaced scan registered onto scans of the scene (join_components)
 
     def to_dict(self) -> dict:
         return {"a": self.a, "b": self.b, "T_a_b": self.T_a_b.tolist(), "num_inliers": self.num_inliers,
@@ -212,8 +212,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             the scene is registered with its next ``retry_k`` most similar scans too, and the
             graph is solved again with all registrations (0: one round).
         join: register every further component of ``JOIN_MIN_SCANS`` or more scans and every
-            unplaced scan onto the scene's cloud, and solve again with those registrations
-            (:func:`join_components`).
+            unplaced scan, as one cloud, onto the scene scans it overlaps, merged, and solve
+            again with those registrations (:func:`join_components`).
         progress: show progress bars (features, pairs).
         workers, scheduler: run feature extraction and the pairwise registrations on local
             processes or on a Dask cluster (:mod:`yoho.parallel`); the result is the same.
@@ -420,9 +420,9 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
 
     Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge (a join of
     :func:`join_components` only from ``JOIN_MIN_CONFIDENCE``), weighted by its confidence;
-    lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``, ``LENGTH_SCALE_VOXELS``). With ``free_space`` (each scan's sensor at its frame's origin), no
-    join of the solve may put one scan's surface into the space another scan's sensor saw
-    through (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
+    lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``, ``LENGTH_SCALE_VOXELS``).
+    With ``free_space`` (each scan's sensor at its frame's origin), no join of the solve may put
+    one scan's surface into the space another scan's sensor saw through (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
