@@ -204,7 +204,8 @@ def main(argv=None) -> int:
             row["before_joins"][b] = {k: v for k, v in score_pairs(before, ids, one).items() if k != "pairs"}
         out["scenes"][name] = row
         print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
-              f"({row['components']} components, {row['placed_wrong']} placed wrong): RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
+              f"({row['components']} components, {row['placed_wrong']} placed wrong): "
+              f"RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
               f"{row['3DMatch']['lost_unplaced']} + {row['3DMatch']['lost_split']} of {row['3DMatch']['n_rr_pairs']}), "
               f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s; first round alone "
               f"{row['first_round']['placed_in_scene']:.2f} placed, RR {row['first_round']['3DMatch']['RR']:.3f} / "

@@ -213,12 +213,10 @@ def test_join_components_registers_a_group_and_a_scan_onto_the_scene(rng):
     with places all five right, each join recorded as a round-2 registration from the scene's
     first scan."""
     from yoho.geometry import invert_transform
-    from yoho.multiway import join_components, place_scans
+    from yoho.multiway import PairRecord, join_components, place_scans
     from yoho.pipeline import YohoConfig
 
     poses, clouds = _room_scans(n=5, step=0.25)
-    from yoho.multiway import PairRecord
-
     records = [r for r in _true_records(poses, 5, rng) if (r.a, r.b) in {(0, 1), (3, 4)}]
     records += [PairRecord(a, b, np.eye(4), 4, 0.001, 0.0, 0.01, False, None)  # found next to nothing
                 for a in range(5) for b in range(a + 1, 5) if (a, b) not in {(0, 1), (3, 4)}]

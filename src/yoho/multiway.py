@@ -422,7 +422,8 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     :func:`join_components` only from ``JOIN_MIN_CONFIDENCE``), weighted by its confidence;
     lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``, ``LENGTH_SCALE_VOXELS``).
     With ``free_space`` (each scan's sensor at its frame's origin), no join of the solve may put
-    one scan's surface into the space another scan's sensor saw through (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
+    one scan's surface into the space another scan's sensor saw through
+    (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS

@@ -33,7 +33,7 @@ def poses_document(merged, names: list[str]) -> dict:
             "unplaced": {names[k]: why for k, why in merged.unplaced.items()},
             "pairs_registered": len(merged.pairs), "edges_used": len(merged.edges_used),
             "edges_rejected": len(merged.edges_rejected),
-            # further components registered onto the scene as one cloud each (yoho.multiway.join_components)
+            # further components and unplaced scans registered onto scene scans (yoho.multiway.join_components)
             "component_joins": {"registered": sum(p.round == 2 for p in merged.pairs),
                                 "used": sum(merged.pairs[k].round == 2 for k in merged.edges_used)}}
 
