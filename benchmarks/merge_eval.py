@@ -34,7 +34,9 @@ import numpy as np
 from common import write_report
 from yoho.confidence import Evidence, assess
 from yoho.datasets import load_benchmark
+from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
+from yoho.io import check_writable
 from yoho.multiway import PairRecord, join_components, merge_scans, place_scans
 from yoho.nn import DEFAULT_WEIGHTS
 from yoho.parallel import runner
@@ -156,7 +158,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     per_scene = dict(s.split("=", 1) for s in (args.scene_weights or []))
-    bench = load_benchmark(args.data, "3DMatch")
+    try:  # the output and the data, before the work
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        check_writable(args.out, "--out")
+        bench = load_benchmark(args.data, "3DMatch")
+    except OSError as exc:
+        ap.error(f"--out {args.out}: cannot make its folder ({exc.strerror})")
+    except InputError as exc:
+        ap.error(str(exc))
     out = {"first": args.first, "weights": args.weights or "shipped", "scene_weights": per_scene,
            "solver": args.solver, "join": args.join, "scenes": []}
     for scene in bench.scenes:
