@@ -35,8 +35,10 @@ import numpy as np
 from yoho.confidence import (FEATURES, Evidence, alignment_evidence, feature_vector, fit, precision_recall,
                              reliability, shipped_model)
 from yoho.datasets import load_benchmark
+from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
+from yoho.io import check_writable
 from yoho.methods import make_method
 
 VOXEL = 0.025
@@ -79,7 +81,7 @@ def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
                                                np.array(r["T_target_source"]),
                                                None if coarse is None else np.array(coarse), np.zeros(3), np.zeros(3)))
         rows.append({"scene": r["scene"], "kind": r["benchmark"], "label": int(r["success"]),
-                     "x": feature_vector(Evidence(**evidence), VOXEL, FEATURES).tolist()})
+                     "rre_deg": r.get("RRE_deg"), "x": feature_vector(Evidence(**evidence), VOXEL, FEATURES).tolist()})
     return rows
 
 
@@ -137,9 +139,94 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
         geometry = alignment_evidence(cb, ca, icp.T_target_source, out.T_target_source, np.zeros(3), np.zeros(3))
         ev = Evidence(out.num_inliers, len(out.correspondences), icp.fitness, icp.rmse, **out.info["evidence"],
                       **geometry)
-        rows.append({"scene": scene_name, "kind": kind, "label": 0,
+        rows.append({"scene": scene_name, "kind": kind, "label": 0, "rre_deg": None,
                      "x": feature_vector(ev, VOXEL, FEATURES).tolist()})
     return rows
+
+
+def build_rows(args) -> list[dict]:
+    """The labelled rows of every ``--pairs`` file, with its scene's negatives (once a scene)."""
+    rows, used = [], {}
+    for path in args.pairs:
+        for r in _records(path):
+            used.setdefault(r["scene"], set()).update((r["i"], r["j"]))
+    negatives_for: set[str] = set()
+    for path, weights in zip(args.pairs, args.pair_weights):
+        own = _rows_from_pairs(path, args.method, args.data)
+        rows += own
+        for scene in sorted({r["scene"] for r in own} - negatives_for):  # once per scene
+            negatives_for.add(scene)
+            rows += _negatives(args.data, weights, scene, used, args.negatives, args.seed, args.method,
+                               args.cache_dir)
+    return rows
+
+
+def _rows_key(args) -> dict:
+    """What the rows depend on (the pairs files by content)."""
+    from hashlib import sha1
+
+    return {"pairs": [sha1(Path(p).read_bytes()).hexdigest()[:12] for p in args.pairs],
+            "pair_weights": [sha1(Path(w).read_bytes()).hexdigest()[:12] for w in args.pair_weights],
+            "method": args.method, "negatives": args.negatives, "seed": args.seed, "features": list(FEATURES)}
+
+
+def load_rows(path: str, args) -> list[dict] | None:
+    """The cached rows at ``path``, or None when there are none or they were made from other inputs."""
+    if not Path(path).exists():
+        return None
+    with gzip.open(path, "rt") as fh:
+        data = json.load(fh)
+    return data["rows"] if data.get("key") == _rows_key(args) else None
+
+
+def save_rows(path: str, args, rows: list[dict]) -> None:
+    with gzip.open(path, "wt") as fh:
+        json.dump({"key": _rows_key(args), "rows": rows}, fh)
+
+
+def leave_scene_out(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, features: tuple[str, ...],
+                    l2: float = 1e-2) -> np.ndarray:
+    """Held-out probabilities (N,) of feature rows ``x`` (N, F): each scene's rows predicted by
+    the model fitted on the other scenes (NaN where those lack either label)."""
+    p = np.full(len(y), np.nan)
+    for s in sorted(set(scene_of)):
+        m = scene_of == s
+        if len(np.unique(y[~m])) == 2:
+            p[m] = fit(x[~m], y[~m], l2=l2, features=features).predict(x[m])
+    return p
+
+
+def threshold_reaching(p: np.ndarray, y: np.ndarray, target: float) -> float | None:
+    """The lowest threshold on the 0.01 grid (0.30-0.98) at which the precision of ``p`` reaches ``target``."""
+    ok = np.isfinite(p)
+    for t in np.round(np.arange(0.3, 0.99, 0.01), 2):
+        if precision_recall(p[ok], y[ok], t)[0] >= target:
+            return float(t)
+    return None
+
+
+def nested_threshold(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, features: tuple[str, ...],
+                     target: float, l2: float = 1e-2) -> dict:
+    """The held-out precision and recall when the threshold, too, is chosen as the shipped
+    model's is, without the held-out scene: for each scene, the threshold at which the other
+    scenes' own leave-one-out predictions reach ``target``, applied to this scene's held-out
+    predictions. The honest figure of what a user on a new scene gets."""
+    called = np.zeros(len(y), dtype=bool)
+    scored = np.zeros(len(y), dtype=bool)
+    per_scene = {}
+    for s in sorted(set(scene_of)):
+        m = scene_of == s
+        if len(np.unique(y[~m])) < 2 or len(set(scene_of[~m])) < 2:
+            continue
+        inner = leave_scene_out(x[~m], y[~m], scene_of[~m], features, l2)
+        t = threshold_reaching(inner, y[~m], target)
+        t = 0.5 if t is None else t
+        p = fit(x[~m], y[~m], l2=l2, features=features).predict(x[m])
+        called[m], scored[m] = p >= t, True
+        pr, rc = precision_recall(p, y[m], t)
+        per_scene[s] = {"threshold": t, "precision": pr, "recall": rc}
+    pr, rc = precision_recall(called[scored].astype(float), y[scored], 0.5)
+    return {"precision": pr, "recall": rc, "by_scene": per_scene}
 
 
 def plot_reliability(path: Path, p: np.ndarray, y: np.ndarray, title: str = "held out") -> None:
@@ -179,35 +266,42 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="model JSON")
     ap.add_argument("--report", default="benchmarks/results/confidence.json")
     ap.add_argument("--plot", default="benchmarks/figures/confidence_reliability.png")
+    ap.add_argument("--rows", default=None,
+                    help="cache of the labelled feature rows (.json.gz): read when it was made from the same "
+                         "pairs files and options, written otherwise (the slow part: evidence and negatives)")
     args = ap.parse_args(argv)
     if len(args.pairs) != len(args.pair_weights):
         ap.error("give one --pair-weights per --pairs file")
+    missing = [f for f in [*args.pairs, *args.pair_weights, args.weights_for] if not Path(f).is_file()]
+    if missing:
+        ap.error(f"not found: {missing[0]}")
+    try:  # the outputs, before the work
+        for flag, path in (("--out", args.out), ("--report", args.report), ("--plot", args.plot),
+                           ("--rows", args.rows)):
+            if path:
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+                check_writable(path, flag)
+        load_benchmark(args.data, "3DMatch")
+    except OSError as exc:
+        ap.error(f"cannot make the folder of an output ({exc.strerror})")
+    except InputError as exc:
+        ap.error(str(exc))
 
-    rows, used = [], {}
-    for path in args.pairs:
-        for r in _records(path):
-            used.setdefault(r["scene"], set()).update((r["i"], r["j"]))
-    negatives_for: set[str] = set()
-    for path, weights in zip(args.pairs, args.pair_weights):
-        own = _rows_from_pairs(path, args.method, args.data)
-        rows += own
-        for scene in sorted({r["scene"] for r in own} - negatives_for):  # once per scene
-            negatives_for.add(scene)
-            rows += _negatives(args.data, weights, scene, used, args.negatives, args.seed, args.method,
-                               args.cache_dir)
+    rows = load_rows(args.rows, args) if args.rows else None
+    if rows is None:
+        rows = build_rows(args)
+        if args.rows:
+            save_rows(args.rows, args, rows)
     scenes = sorted({r["scene"] for r in rows})
     x = np.array([r["x"] for r in rows])
     y = np.array([r["label"] for r in rows])
     scene_of = np.array([r["scene"] for r in rows])
+
     def held_out(columns: list[int]) -> np.ndarray:
-        p = np.full(len(rows), np.nan)
-        for s in scenes:  # leave one scene out
-            m = scene_of == s
-            if len(np.unique(y[~m])) == 2:
-                p[m] = fit(x[~m][:, columns], y[~m], features=tuple(FEATURES[c] for c in columns)).predict(x[m][:, columns])
-        return p
+        return leave_scene_out(x[:, columns], y, scene_of, tuple(FEATURES[c] for c in columns))
 
     held_p = held_out(list(range(len(FEATURES))))
+    nested = nested_threshold(x, y, scene_of, FEATURES, args.target_precision)
     ok = np.isfinite(held_p)
     precision, recall = precision_recall(held_p[ok], y[ok])
     # the same protocol with the first four features only (the model before the evidence grew)
@@ -224,9 +318,8 @@ def main(argv=None) -> int:
         pr, rc = precision_recall(held_p[ok], y[ok], t)
         sweep.append({"threshold": float(t), "precision": pr, "recall": rc})
     # the model's own threshold: the lowest at which the held-out precision reaches the target
-    reaching = [t for t in np.round(np.arange(0.3, 0.99, 0.01), 2)
-                if precision_recall(held_p[ok], y[ok], t)[0] >= args.target_precision]
-    threshold = float(reaching[0]) if reaching else 0.5
+    reaching = threshold_reaching(held_p, y, args.target_precision)
+    threshold = 0.5 if reaching is None else reaching
     at_threshold = precision_recall(held_p[ok], y[ok], threshold)
     kinds = sorted({r["kind"] for r in rows})
     kind_of = np.array([r["kind"] for r in rows])
@@ -246,8 +339,9 @@ def main(argv=None) -> int:
               "shipped_features": shipped_features,
               "shipped_features_precision_recall": {str(t): v for t, v in shipped_sweep.items()},
               "threshold_sweep": sweep, "threshold": threshold,
-              "threshold_reaches_target_precision": bool(reaching),
+              "threshold_reaches_target_precision": reaching is not None,
               "precision_at_threshold": at_threshold[0], "recall_at_threshold": at_threshold[1],
+              "nested": nested,
               "reliability": reliability(held_p[ok], y[ok]), "target": "precision >= 0.95 at recall >= 0.8"}
     from hashlib import sha1
 
@@ -257,8 +351,6 @@ def main(argv=None) -> int:
                             "command": " ".join(sys.argv)})
     model.threshold = threshold
     model.save(args.out)
-    for path in (args.report, args.plot):
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
     plot_reliability(Path(args.plot), held_p[ok], y[ok])
     print(json.dumps({k: v for k, v in report.items() if k not in ("reliability", "threshold_sweep")}, indent=1))

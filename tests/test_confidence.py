@@ -173,3 +173,60 @@ def test_confident_means_the_models_own_threshold():
     with tempfile.TemporaryDirectory() as d:
         strict.save(f"{d}/m.json")
         assert ConfidenceModel.load(f"{d}/m.json").threshold == 0.8
+
+
+def _fit_confidence_module():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import fit_confidence
+
+    return fit_confidence
+
+
+def test_nested_threshold_is_chosen_without_the_held_out_scene():
+    """Three scenes where one feature separates right from wrong, the third scene shifted so
+    that its wrong registrations score as high as the others' right ones: the threshold each
+    scene gets comes from the other scenes only, so the shifted scene's wrong ones are called
+    confident (its precision falls), while reading the threshold off the held-out predictions
+    themselves would have hidden that."""
+    fc = _fit_confidence_module()
+    rng = np.random.default_rng(0)
+    x, y, scene = [], [], []
+    for s, shift in (("a", 0.0), ("b", 0.0), ("c", 2.0)):
+        labels = rng.integers(0, 2, 200)
+        x.append(np.where(labels == 1, 2.0, 0.0)[:, None] + shift + rng.normal(0, 0.3, (200, 1)))
+        y.append(labels)
+        scene += [s] * 200
+    x, y, scene = np.vstack(x), np.concatenate(y), np.array(scene)
+    nested = fc.nested_threshold(x, y, scene, ("f",), target=0.95)
+    assert set(nested["by_scene"]) == {"a", "b", "c"}
+    assert nested["by_scene"]["a"]["precision"] > 0.95 and nested["by_scene"]["c"]["precision"] < 0.7
+    assert nested["precision"] < 0.9  # pooled: the shifted scene's confident wrong ones count
+    p = fc.leave_scene_out(x, y, scene, ("f",))
+    assert np.isfinite(p).all()
+    ab = scene != "c"
+    assert fc.threshold_reaching(p[ab], y[ab], 0.95) is not None  # a and b alone reach the target
+    assert fc.threshold_reaching(np.where(y == 1, 0.2, 0.9), y, 0.95) is None  # nothing reaches it
+
+
+def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
+    """The cached rows are read back only for the same pairs files and options."""
+    import argparse
+
+    fc = _fit_confidence_module()
+    pairs, weights = tmp_path / "p.jsonl", tmp_path / "w.npz"
+    pairs.write_text("{}\n")
+    weights.write_bytes(b"w")
+    args = argparse.Namespace(pairs=[str(pairs)], pair_weights=[str(weights)], method="yoho-o", negatives=30, seed=0)
+    rows = [{"scene": "s", "kind": "3DMatch", "label": 1, "rre_deg": 1.0, "x": [0.0] * len(FEATURES)}]
+    cache = tmp_path / "rows.json.gz"
+    assert fc.load_rows(str(cache), args) is None
+    fc.save_rows(str(cache), args, rows)
+    assert fc.load_rows(str(cache), args) == rows
+    args.negatives = 10
+    assert fc.load_rows(str(cache), args) is None
+    args.negatives = 30
+    pairs.write_text("{}\n{}\n")
+    assert fc.load_rows(str(cache), args) is None
