@@ -27,7 +27,6 @@ no fold model held out by the shipped weights (a held-out benchmark scene, which
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -42,6 +41,7 @@ from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
 from yoho.icp import prepare_icp_cloud
+from yoho.io import check_writable
 from yoho.pipeline import REFERENCE_VOXEL
 from yoho.metrics import counts_for_registration_recall, information_is_scorable, is_registration_success
 
@@ -145,14 +145,12 @@ def main(argv=None) -> int:
                     help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    try:  # the output's folder, before the work
+    try:  # the output and the data, before the work
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        ap.error(f"{args.out}: cannot make its folder ({exc.strerror})")
-    if not os.access(Path(args.out).parent, os.W_OK):
-        ap.error(f"{args.out}: its folder is not writable")
-    try:
+        check_writable(args.out, "--out")
         benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
+    except OSError as exc:
+        ap.error(f"--out {args.out}: cannot make its folder ({exc.strerror})")
     except InputError as exc:
         ap.error(str(exc))
     names = [s.name for s in benches["3DMatch"].scenes if not args.scenes or s.name in args.scenes]
