@@ -189,7 +189,7 @@ def leave_scene_out(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, features
     """Held-out probabilities (N,) of feature rows ``x`` (N, F): each scene's rows predicted by
     the model fitted on the other scenes (NaN where those lack either label)."""
     p = np.full(len(y), np.nan)
-    for s in sorted(set(scene_of)):
+    for s in sorted(set(scene_of.tolist())):
         m = scene_of == s
         if len(np.unique(y[~m])) == 2:
             p[m] = fit(x[~m], y[~m], l2=l2, features=features).predict(x[m])
@@ -214,7 +214,7 @@ def nested_threshold(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, feature
     called = np.zeros(len(y), dtype=bool)
     scored = np.zeros(len(y), dtype=bool)
     per_scene = {}
-    for s in sorted(set(scene_of)):
+    for s in sorted(set(scene_of.tolist())):
         m = scene_of == s
         if len(np.unique(y[~m])) < 2 or len(set(scene_of[~m])) < 2:
             continue

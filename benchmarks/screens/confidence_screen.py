@@ -1,0 +1,121 @@
+"""Screen of confidence models on cached rows, by the nested leave-one-scene-out protocol.
+
+Reads the labelled feature rows that ``benchmarks/fit_confidence.py --rows FILE`` caches (the
+folds' RR pairs with every evidence feature, and each scene's non-overlapping and other-scene
+negatives) and scores each candidate as a user on a new scene would meet it: fitted on the
+other scenes, its threshold chosen where those scenes' own leave-one-out predictions first
+reach the target precision (:func:`fit_confidence.nested_threshold`). Prints, per candidate,
+the pooled precision and recall of ``confident``, the other-scene and non-overlapping pairs
+called confident, and how many of the confident wrong RR pairs are near misses (rotation
+error under 10 degrees). Writes JSON.
+
+    python benchmarks/screens/confidence_screen.py --rows /tmp/conf/rows.json.gz --out /tmp/conf/screen.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import sys
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from fit_confidence import nested_threshold  # noqa: E402
+from yoho.confidence import FEATURES, shipped_model  # noqa: E402
+
+SHIPPED_EIGHT = tuple(shipped_model().features)  # the features of weights/confidence.json
+NEAR_MISS_DEG = 10.0
+
+
+def _columns(names: tuple[str, ...]) -> list[int]:
+    return [FEATURES.index(n) for n in names]
+
+
+def design(x: np.ndarray, names: tuple[str, ...], interactions: bool = False) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The candidate's design matrix (N, F'): the named feature columns of ``x`` (N, 11), and
+    with ``interactions`` every pairwise product of their standardised values (not-measured
+    entries count as the column mean, as :func:`yoho.confidence.fit` treats them)."""
+    cols = x[:, _columns(names)]
+    if not interactions:
+        return cols, names
+    mean = np.nanmean(cols, axis=0)
+    scale = np.nanstd(cols, axis=0) + 1e-9
+    z = np.where(np.isfinite(cols), (cols - mean) / scale, 0.0)
+    pairs = list(combinations(range(len(names)), 2))
+    extra = np.stack([z[:, a] * z[:, b] for a, b in pairs], axis=1)
+    return np.hstack([cols, extra]), names + tuple(f"{names[a]}*{names[b]}" for a, b in pairs)
+
+
+CANDIDATES = {
+    "the shipped model's eight features, refitted": dict(names=SHIPPED_EIGHT),
+    "eleven (the geometric refit)": dict(names=FEATURES),
+    "eleven, l2 1e-1": dict(names=FEATURES, l2=1e-1),
+    "eleven + pairwise products, l2 1e-1": dict(names=FEATURES, interactions=True, l2=1e-1),
+    "eleven + pairwise products, l2 1": dict(names=FEATURES, interactions=True, l2=1.0),
+    "eleven, positives' scenes only (no negatives in the fit)": dict(names=FEATURES, no_negatives=True),
+}
+
+
+def score(rows: list[dict], names: tuple[str, ...], target: float, interactions: bool = False,
+          l2: float = 1e-2, no_negatives: bool = False) -> dict:
+    """The nested figures of one candidate over ``rows``."""
+    x_all = np.array([r["x"] for r in rows], dtype=np.float64)
+    y = np.array([r["label"] for r in rows])
+    scene_of = np.array([r["scene"] for r in rows])
+    kind = np.array([r["kind"] for r in rows])
+    rre = np.array([np.nan if r.get("rre_deg") is None else r["rre_deg"] for r in rows])
+    x, feats = design(x_all, names, interactions)
+    keep = np.isin(kind, ["3DMatch", "3DLoMatch"]) if no_negatives else np.ones(len(y), dtype=bool)
+    nested = nested_threshold(x[keep], y[keep], scene_of[keep], feats, target, l2)
+    # the called-confident flags, again per scene, for the breakdown by kind and error
+    from yoho.confidence import fit
+
+    called = np.zeros(len(y), dtype=bool)
+    for s, info in nested["by_scene"].items():
+        m = scene_of == s
+        train = keep & ~m
+        called[m] = fit(x[train], y[train], l2=l2, features=feats).predict(x[m]) >= info["threshold"]
+    rr = np.isin(kind, ["3DMatch", "3DLoMatch"])
+    wrong = called & rr & (y == 0)
+    out = {"precision_rr": float((called & rr & (y == 1)).sum() / max((called & rr).sum(), 1)),
+           "recall_rr": float((called & rr & (y == 1)).sum() / max((rr & (y == 1)).sum(), 1)),
+           "confident_wrong_rr": int(wrong.sum()),
+           "of_which_near_misses": int((wrong & (rre < NEAR_MISS_DEG)).sum()),
+           "thresholds": {s: v["threshold"] for s, v in nested["by_scene"].items()},
+           "by_scene": nested["by_scene"]}
+    for k in sorted(set(kind) - {"3DMatch", "3DLoMatch"}):
+        out[f"{k} confident"] = f"{int(called[kind == k].sum())} of {int((kind == k).sum())}"
+    if not no_negatives:
+        out["precision_all"], out["recall_all"] = nested["precision"], nested["recall"]
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", required=True, help="fit_confidence.py --rows cache (.json.gz)")
+    ap.add_argument("--target-precision", type=float, default=0.95)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    if not Path(args.rows).is_file():
+        ap.error(f"--rows {args.rows}: not found (make it with benchmarks/fit_confidence.py --rows)")
+    with gzip.open(args.rows, "rt") as fh:
+        rows = json.load(fh)["rows"]
+    report = {"rows": args.rows, "n": len(rows), "target_precision": args.target_precision, "candidates": {}}
+    for name, spec in CANDIDATES.items():
+        res = score(rows, target=args.target_precision, **spec)
+        report["candidates"][name] = res
+        extra = ", ".join(f"{k} {v}" for k, v in res.items() if k.endswith("confident"))
+        print(f"{name}: RR pairs precision {res['precision_rr']:.3f} recall {res['recall_rr']:.3f}; "
+              f"confident wrong {res['confident_wrong_rr']} ({res['of_which_near_misses']} near misses); {extra}; "
+              f"thresholds {res['thresholds']}")
+    Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
