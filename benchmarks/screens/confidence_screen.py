@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fit_confidence import nested_threshold  # noqa: E402
-from yoho.confidence import FEATURES, shipped_model  # noqa: E402
+from yoho.confidence import FEATURES, fit, shipped_model  # noqa: E402
 
 SHIPPED_EIGHT = tuple(shipped_model().features)  # the features of weights/confidence.json
 NEAR_MISS_DEG = 10.0
@@ -72,8 +72,6 @@ def score(rows: list[dict], names: tuple[str, ...], target: float, interactions:
     keep = np.isin(kind, ["3DMatch", "3DLoMatch"]) if no_negatives else np.ones(len(y), dtype=bool)
     nested = nested_threshold(x[keep], y[keep], scene_of[keep], feats, target, l2)
     # the called-confident flags, again per scene, for the breakdown by kind and error
-    from yoho.confidence import fit
-
     called = np.zeros(len(y), dtype=bool)
     for s, info in nested["by_scene"].items():
         m = scene_of == s
