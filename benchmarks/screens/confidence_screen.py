@@ -37,7 +37,8 @@ def _columns(names: tuple[str, ...]) -> list[int]:
 
 def design(x: np.ndarray, names: tuple[str, ...], interactions: bool = False) -> tuple[np.ndarray, tuple[str, ...]]:
     """The candidate's design matrix (N, F'): the named feature columns of ``x`` (N, 11), and
-    with ``interactions`` every pairwise product of their standardised values (not-measured
+    with ``interactions`` every pairwise product of their values standardised over all rows
+    (no labels used, so no held-out label leaks; not-measured
     entries count as the column mean, as :func:`yoho.confidence.fit` treats them)."""
     cols = x[:, _columns(names)]
     if not interactions:
