@@ -206,27 +206,33 @@ def threshold_reaching(p: np.ndarray, y: np.ndarray, target: float) -> float | N
 
 
 def nested_threshold(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, features: tuple[str, ...],
-                     target: float, l2: float = 1e-2) -> dict:
+                     target: float, l2: float = 1e-2, trains: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
     """The held-out precision and recall when the threshold, too, is chosen as the shipped
     model's is, without the held-out scene: for each scene, the threshold at which the other
     scenes' own leave-one-out predictions reach ``target``, applied to this scene's held-out
-    predictions. The honest figure of what a user on a new scene gets."""
+    predictions. The honest figure of what a user on a new scene gets.
+
+    ``trains`` (N,) bool: the rows a model may be fitted on (default: all); precision and recall
+    are over these. Returns that summary (pooled and by scene, with each scene's threshold) and
+    ``called`` (N,) bool: every row of a scene that got a model, called confident or not."""
+    trains = np.ones(len(y), dtype=bool) if trains is None else trains
     called = np.zeros(len(y), dtype=bool)
     scored = np.zeros(len(y), dtype=bool)
     per_scene = {}
     for s in sorted(set(scene_of.tolist())):
         m = scene_of == s
-        if len(np.unique(y[~m])) < 2 or len(set(scene_of[~m])) < 2:
+        rest = trains & ~m
+        if len(np.unique(y[rest])) < 2 or len(set(scene_of[rest])) < 2:
             continue
-        inner = leave_scene_out(x[~m], y[~m], scene_of[~m], features, l2)
-        t = threshold_reaching(inner, y[~m], target)
+        inner = leave_scene_out(x[rest], y[rest], scene_of[rest], features, l2)
+        t = threshold_reaching(inner, y[rest], target)
         t = 0.5 if t is None else t
-        p = fit(x[~m], y[~m], l2=l2, features=features).predict(x[m])
-        called[m], scored[m] = p >= t, True
-        pr, rc = precision_recall(p, y[m], t)
+        called[m] = fit(x[rest], y[rest], l2=l2, features=features).predict(x[m]) >= t
+        scored[m & trains] = True
+        pr, rc = precision_recall(called[m & trains].astype(float), y[m & trains], 0.5)
         per_scene[s] = {"threshold": t, "precision": pr, "recall": rc}
     pr, rc = precision_recall(called[scored].astype(float), y[scored], 0.5)
-    return {"precision": pr, "recall": rc, "by_scene": per_scene}
+    return {"precision": pr, "recall": rc, "by_scene": per_scene}, called
 
 
 def plot_reliability(path: Path, p: np.ndarray, y: np.ndarray, title: str = "held out") -> None:
@@ -301,7 +307,7 @@ def main(argv=None) -> int:
         return leave_scene_out(x[:, columns], y, scene_of, tuple(FEATURES[c] for c in columns))
 
     held_p = held_out(list(range(len(FEATURES))))
-    nested = nested_threshold(x, y, scene_of, FEATURES, args.target_precision)
+    nested, _ = nested_threshold(x, y, scene_of, FEATURES, args.target_precision)
     ok = np.isfinite(held_p)
     precision, recall = precision_recall(held_p[ok], y[ok])
     # the same protocol with the first four features only (the model before the evidence grew)

@@ -200,10 +200,11 @@ def test_nested_threshold_is_chosen_without_the_held_out_scene():
         y.append(labels)
         scene += [s] * 200
     x, y, scene = np.vstack(x), np.concatenate(y), np.array(scene)
-    nested = fc.nested_threshold(x, y, scene, ("f",), target=0.95)
+    nested, called = fc.nested_threshold(x, y, scene, ("f",), target=0.95)
     assert set(nested["by_scene"]) == {"a", "b", "c"}
     assert nested["by_scene"]["a"]["precision"] > 0.95 and nested["by_scene"]["c"]["precision"] < 0.7
     assert nested["precision"] < 0.9  # pooled: the shifted scene's confident wrong ones count
+    assert called.shape == y.shape and called[scene == "c"].mean() > called[scene == "a"].mean()
     p = fc.leave_scene_out(x, y, scene, ("f",))
     assert np.isfinite(p).all()
     ab = scene != "c"

@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fit_confidence import nested_threshold  # noqa: E402
-from yoho.confidence import FEATURES, fit, shipped_model  # noqa: E402
+from yoho.confidence import FEATURES, shipped_model  # noqa: E402
 
 SHIPPED_EIGHT = tuple(shipped_model().features)  # the features of weights/confidence.json
 NEAR_MISS_DEG = 10.0
@@ -71,13 +71,7 @@ def score(rows: list[dict], names: tuple[str, ...], target: float, interactions:
     rre = np.array([np.nan if r.get("rre_deg") is None else r["rre_deg"] for r in rows])
     x, feats = design(x_all, names, interactions)
     keep = np.isin(kind, ["3DMatch", "3DLoMatch"]) if no_negatives else np.ones(len(y), dtype=bool)
-    nested = nested_threshold(x[keep], y[keep], scene_of[keep], feats, target, l2)
-    # the called-confident flags, again per scene, for the breakdown by kind and error
-    called = np.zeros(len(y), dtype=bool)
-    for s, info in nested["by_scene"].items():
-        m = scene_of == s
-        train = keep & ~m
-        called[m] = fit(x[train], y[train], l2=l2, features=feats).predict(x[m]) >= info["threshold"]
+    nested, called = nested_threshold(x, y, scene_of, feats, target, l2, trains=keep)
     rr = np.isin(kind, ["3DMatch", "3DLoMatch"])
     wrong = called & rr & (y == 0)
     out = {"precision_rr": float((called & rr & (y == 1)).sum() / max((called & rr).sum(), 1)),
