@@ -319,11 +319,9 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
     # per join, the scene's cloud (in the frame of the scene's first scan) and the part's (in the
     # frame of its component's first scan, or the unplaced scan's own); T_a_b maps one into the
     # other. Each set of scans is extracted once (several scans can share their neighbours).
-    sets: list[tuple[int, ...]] = []
-    for part, near in todo:
-        for scans in (tuple(sorted(near)), tuple(sorted(part))):
-            if scans not in sets:
-                sets.append(scans)
+    sets: dict[tuple[int, ...], int] = {}  # each set of scans -> its place in the extraction
+    index = [tuple(sets.setdefault(scans, len(sets)) for scans in (tuple(sorted(near)), tuple(sorted(part))))
+             for part, near in todo]  # per join, (the scene's cloud, the part's cloud)
     frames = [part[0] if result.component[part[0]] is None else result.anchors[result.component[part[0]]]
               for part, _ in todo]
     with contextlib.ExitStack() as stack:
@@ -338,7 +336,6 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
         feats = [run.share(load_spilled(f) if run.scheduler else f) for f, _, _ in prepared]
         icp = [run.share(c) for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
-        index = [(sets.index(tuple(sorted(near))), sets.index(tuple(sorted(part)))) for part, near in todo]
         joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[t], feats[q], icp[t], icp[q],
                                       result.anchors[0], b, seed, origins[t], origins[q], False)
                                      for (t, q), b in zip(index, frames)])
