@@ -281,15 +281,16 @@ def main(argv=None) -> int:
     missing = [f for f in [*args.pairs, *args.pair_weights, args.weights_for] if not Path(f).is_file()]
     if missing:
         ap.error(f"not found: {missing[0]}")
-    try:  # the outputs, before the work
+    try:  # the outputs and the data, before the work
         for flag, path in (("--out", args.out), ("--report", args.report), ("--plot", args.plot),
                            ("--rows", args.rows)):
             if path:
-                Path(path).parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    Path(path).parent.mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise InputError(f"{flag} {path}: cannot make its folder ({exc.strerror})") from exc
                 check_writable(path, flag)
         load_benchmark(args.data, "3DMatch")
-    except OSError as exc:
-        ap.error(f"cannot make the folder of an output ({exc.strerror})")
     except InputError as exc:
         ap.error(str(exc))
 
