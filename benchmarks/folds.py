@@ -483,7 +483,8 @@ def render(report: dict) -> str:
 def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tuple[dict, dict[tuple, dict]]:
     """Train or reuse the recipe's folds, evaluate or reuse them; (report, per-pair figures)."""
     recipe = resolve_recipe(overrides)
-    write_recipe_card(args.weights_dir / recipe_hash(recipe), name, recipe)
+    if not args.stored_only:  # a report of what is stored writes nothing beside the models
+        write_recipe_card(args.weights_dir / recipe_hash(recipe), name, recipe)
     folds, records_all, gaps = {}, [], {}
     t_train = t_eval = 0.0
     for scene in scenes:

@@ -274,4 +274,8 @@ def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
         folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", "{}", "--stored-only",
                     "--baseline", "none", "--weights-dir", str(tmp_path / "w"), "--records-dir", str(tmp_path / "r")])
     assert "no stored fold model" in capsys.readouterr().err
-    assert not list((tmp_path / "w").glob("*/*.npz"))
+    assert not list((tmp_path / "w").glob("*/*"))  # neither a model nor a recipe card
+    with pytest.raises(SystemExit):  # an arch the model cannot take, before any work
+        folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", '{"arch": 3}'])
+    err = capsys.readouterr().err
+    assert "the recipe" in err and "arch must be" in err

@@ -104,3 +104,26 @@ def test_a_negative_icp_shift_limit_fails_when_the_config_is_built():
 
     with pytest.raises(ValueError, match="max_icp_shift"):
         TrainConfig(data_root=".", out="w.npz", max_icp_shift=-0.1)
+
+
+@pytest.mark.parametrize("arch, message", [
+    (3, "arch must be a JSON object"),
+    ({"widht": 64}, "unknown widht"),
+    ({"bin_features": 8}, "unknown bin_features"),  # it follows from patch: an override would be dropped
+    ({"n0": 0}, "n0 must be an integer >= 1"),
+    ({"regressor_projection": -1}, "regressor_projection must be an integer >= 0"),
+    ({"backbone": 256}, "backbone must be a list"),
+    ({"regressor_mlp": [64, 0]}, "regressor_mlp must be a list"),
+])
+def test_an_arch_the_model_cannot_take_fails_when_the_config_is_built(arch, message):
+    from yoho.train.trainer import TrainConfig
+
+    with pytest.raises((ValueError, TypeError), match=message):
+        TrainConfig(data_root=".", out="w.npz", arch=arch)
+
+
+def test_every_arch_the_recipes_use_is_accepted():
+    from yoho.train.trainer import TrainConfig
+
+    for arch in ({}, {"backbone": [256, 128]}, {"backbone": [256, 256], "n0": 64, "point_mlp": [16]}):
+        assert TrainConfig(data_root=".", out="w.npz", arch=arch).arch == arch

@@ -94,6 +94,32 @@ class TrainConfig:
                              f"{', '.join(self.generated_kinds) or 'none'}")
         if not self.max_icp_shift >= 0:
             raise ValueError(f"max_icp_shift must be >= 0 metres, got {self.max_icp_shift}")
+        check_arch(self.arch)
+
+
+# What an ``arch`` override may set: counts (>= 1, or >= 0 where 0 switches a part off) and
+# lists of layer widths. bin_features and patch follow from ``patch``, not from ``arch``.
+ARCH_COUNTS = {"n0": 1, "embedder_layers": 1, "regressor_channels": 1, "regressor_projection": 0}
+ARCH_WIDTHS = ("backbone", "regressor_mlp", "point_mlp")
+
+
+def check_arch(arch) -> None:
+    """ValueError / TypeError, before any work, for an ``arch`` override the model cannot take
+    (an unknown key, a count below its least, a width list that is not of positive ints)."""
+    if not isinstance(arch, dict):
+        raise TypeError(f"arch must be a JSON object of overrides of {', '.join(DEFAULT_ARCH)}, got {arch!r}")
+    unknown = sorted(set(arch) - set(ARCH_COUNTS) - set(ARCH_WIDTHS))
+    if unknown:
+        raise ValueError(f"arch: unknown {', '.join(unknown)} (it may set {', '.join([*ARCH_COUNTS, *ARCH_WIDTHS])}; "
+                         "bin_features follows from patch)")
+    for key, least in ARCH_COUNTS.items():
+        v = arch.get(key, least)
+        if isinstance(v, bool) or not isinstance(v, int) or v < least:
+            raise ValueError(f"arch: {key} must be an integer >= {least}, got {v!r}")
+    for key in ARCH_WIDTHS:
+        v = arch.get(key, [1])
+        if not isinstance(v, list) or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in v):
+            raise ValueError(f"arch: {key} must be a list of layer widths (integers >= 1), got {v!r}")
 
 
 def _prepare(points, cfg: YohoConfig):
