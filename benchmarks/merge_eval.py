@@ -51,6 +51,11 @@ def _within(T, T_gt, limits) -> bool:
     return bool(rre <= limits[0] and rte <= limits[1])
 
 
+def is_wrong(rre: float, rte: float) -> bool:
+    """A placement off its recorded pose by more than ``WRONG`` (rre degrees, rte metres)."""
+    return bool(rre > WRONG[0] or rte > WRONG[1])
+
+
 def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str) -> str:
     sha = hashlib.sha1(Path(weights or DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12]
     text = json.dumps([scene, ids, sha, "yoho-o", seed, refine, "retry10"])  # merge_scans' retry_k
@@ -117,7 +122,7 @@ def evaluate_scene(bench, scene, first: int, weights: str | None, seed: int, sol
         rows.append({"fragment": k, "placed": True, "RRE_deg": rre, "RTE_m": rte,
                      "support": res.support[n], "weak": res.weak[n],
                      "correct": bool(rre <= CORRECT[0] and rte <= CORRECT[1]),
-                     "wrong": bool(rre > WRONG[0] or rte > WRONG[1])})
+                     "wrong": is_wrong(rre, rte)})
     further = []
     for c, a in enumerate(res.anchors[1:], start=1):
         members = [n for n in range(len(ids)) if res.component[n] == c]

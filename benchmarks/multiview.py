@@ -35,7 +35,7 @@ import numpy as np
 
 from common import write_report
 from evidence.harness import held_out_scene, peak_rss_mb
-from merge_eval import WRONG, merge_scene
+from merge_eval import is_wrong, merge_scene
 from yoho.multiway import place_scans
 from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
@@ -104,7 +104,7 @@ def score_pairs(result, ids: list[int], bench, icp_cloud=None) -> dict:
 
 
 def placed_wrong(result, truth: list) -> int | None:
-    """How many placed scans lie more than ``WRONG`` (15 degrees or 0.5 m) from their recorded
+    """How many placed scans lie more than ``merge_eval.WRONG`` (15 degrees or 0.5 m) from their recorded
     pose (``truth``: per merged scan, its (4, 4) world pose or None), each relative to its
     component's first scan; None when a placed scan has no recorded pose."""
     wrong = 0
@@ -115,7 +115,7 @@ def placed_wrong(result, truth: list) -> int | None:
         if truth[n] is None or truth[anchor] is None:
             return None
         rre, rte = transform_errors(result.T_component_scan[n], invert_transform(truth[anchor]) @ truth[n])
-        wrong += bool(rre > WRONG[0] or rte > WRONG[1])
+        wrong += is_wrong(rre, rte)
     return wrong
 
 
