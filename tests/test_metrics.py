@@ -1,11 +1,15 @@
 """Each metric against cases worked out by hand."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from yoho.geometry import make_transform, quaternion_to_matrix
-from yoho.metrics import (correct_matches, counts_for_registration_recall, feature_match_recall, inlier_ratio,
-                          is_registration_success, rre_rte, transformation_rmse_sq)
+from yoho.metrics import (correct_matches, counts_for_registration_recall, feature_match_recall, information_matrix,
+                          inlier_ratio, is_registration_success, rre_rte, transformation_rmse_sq)
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_test_predator"
 
 
 def test_inlier_ratio_by_hand():
@@ -77,3 +81,42 @@ def test_first_correct_hypothesis_counts_from_one():
     assert first_correct_hypothesis(rots, trans, T) == 3
     assert first_correct_hypothesis(rots[:2], trans[:2], T) is None
     assert first_correct_hypothesis(rots, trans, T, max_rte=1.0) == 2
+
+
+def test_information_of_one_point_by_hand():
+    # p = (0, 0, 1): A = [I, -[p]x] with [p]x = [[0, -1, 0], [1, 0, 0], [0, 0, 0]]
+    a = np.array([[1.0, 0, 0, 0, 1, 0], [0, 1, 0, -1, 0, 0], [0, 0, 1, 0, 0, 0]])
+    np.testing.assert_allclose(information_matrix([[0.0, 0.0, 1.0]]), a.T @ a)
+    two = information_matrix([[0.0, 0.0, 1.0], [2.0, -1.0, 0.5]])
+    assert two[0, 0] == 2.0 and np.allclose(two, two.T) and np.linalg.eigvalsh(two).min() > -1e-12
+
+
+def test_information_makes_a_translation_its_own_rmse():
+    rng = np.random.default_rng(0)
+    info = information_matrix(rng.normal(size=(200, 3)) + [0.0, 0.0, 2.0])
+    t = np.array([0.03, -0.1, 0.05])
+    assert transformation_rmse_sq(make_transform(np.eye(3), t), np.eye(4), info) == pytest.approx(t @ t)
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="needs ../shared/data")
+def test_information_from_the_overlap_agrees_with_3dmatch_gt_info():
+    """Built from the development fragments (the points of i that j covers, 3.75 cm), the block
+    gives the RMSE proxy of the shipped gt.info to a few per cent under small perturbations."""
+    from scipy.spatial.transform import Rotation
+
+    from yoho.datasets import load_benchmark
+    from yoho.train.scanner import pair_information
+
+    bench = load_benchmark(DATA, "3DMatch")
+    scene = bench.scenes[0]
+    rng = np.random.default_rng(1)
+    errors = []
+    for pair in scene.pairs[:30:6]:
+        info = pair_information(bench.load_fragment(scene, pair.j), bench.load_fragment(scene, pair.i),
+                                pair.T_target_source)
+        for _ in range(20):
+            off = make_transform(Rotation.from_rotvec(rng.normal(size=3) * 0.03).as_matrix(), rng.normal(size=3) * 0.05)
+            est = pair.T_target_source @ off
+            errors.append(np.log(transformation_rmse_sq(est, pair.T_target_source, info)
+                                 / transformation_rmse_sq(est, pair.T_target_source, pair.information)))
+    assert np.median(np.abs(errors)) < 0.1  # the other sign of the cross block gives about 0.6

@@ -155,6 +155,14 @@ def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(t
         for p in s.pairs:
             P_i, P_j = bench.fragment_pose(s, p.i), bench.fragment_pose(s, p.j)
             assert np.allclose(p.T_target_source, invert_transform(P_i) @ P_j, atol=1e-8)
+            # each pair has its gt.info block, so RR scores it: the truth passes, 25 cm off fails
+            from yoho.metrics import information_is_scorable, is_registration_success
+
+            assert information_is_scorable(p.information)
+            assert is_registration_success(p.T_target_source, p.T_target_source, p.information)
+            off = p.T_target_source @ make_transform(np.eye(3), [0.25, 0.0, 0.0])
+            assert not is_registration_success(off, p.T_target_source, p.information)
+    assert sum(len(s.pairs) for s in bench.scenes) > 0
     every = generated_pairs(out, None)
     kept = generated_pairs(out, scene)
     assert {p.group for p in kept} <= {"procedural-room-000"}
@@ -169,11 +177,18 @@ def test_make_scenes_writes_the_3dmatch_layout_and_folds_leave_their_scene_out(t
     for f in files:
         with np.load(out / f) as a, np.load(side / f) as b:
             assert all(np.array_equal(a[k], b[k]) for k in a.files)
-    # made again: every scene is found made, nothing changes
+    infos = sorted(f.relative_to(out) for f in (out / "benchmarks").rglob("gt.info"))
+    assert infos and all((side / f).read_bytes() == (out / f).read_bytes() for f in infos)
+    # made again: every scene is found made, nothing changes; a scene made before gt.info was
+    # written (its gt.info missing) gets the same blocks from its stored fragments
     stamp = (out / "fragments" / "procedural-room-000" / "cloud_bin_0.npz").stat().st_mtime_ns
+    first_info = (out / infos[0]).read_bytes()
+    for f in infos:
+        (out / f).unlink()
     again = make_scenes(data, out, seed=0, rescans=1, rooms=1, rooms_fragments=3, log=lambda m: None, motion=motion)
     assert [m["fragments"] for m in again] == [m["fragments"] for m in made]
     assert (out / "fragments" / "procedural-room-000" / "cloud_bin_0.npz").stat().st_mtime_ns == stamp
+    assert (out / infos[0]).read_bytes() == first_info and all((out / f).exists() for f in infos)
     # and a (quick) training takes them in, the held-out scene's re-scan left out
     pytest.importorskip("torch")
     from yoho.train.trainer import TrainConfig, train

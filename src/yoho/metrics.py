@@ -64,6 +64,21 @@ def transformation_rmse_sq(T_est: NDArray, T_gt: NDArray, information: NDArray) 
     return float(e @ info @ e / info[0, 0])
 
 
+def information_matrix(points: NDArray) -> NDArray[np.float64]:
+    """The 3DMatch information block (6, 6) of a pair from the points of its overlap (N, 3),
+    metres, in the *target* fragment's frame (the points of fragment i that fragment j covers):
+    sum over the points p of A^T A with A = [I, -[p]x], so that e^T Info e / Info[0, 0] is the
+    mean of |A e|^2, the squared RMSE proxy of :func:`transformation_rmse_sq`. Info[0, 0] = N.
+    Built as the gt.info files of 3DMatch are (their RMSE proxies agree to a few per cent on
+    the development pairs: tests/test_metrics.py)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    skew = np.zeros((len(p), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -p[:, 2], p[:, 1], -p[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = p[:, 2], -p[:, 1], p[:, 0]
+    a = np.concatenate([np.broadcast_to(np.eye(3), (len(p), 3, 3)), -skew], axis=2)  # (N, 3, 6)
+    return np.einsum("nki,nkj->ij", a, a)
+
+
 def information_is_scorable(information: NDArray | None) -> bool:
     """Whether a gt.info block can score a pair: finite, with a positive Info[0, 0] (the
     normaliser of :func:`transformation_rmse_sq`). A block of zeros, which one 3DLoMatch

@@ -1,7 +1,8 @@
 """``yoho make-scenes``: the generated training scenes, made once into a cache folder.
 
 Two kinds, both in the 3DMatch layout under ``OUT`` (fragments with world poses, gt.log pairs
-of 3DMatch and 3DLoMatch overlap, a ``scene.json`` per scene recording what made it):
+of 3DMatch and 3DLoMatch overlap with their gt.info blocks, so that ``yoho benchmark`` scores RR
+on them, a ``scene.json`` per scene recording what made it):
 
 * re-scans (:mod:`yoho.train.rescan`): every development scene found under ``DATA``, scanned
   again ``rescans`` times along new trajectories; ``source_scene`` names the real scene, so a
@@ -27,7 +28,8 @@ from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.train.rescan import fused_surface, rescan
 from yoho.train.rooms import make_room_mesh, room_path
-from yoho.train.scanner import Handheld, Sensor, raycasting_scene, scan_scene, settings, write_layout
+from yoho.train.scanner import (Handheld, Sensor, raycasting_scene, scan_scene, settings, write_information,
+                               write_layout)
 
 SURFACE_CACHE = "surfaces"  # fused meshes of the real scenes, reused by every re-scan
 
@@ -110,6 +112,7 @@ def _rescan_task(root: str, scene_name: str, rescans: int, seed: int, out: str, 
         meta = {"kind": "rescan", "source_scene": scene.name, "copy": copy, "seed": seed, **common}
         tag = _settings_tag(meta)
         if _done(out, name, tag):
+            write_information(out, name)  # a scene made before gt.info was written gets it
             made.append((json.loads((out / "fragments" / name / "scene.json").read_text()), ""))
             continue
         t0 = time.perf_counter()
@@ -136,6 +139,7 @@ def _room_task(r: int, seed: int, rooms_fragments: int, out: str, sensor: Sensor
             **settings(sensor, motion)}
     tag = _settings_tag(meta)
     if _done(out, name, tag):
+        write_information(out, name)
         return [(json.loads((out / "fragments" / name / "scene.json").read_text()), "")]
     t0 = time.perf_counter()
     s = scene_seed(seed, name)

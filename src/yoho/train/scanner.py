@@ -317,6 +317,24 @@ def overlap(source: NDArray, target: NDArray, T_target_source: NDArray, distance
     return float(np.mean(d < distance))
 
 
+INFO_POINTS = 5000  # the most overlap points an information block is built from (3DMatch's gt.info: 5000)
+
+
+def pair_information(source: NDArray, target: NDArray, T_target_source: NDArray, distance: float = 0.0375,
+                     points: int = INFO_POINTS) -> NDArray[np.float64]:
+    """The pair's gt.info block (6, 6): :func:`yoho.metrics.information_matrix` of the target
+    points (N, 3) that the source covers within ``distance`` metres under the transform (up
+    to ``points`` of them, evenly strided), in the target's frame. A block of zeros where the
+    two do not overlap (no pair of the benchmark has one)."""
+    from yoho.metrics import information_matrix
+
+    if len(source) == 0 or len(target) == 0:
+        return np.zeros((6, 6))
+    d, _ = cKDTree(apply_transform(T_target_source, source)).query(target)
+    near = target[d < distance]
+    return information_matrix(near[:: max(1, -(-len(near) // points))])
+
+
 def scan_scene(scene, starts: list[NDArray], seed: int, sensor: Sensor = Sensor(), motion: Handheld = Handheld(),
                min_points: int = 2000, min_overlap: float = 0.1) -> ScanResult:
     """Fragments of a raycasting ``scene``, one window from each start pose (camera-to-world),
@@ -357,7 +375,7 @@ def write_layout(root: Path, scene_name: str, result: ScanResult, meta: dict,
                  lo_match: tuple[float, float] = (0.1, 0.3)) -> dict:
     """Write a scanned scene in the 3DMatch layout under ``root``: fragments (npz + info.txt
     with the world pose), 3DMatch pairs (overlap > 0.3) and 3DLoMatch pairs (``lo_match``),
-    and ``scene.json`` with ``meta`` (what was scanned, the seed, the settings). Returns the
+    each with its gt.info (:func:`write_information`), and ``scene.json`` with ``meta`` (what was scanned, the seed, the settings). Returns the
     counts."""
     frag_dir = root / "fragments" / scene_name
     frag_dir.mkdir(parents=True, exist_ok=True)
@@ -376,9 +394,35 @@ def write_layout(root: Path, scene_name: str, result: ScanResult, meta: dict,
         _write_log(d / "gt.log", [(i, j, n, invert_transform(result.T_world_fragment[i]) @ result.T_world_fragment[j])
                                   for i, j, _ in rows])
         (d / "gt_overlap.log").write_text("".join(f"{i},{j},{ov:.4f}\n" for i, j, ov in rows))
+        (d / "gt.info").unlink(missing_ok=True)  # a scene made again over an old one: its blocks are stale
+    write_information(root, scene_name)  # from the stored (float32) fragments, as a later back-fill reads them
     counts = {"fragments": n, **{f"{b}_pairs": len(r) for b, r in groups.items()}}
     (frag_dir / "scene.json").write_text(json.dumps({**meta, **counts}, indent=1, default=str) + "\n")
     return counts
+
+
+def write_information(root: Path, scene_name: str) -> int:
+    """Write the gt.info beside each gt.log of a scene written by :func:`write_layout` that has
+    none (:func:`pair_information` of every pair, from the stored fragments; 3DMatch's RR test
+    needs it). Returns how many files it wrote (0: all there)."""
+    from yoho.io.logs import LogRecord, read_log, write_info
+
+    todo = [d for d in (Path(root) / "benchmarks" / b / scene_name for b in ("3DMatch", "3DLoMatch"))
+            if (d / "gt.log").exists() and not (d / "gt.info").exists()]
+    fragments = []
+    if todo:
+        frag_dir = Path(root) / "fragments" / scene_name
+        count = len(list(frag_dir.glob("cloud_bin_*.npz")))
+        for k in range(count):
+            with np.load(frag_dir / f"cloud_bin_{k}.npz") as f:
+                fragments.append(f["points"].astype(np.float64))
+    for d in todo:
+        records = [LogRecord(r.i, r.j, r.n_fragments, pair_information(fragments[r.j], fragments[r.i], r.matrix))
+                   for r in read_log(d / "gt.log")]
+        tmp = d / "gt.info.tmp"
+        write_info(tmp, records)
+        tmp.replace(d / "gt.info")  # a stopped make leaves no half-written file
+    return len(todo)
 
 
 def settings(sensor: Sensor, motion: Handheld) -> dict:
