@@ -185,14 +185,21 @@ def save_rows(path: str, args, rows: list[dict]) -> None:
 
 
 def leave_scene_out(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, features: tuple[str, ...],
-                    l2: float = 1e-2) -> np.ndarray:
+                    l2: float = 1e-2, home: np.ndarray | None = None) -> np.ndarray:
     """Held-out probabilities (N,) of feature rows ``x`` (N, F): each scene's rows predicted by
-    the model fitted on the other scenes (NaN where those lack either label)."""
+    the model fitted on the other scenes (NaN where those lack either label).
+
+    ``home`` (N,): the real scene each row stays out with (default: its own scene). Rows whose
+    home is not their own scene only train: a generated scene's rows (a re-scan's home is the
+    real scene it re-scans, so it stays out of that scene's fold; a procedural room's is "",
+    so it trains every fold). Only rows at home are held out and predicted."""
+    home = scene_of if home is None else home
     p = np.full(len(y), np.nan)
-    for s in sorted(set(scene_of.tolist())):
+    for s in sorted(set(scene_of[home == scene_of].tolist())):
         m = scene_of == s
-        if len(np.unique(y[~m])) == 2:
-            p[m] = fit(x[~m], y[~m], l2=l2, features=features).predict(x[m])
+        rest = home != s
+        if len(np.unique(y[rest])) == 2:
+            p[m] = fit(x[rest], y[rest], l2=l2, features=features).predict(x[m])
     return p
 
 
@@ -206,25 +213,30 @@ def threshold_reaching(p: np.ndarray, y: np.ndarray, target: float) -> float | N
 
 
 def nested_threshold(x: np.ndarray, y: np.ndarray, scene_of: np.ndarray, features: tuple[str, ...],
-                     target: float, l2: float = 1e-2, trains: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+                     target: float, l2: float = 1e-2, trains: np.ndarray | None = None,
+                     home: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
     """The held-out precision and recall when the threshold, too, is chosen as the shipped
     model's is, without the held-out scene: for each scene, the threshold at which the other
     scenes' own leave-one-out predictions reach ``target``, applied to this scene's held-out
     predictions. The honest figure of what a user on a new scene gets.
 
     ``trains`` (N,) bool: the rows a model may be fitted on (default: all); precision and recall
-    are over these. Returns that summary (pooled and by scene, with each scene's threshold) and
-    ``called`` (N,) bool: every row of a scene that got a model, called confident or not."""
+    are over these. ``home`` (N,): as :func:`leave_scene_out` takes it (rows away from home,
+    the generated scenes', only train, and stay out of their home scene's folds). Returns that
+    summary (pooled and by scene, with each scene's threshold) and ``called`` (N,) bool: every
+    row of a scene that got a model, called confident or not."""
     trains = np.ones(len(y), dtype=bool) if trains is None else trains
+    home = scene_of if home is None else home
+    at_home = home == scene_of
     called = np.zeros(len(y), dtype=bool)
     scored = np.zeros(len(y), dtype=bool)
     per_scene = {}
-    for s in sorted(set(scene_of.tolist())):
+    for s in sorted(set(scene_of[at_home].tolist())):
         m = scene_of == s
-        rest = trains & ~m
-        if len(np.unique(y[rest])) < 2 or len(set(scene_of[rest])) < 2:
+        rest = trains & (home != s)
+        if len(np.unique(y[rest])) < 2 or len(set(scene_of[rest & at_home])) < 2:
             continue
-        inner = leave_scene_out(x[rest], y[rest], scene_of[rest], features, l2)
+        inner = leave_scene_out(x[rest], y[rest], scene_of[rest], features, l2, home[rest])
         t = threshold_reaching(inner, y[rest], target)
         t = 0.5 if t is None else t
         called[m] = fit(x[rest], y[rest], l2=l2, features=features).predict(x[m]) >= t

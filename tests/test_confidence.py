@@ -212,6 +212,37 @@ def test_nested_threshold_is_chosen_without_the_held_out_scene():
     assert fc.threshold_reaching(np.where(y == 1, 0.2, 0.9), y, 0.95) is None  # nothing reaches it
 
 
+def test_generated_rows_only_train_and_stay_out_of_their_home_scenes_folds():
+    """Rows of generated scenes (``home`` not their own scene) are never held out or scored; a
+    re-scan of scene c (home c) trains the folds of a and b but not c's, whose figures are
+    exactly those without it; a procedural room (home "") trains every fold."""
+    fc = _fit_confidence_module()
+    rng = np.random.default_rng(0)
+
+    def rows(name, shift, n=200):
+        labels = rng.integers(0, 2, n)
+        return np.where(labels == 1, 2.0, 0.0)[:, None] + shift + rng.normal(0, 0.3, (n, 1)), labels, [name] * n
+
+    real = [rows("a", 0.0), rows("b", 0.0), rows("c", 2.0)]
+    x, y, scene = np.vstack([r[0] for r in real]), np.concatenate([r[1] for r in real]), np.array(sum((r[2] for r in real), []))
+    base, _ = fc.nested_threshold(x, y, scene, ("f",), target=0.95)
+    base_p = fc.leave_scene_out(x, y, scene, ("f",))
+    rx, ry, rs = rows("c.rescan0", 2.0)
+    x2, y2, scene2 = np.vstack([x, rx]), np.concatenate([y, ry]), np.array([*scene, *rs])
+    home2 = np.array([*scene, *["c"] * len(rs)])
+    with_rescan, called = fc.nested_threshold(x2, y2, scene2, ("f",), target=0.95, home=home2)
+    assert set(with_rescan["by_scene"]) == {"a", "b", "c"} and not called[len(y):].any()
+    assert with_rescan["by_scene"]["c"] == base["by_scene"]["c"]  # c's fold never saw its re-scan
+    p = fc.leave_scene_out(x2, y2, scene2, ("f",), home=home2)
+    assert np.isnan(p[len(y):]).all()
+    assert np.array_equal(p[:len(y)][scene == "c"], base_p[scene == "c"])
+    assert not np.allclose(p[:len(y)][scene == "a"], base_p[scene == "a"])  # a's fold trained on it
+    ox, oy, os_ = rows("room-0", 2.0)
+    x3, y3, scene3 = np.vstack([x, ox]), np.concatenate([y, oy]), np.array([*scene, *os_])
+    p3 = fc.leave_scene_out(x3, y3, scene3, ("f",), home=np.array([*scene, *[""] * len(os_)]))
+    assert not np.allclose(p3[:len(y)][scene == "c"], base_p[scene == "c"])  # the room trains c's fold too
+
+
 def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
     """The cached rows are read back only for the same pairs files and options."""
     import argparse
@@ -231,3 +262,53 @@ def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
     args.negatives = 30
     pairs.write_text("{}\n{}\n")
     assert fc.load_rows(str(cache), args) is None
+
+
+def test_confidence_screen_adds_the_generated_rows_to_the_fits_only(tmp_path, capsys):
+    """The screen with generated rows: each named candidate gets a twin fitted with them; the
+    scored rows, and so the pair counts behind precision and recall, stay the real ones."""
+    import gzip
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "screens"))
+    import confidence_screen as cs
+
+    rng = np.random.default_rng(0)
+
+    def rows(scene, n, kind="3DMatch"):
+        labels = rng.integers(0, 2, n)
+        x = rng.normal(0, 0.3, (n, len(FEATURES))) + labels[:, None]
+        return [{"scene": scene, "kind": kind, "label": int(v), "rre_deg": 3.0 if v == 0 else 1.0, "x": r.tolist()}
+                for r, v in zip(x, labels)]
+
+    real = rows("a", 120) + rows("b", 120) + rows("c", 120)
+    generated = rows("c.rescan0", 80) + rows("procedural-room-000", 80)
+    for name, rows_ in (("real", real), ("generated", generated)):
+        with gzip.open(tmp_path / f"{name}.json.gz", "wt") as fh:
+            json.dump({"key": {}, "rows": rows_}, fh)
+    folder = tmp_path / "scenes"
+    for scene, source in (("c.rescan0", "c"), ("procedural-room-000", None)):
+        (folder / "fragments" / scene).mkdir(parents=True)
+        (folder / "fragments" / scene / "scene.json").write_text(json.dumps({"source_scene": source}))
+    assert cs.generated_homes(folder) == {"c.rescan0": "c", "procedural-room-000": ""}
+    out = tmp_path / "screen.json"
+    assert cs.main(["--rows", str(tmp_path / "real.json.gz"), "--generated-rows", str(tmp_path / "generated.json.gz"),
+                    "--generated", str(folder), "--out", str(out)]) == 0
+    report = json.loads(out.read_text())["candidates"]
+    twins = [n for n in report if n.endswith("with the generated scenes' rows")]
+    assert len(twins) == len(cs.WITH_GENERATED)
+    positives = sum(r["label"] for r in real)
+    for name in twins:
+        res = report[name]
+        assert set(res["by_scene"]) == {"a", "b", "c"}
+        assert round(res["recall_rr"] * positives) == pytest.approx(res["recall_rr"] * positives, abs=1e-6)
+    with pytest.raises(SystemExit):  # the rows without their folder
+        cs.main(["--rows", str(tmp_path / "real.json.gz"), "--generated-rows", str(tmp_path / "generated.json.gz"),
+                 "--out", str(out)])
+    assert "go together" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # rows of a scene the folder did not make
+        cs.main(["--rows", str(tmp_path / "real.json.gz"), "--generated-rows", str(tmp_path / "real.json.gz"),
+                 "--generated", str(folder), "--out", str(out)])
+    assert "not generated scenes" in capsys.readouterr().err

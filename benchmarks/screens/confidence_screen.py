@@ -10,6 +10,10 @@ called confident, and how many of the confident wrong RR pairs are near misses (
 error under 10 degrees). Writes JSON.
 
     python benchmarks/screens/confidence_screen.py --rows /tmp/conf/rows.json.gz --out /tmp/conf/screen.json
+
+With ``--generated-rows`` (fit_confidence.py rows of pairs of generated scenes, whose poses are
+exact) and ``--generated`` (their make-scenes folder), some candidates are fitted again with
+those rows added: they only train, and a re-scan stays out of its real scene's folds.
 """
 
 from __future__ import annotations
@@ -59,11 +63,28 @@ CANDIDATES = {
     "eleven + pairwise products, l2 1": dict(names=FEATURES, interactions=True, l2=1.0),
     "eleven, positives' scenes only (no negatives in the fit)": dict(names=FEATURES, no_negatives=True),
 }
+# beside these with --generated-rows: the same fits with the generated scenes' rows added
+WITH_GENERATED = ("the shipped model's eight features, refitted", "eleven (the geometric refit)", "eleven, l2 1e-1")
+
+
+def generated_homes(folder: Path) -> dict[str, str]:
+    """{generated scene: the real scene it re-scans, or "" for a procedural room} from the
+    ``scene.json`` cards of a ``yoho make-scenes`` folder."""
+    cards = {p.parent.name: json.loads(p.read_text()) for p in sorted(Path(folder).glob("fragments/*/scene.json"))}
+    if not cards:
+        raise ValueError(f"{folder}: not a yoho make-scenes folder (no fragments/*/scene.json)")
+    return {name: card.get("source_scene") or "" for name, card in cards.items()}
 
 
 def score(rows: list[dict], names: tuple[str, ...], target: float, interactions: bool = False,
-          l2: float = 1e-2, no_negatives: bool = False) -> dict:
-    """The nested figures of one candidate over ``rows``."""
+          l2: float = 1e-2, no_negatives: bool = False, extra: list[dict] | None = None,
+          home_of: dict[str, str] | None = None) -> dict:
+    """The nested figures of one candidate over ``rows``. ``extra``: rows of generated scenes
+    that only train (never scored), each staying out of the folds of its scene's ``home_of``
+    (the real scene a re-scan re-scans; "" for a procedural room: it trains every fold)."""
+    extra = extra or []
+    home = np.array([r["scene"] for r in rows] + [home_of[r["scene"]] for r in extra])
+    rows = rows + extra
     x_all = np.array([r["x"] for r in rows], dtype=np.float64)
     y = np.array([r["label"] for r in rows])
     scene_of = np.array([r["scene"] for r in rows])
@@ -71,8 +92,10 @@ def score(rows: list[dict], names: tuple[str, ...], target: float, interactions:
     rre = np.array([np.nan if r.get("rre_deg") is None else r["rre_deg"] for r in rows])
     x, feats = design(x_all, names, interactions)
     keep = np.isin(kind, ["3DMatch", "3DLoMatch"]) if no_negatives else np.ones(len(y), dtype=bool)
-    nested, called = nested_threshold(x, y, scene_of, feats, target, l2, trains=keep)
-    rr = np.isin(kind, ["3DMatch", "3DLoMatch"])
+    nested, called = nested_threshold(x, y, scene_of, feats, target, l2, trains=keep, home=home)
+    real = home == scene_of
+    rr = np.isin(kind, ["3DMatch", "3DLoMatch"]) & real
+    kind = np.where(real, kind, "")  # the generated rows' kinds are not reported
     wrong = called & rr & (y == 0)
     out = {"precision_rr": float((called & rr & (y == 1)).sum() / max((called & rr).sum(), 1)),
            "recall_rr": float((called & rr & (y == 1)).sum() / max((rr & (y == 1)).sum(), 1)),
@@ -80,7 +103,7 @@ def score(rows: list[dict], names: tuple[str, ...], target: float, interactions:
            "of_which_near_misses": int((wrong & (rre < NEAR_MISS_DEG)).sum()),
            "thresholds": {s: v["threshold"] for s, v in nested["by_scene"].items()},
            "by_scene": nested["by_scene"]}
-    for k in sorted(set(kind) - {"3DMatch", "3DLoMatch"}):
+    for k in sorted(set(kind) - {"3DMatch", "3DLoMatch", ""}):
         out[f"{k} confident"] = f"{int(called[kind == k].sum())} of {int((kind == k).sum())}"
     if not no_negatives:
         out["precision_all"], out["recall_all"] = nested["precision"], nested["recall"]
@@ -91,14 +114,38 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", required=True, help="fit_confidence.py --rows cache (.json.gz)")
     ap.add_argument("--target-precision", type=float, default=0.95)
+    ap.add_argument("--generated-rows", default=None,
+                    help="fit_confidence.py --rows cache of pairs of generated scenes (fit_confidence.py --data "
+                         "on the make-scenes folder): they only train, beside the real rows")
+    ap.add_argument("--generated", default=None, help="the yoho make-scenes folder those rows come from")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    if not Path(args.rows).is_file():
-        ap.error(f"--rows {args.rows}: not found (make it with benchmarks/fit_confidence.py --rows)")
+    if (args.generated_rows is None) != (args.generated is None):
+        ap.error("--generated-rows and --generated go together")
+    for flag, path in (("--rows", args.rows), ("--generated-rows", args.generated_rows)):
+        if path and not Path(path).is_file():
+            ap.error(f"{flag} {path}: not found (make it with benchmarks/fit_confidence.py --rows)")
     with gzip.open(args.rows, "rt") as fh:
         rows = json.load(fh)["rows"]
-    report = {"rows": args.rows, "n": len(rows), "target_precision": args.target_precision, "candidates": {}}
-    for name, spec in CANDIDATES.items():
+    candidates = dict(CANDIDATES)
+    extra, home_of = [], {}
+    if args.generated_rows:
+        with gzip.open(args.generated_rows, "rt") as fh:
+            extra = json.load(fh)["rows"]
+        try:
+            home_of = generated_homes(Path(args.generated))
+        except ValueError as exc:
+            ap.error(f"--generated: {exc}")
+        unknown = sorted({r["scene"] for r in extra} - set(home_of))
+        if unknown or {r["scene"] for r in extra} & {r["scene"] for r in rows}:
+            ap.error(f"--generated-rows: scenes {', '.join(unknown) or 'also among --rows'} are not generated "
+                     f"scenes of {args.generated}")
+        for name in WITH_GENERATED:
+            candidates[f"{name}, with the generated scenes' rows"] = {**CANDIDATES[name], "extra": extra,
+                                                                        "home_of": home_of}
+    report = {"rows": args.rows, "n": len(rows), "generated_rows": args.generated_rows, "n_generated": len(extra),
+              "target_precision": args.target_precision, "candidates": {}}
+    for name, spec in candidates.items():
         res = score(rows, target=args.target_precision, **spec)
         report["candidates"][name] = res
         extra = ", ".join(f"{k} {v}" for k, v in res.items() if k.endswith("confident"))
