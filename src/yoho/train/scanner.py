@@ -375,8 +375,8 @@ def write_layout(root: Path, scene_name: str, result: ScanResult, meta: dict,
                  lo_match: tuple[float, float] = (0.1, 0.3)) -> dict:
     """Write a scanned scene in the 3DMatch layout under ``root``: fragments (npz + info.txt
     with the world pose), 3DMatch pairs (overlap > 0.3) and 3DLoMatch pairs (``lo_match``),
-    each with its gt.info (:func:`write_information`), and ``scene.json`` with ``meta`` (what was scanned, the seed, the settings). Returns the
-    counts."""
+    each with its gt.info (:func:`write_information`), and ``scene.json`` with ``meta`` (what
+    was scanned, the seed, the settings). Returns the counts."""
     frag_dir = root / "fragments" / scene_name
     frag_dir.mkdir(parents=True, exist_ok=True)
     for k, (pts, pose) in enumerate(zip(result.fragments, result.T_world_fragment)):
