@@ -148,9 +148,9 @@ def main(argv=None) -> int:
     for name, spec in candidates.items():
         res = score(rows, target=args.target_precision, **spec)
         report["candidates"][name] = res
-        extra = ", ".join(f"{k} {v}" for k, v in res.items() if k.endswith("confident"))
+        negatives = ", ".join(f"{k} {v}" for k, v in res.items() if k.endswith("confident"))
         print(f"{name}: RR pairs precision {res['precision_rr']:.3f} recall {res['recall_rr']:.3f}; "
-              f"confident wrong {res['confident_wrong_rr']} ({res['of_which_near_misses']} near misses); {extra}; "
+              f"confident wrong {res['confident_wrong_rr']} ({res['of_which_near_misses']} near misses); {negatives}; "
               f"thresholds {res['thresholds']}")
     Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
     print(f"wrote {args.out}")
