@@ -152,13 +152,16 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         records = []
         for bench in BENCHMARKS:
-            here = [s for s in scenes if (subset / "benchmarks" / bench / s).is_dir()]
-            if not here:
-                continue
-            res = run_benchmark(subset, bench, make_method("yoho-o", weights=weights), scenes=here, seed=args.seed,
-                                cache_dir=args.cache_dir, progress=False, refine="icp", workers=args.workers)
-            records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": args.seed, **r}
-                        for r in res["pairs"]]
+            for scene in [s for s in scenes if (subset / "benchmarks" / bench / s).is_dir()]:
+                try:
+                    res = run_benchmark(subset, bench, make_method("yoho-o", weights=weights), scenes=[scene],
+                                        seed=args.seed, cache_dir=args.cache_dir, progress=False, refine="icp",
+                                        workers=args.workers)
+                except InputError as exc:  # a fragment the extractor refuses (a flat wall alone): say so, go on
+                    print(f"{bench}/{scene}: left out ({exc})", flush=True)
+                    continue
+                records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": args.seed, **r}
+                            for r in res["pairs"]]
         path = args.out / f"{held_out_scene(weights)}.jsonl.gz"
         write_records(path, {"weights": weights, "scenes": scenes, "seed": args.seed,
                              "seconds": time.perf_counter() - t0}, records)
