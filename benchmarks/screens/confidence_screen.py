@@ -30,6 +30,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fit_confidence import nested_threshold  # noqa: E402
 from yoho.confidence import FEATURES, shipped_model  # noqa: E402
+from yoho.errors import InputError  # noqa: E402
+from yoho.io import check_writable  # noqa: E402
 
 SHIPPED_EIGHT = tuple(shipped_model().features)  # the features of weights/confidence.json
 NEAR_MISS_DEG = 10.0
@@ -122,6 +124,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if (args.generated_rows is None) != (args.generated is None):
         ap.error("--generated-rows and --generated go together")
+    try:  # the report's path, before the fits
+        check_writable(args.out, "--out")
+    except InputError as exc:
+        ap.error(str(exc))
     for flag, path in (("--rows", args.rows), ("--generated-rows", args.generated_rows)):
         if path and not Path(path).is_file():
             ap.error(f"{flag} {path}: not found (make it with benchmarks/fit_confidence.py --rows)")
