@@ -34,7 +34,6 @@ import dataclasses
 import gzip
 import hashlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -46,6 +45,7 @@ from common import write_report
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
+from yoho.io import make_folder
 from yoho.metrics import FMR_INLIER_RATIO, paired_bootstrap
 from yoho.train.sources import GENERATED_KINDS
 
@@ -571,13 +571,12 @@ def main(argv=None) -> int:
             ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
         scenes = [s for s in scenes if s in args.folds]
     out = Path(args.out) if args.out else args.records_dir / f"{name}{'.screen' if args.screen else ''}.json"
-    for folder in (out.parent, args.records_dir, args.weights_dir):
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            ap.error(f"{folder}: cannot make it ({exc.strerror})")
-        if not os.access(folder, os.W_OK):
-            ap.error(f"{folder}: not writable")
+    try:
+        for folder, what in ((out.parent, "--out's folder"), (args.records_dir, "--records-dir"),
+                             (args.weights_dir, "--weights-dir")):
+            make_folder(folder, what)
+    except InputError as exc:
+        ap.error(str(exc))
 
     def log(msg: str) -> None:
         print(msg, flush=True)

@@ -164,11 +164,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     per_scene = dict(s.split("=", 1) for s in (args.scene_weights or []))
     try:  # the output and the data, before the work
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        check_writable(args.out, "--out")
+        check_writable(args.out, "--out", make_parent=True)
         bench = load_benchmark(args.data, "3DMatch")
-    except OSError as exc:
-        ap.error(f"--out {args.out}: cannot make its folder ({exc.strerror})")
     except InputError as exc:
         ap.error(str(exc))
     out = {"first": args.first, "weights": args.weights or "shipped", "scene_weights": per_scene,

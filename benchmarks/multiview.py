@@ -146,11 +146,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     try:  # the output and the data, before the work
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        check_writable(args.out, "--out")
+        check_writable(args.out, "--out", make_parent=True)
         benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
-    except OSError as exc:
-        ap.error(f"--out {args.out}: cannot make its folder ({exc.strerror})")
     except InputError as exc:
         ap.error(str(exc))
     names = [s.name for s in benches["3DMatch"].scenes if not args.scenes or s.name in args.scenes]

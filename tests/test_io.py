@@ -247,3 +247,26 @@ def test_write_ply_keeps_large_coordinates(tmp_path):
     pts = np.array([[512345.123, 4123456.789, 250.5], [512346.001, 4123457.002, 251.0]])
     write_ply(tmp_path / "g.ply", pts)
     np.testing.assert_allclose(read_point_cloud(tmp_path / "g.ply"), pts, atol=1e-6)
+
+
+def test_output_folders_are_made_or_refused_in_one_line(tmp_path):
+    """make_folder makes a missing folder and its parents; check_writable with make_parent
+    makes a file's folder; a path under a plain file, or a folder as a file name, is an
+    InputError naming the flag, before any work."""
+    from yoho.io import check_writable, make_folder
+
+    made = make_folder(tmp_path / "a" / "b", "--out")
+    assert made.is_dir()
+    check_writable(tmp_path / "c" / "d" / "report.json", "--report", make_parent=True)
+    assert (tmp_path / "c" / "d").is_dir()
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    with pytest.raises(InputError, match=r"^--out .*file\.txt/sub: cannot make it"):
+        make_folder(blocker / "sub", "--out")
+    with pytest.raises(InputError, match=r"^--report .*: cannot make its folder"):
+        check_writable(blocker / "sub" / "r.json", "--report", make_parent=True)
+    with pytest.raises(InputError, match="does not exist"):  # without make_parent nothing is made
+        check_writable(tmp_path / "e" / "r.json", "--report")
+    assert not (tmp_path / "e").exists()
+    with pytest.raises(InputError, match="is a folder"):
+        check_writable(made, "--report", make_parent=True)

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -37,6 +36,7 @@ from suite import shipped_fold_dir  # noqa: E402
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark  # noqa: E402
 from yoho.datasets import BENCHMARKS, load_benchmark  # noqa: E402
 from yoho.errors import InputError  # noqa: E402
+from yoho.io import make_folder  # noqa: E402
 from yoho.io.logs import LogRecord, write_info, write_log  # noqa: E402
 from yoho.metrics import counts_for_registration_recall, information_is_scorable  # noqa: E402
 
@@ -133,11 +133,9 @@ def main(argv=None) -> int:
     if not models:
         ap.error(f"{folder}: no fold models (weights trained with a held-out scene)")
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        ap.error(f"--out {args.out}: cannot make it ({exc.strerror})")
-    if not os.access(args.out, os.W_OK):
-        ap.error(f"--out {args.out}: not writable")
+        make_folder(args.out, "--out")
+    except InputError as exc:
+        ap.error(str(exc))
     subset = args.out / "subset"
     try:
         kept = write_subset(Path(args.generated).expanduser(), subset, args.pairs_per_scene, one_copy_each(homes))

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import sys
 import json
-import os
 import time
 from pathlib import Path
 
@@ -37,8 +36,9 @@ from common import write_report  # noqa: E402
 from yoho import group as G
 from yoho.benchmark import _pair_seed
 from yoho.datasets import load_benchmark
-from yoho.errors import YohoError
+from yoho.errors import InputError, YohoError
 from yoho.geometry import kabsch
+from yoho.io import check_writable
 from yoho.methods import make_method
 from yoho.metrics import (
     correct_matches,
@@ -63,12 +63,10 @@ for name in args.sets:
     if name not in ("mutual", "s2t", "union") and not (kind in ("group", "groupu") and k.isdigit() and int(k) >= 1):
         ap.error(f"--sets: unknown set {name!r} (mutual, s2t, union, group-K or groupu-K with K >= 1)")
 root, scene_name, w, out_path = args.data, args.scene, args.weights, args.out
-try:  # the output folder, before the work
-    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-except OSError as exc:
-    ap.error(f"--out {out_path}: cannot make its folder ({exc.strerror})")
-if not os.access(Path(out_path).parent, os.W_OK):
-    ap.error(f"--out {out_path}: its folder is not writable")
+try:  # the output, before the work
+    check_writable(out_path, "--out", make_parent=True)
+except InputError as exc:
+    ap.error(str(exc))
 seeds = args.seeds
 if min(seeds) < 0:
     ap.error(f"--seeds: seeds are >= 0 (got {min(seeds)})")

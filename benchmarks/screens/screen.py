@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
+from yoho.errors import InputError
+from yoho.io import check_writable
 from yoho.train.trainer import TrainConfig, train
 
 
@@ -34,13 +35,11 @@ def main(argv=None) -> int:
                           epochs=tuple(args.epochs), **overrides)
     except (ValueError, TypeError) as exc:
         ap.error(f"--set {args.set}: {exc}")
-    for path in (args.out, args.weights_out):
-        try:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            ap.error(f"{path}: cannot make its folder ({exc.strerror})")
-        if not os.access(Path(path).parent, os.W_OK):
-            ap.error(f"{path}: its folder is not writable")
+    try:
+        for flag, path in (("--out", args.out), ("--weights-out", args.weights_out)):
+            check_writable(path, flag, make_parent=True)
+    except InputError as exc:
+        ap.error(str(exc))
     result = train(cfg, lambda m: print(m, flush=True))
     result["overrides"] = overrides
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")

@@ -56,15 +56,12 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_make_scenes(args) -> int:
+    from yoho.io import make_folder
     from yoho.train.generate import make_scenes
 
     if args.rescans < 0 or args.rooms < 0:
         raise InputError("--rescans and --rooms must be >= 0")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot make it ({exc.strerror})") from exc
+    out = make_folder(args.out, "--out")
     summaries = make_scenes(args.data, out, seed=args.seed, rescans=args.rescans, rooms=args.rooms,
                             rooms_fragments=args.room_fragments, scenes=args.scenes, workers=args.workers)
     frags = sum(s["fragments"] for s in summaries)

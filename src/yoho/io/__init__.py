@@ -15,6 +15,7 @@ from yoho.io.pointclouds import (
     check_writable,
     count_points,
     iter_point_chunks,
+    make_folder,
     read_point_cloud,
     read_voxelised,
     validate_points,
@@ -24,5 +25,6 @@ from yoho.io.pointclouds import (
 __all__ = [
     "LogRecord", "read_info", "read_log", "read_transform", "write_info", "write_log",
     "write_transform", "SUPPORTED_SUFFIXES", "read_point_cloud", "validate_points", "write_ply",
-    "LARGE_CLOUD_POINTS", "check_writable", "count_points", "iter_point_chunks", "read_voxelised",
+    "LARGE_CLOUD_POINTS", "check_writable", "count_points", "iter_point_chunks", "make_folder",
+    "read_voxelised",
 ]

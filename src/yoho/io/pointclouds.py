@@ -377,12 +377,31 @@ def validate_points(points: NDArray, name: str = "points", min_points: int = 3) 
     return pts
 
 
-def check_writable(path: str | Path, what: str = "output") -> None:
+def make_folder(path: str | Path, what: str = "output folder") -> Path:
+    """Make the folder ``path`` (and its parents) and raise InputError, with the reason in one
+    line, unless it then exists and is writable. Called before any work. Returns it as a Path."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{what} {p}: cannot make it ({exc.strerror or exc})") from exc
+    if not os.access(p, os.W_OK):
+        raise InputError(f"{what} {p}: not writable")
+    return p
+
+
+def check_writable(path: str | Path, what: str = "output", make_parent: bool = False) -> None:
     """Raise InputError unless ``path`` can be written: its folder exists and is writable, and
-    it is not a folder itself. Called before any work, so that a long run never ends in a
-    failed write."""
+    it is not a folder itself; with ``make_parent`` the folder is made first (a one-line error
+    when it cannot be). Called before any work, so that a long run never ends in a failed
+    write."""
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
+    if make_parent and not parent.is_dir():
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{what} {p}: cannot make its folder ({exc.strerror or exc})") from exc
     if p.is_dir():
         raise InputError(f"{what} {p} is a folder; give a file name")
     if not parent.is_dir():
