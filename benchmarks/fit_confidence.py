@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from yoho.confidence import (FEATURES, Evidence, alignment_evidence, feature_vector, fit, precision_recall,
-                             reliability, shipped_model)
+from yoho.confidence import (FEATURES, GEOMETRIC_FIELDS, Evidence, alignment_evidence, feature_vector, fit,
+                             precision_recall, reliability, shipped_model)
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
@@ -59,9 +59,9 @@ def _records(path: str) -> list[dict]:
 
 
 def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
-    """The RR pairs of one pairs file as rows; evidence recorded before the geometric fields
-    existed gets them here from the fragments, the final estimate and the RANSAC one, as
-    ``yoho benchmark`` computes them (:func:`yoho.confidence.alignment_evidence`)."""
+    """The RR pairs of one pairs file as rows; evidence recorded before some geometric field
+    existed gets the missing ones here from the fragments, the final estimate and the RANSAC
+    one, as ``yoho benchmark`` computes them (:func:`yoho.confidence.alignment_evidence`)."""
     rows = []
     bench = None
     clouds: dict = {}
@@ -69,7 +69,7 @@ def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
         if r["method"] != method or "success" not in r or r.get("icp_fitness") is None or "evidence" not in r:
             continue
         evidence = dict(r["evidence"])
-        if "fine_fitness" not in evidence:
+        if not GEOMETRIC_FIELDS <= evidence.keys():
             if bench is None:
                 bench = load_benchmark(data, "3DMatch")
                 scenes = {sc.name: sc for sc in bench.scenes}
@@ -77,9 +77,10 @@ def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
                 if (r["scene"], k) not in clouds:
                     clouds[(r["scene"], k)] = prepare_icp_cloud(bench.load_fragment(scenes[r["scene"]], k), VOXEL)
             coarse = r.get("unrefined", {}).get("T_target_source")
-            evidence.update(alignment_evidence(clouds[(r["scene"], r["j"])], clouds[(r["scene"], r["i"])],
-                                               np.array(r["T_target_source"]),
-                                               None if coarse is None else np.array(coarse), np.zeros(3), np.zeros(3)))
+            geometry = alignment_evidence(clouds[(r["scene"], r["j"])], clouds[(r["scene"], r["i"])],
+                                          np.array(r["T_target_source"]),
+                                          None if coarse is None else np.array(coarse), np.zeros(3), np.zeros(3))
+            evidence.update({k: v for k, v in geometry.items() if k not in evidence})  # recorded values stay
         rows.append({"scene": r["scene"], "kind": r["benchmark"], "label": int(r["success"]),
                      "rre_deg": r.get("RRE_deg"), "x": feature_vector(Evidence(**evidence), VOXEL, FEATURES).tolist()})
     return rows
@@ -297,11 +298,7 @@ def main(argv=None) -> int:
         for flag, path in (("--out", args.out), ("--report", args.report), ("--plot", args.plot),
                            ("--rows", args.rows)):
             if path:
-                try:
-                    Path(path).parent.mkdir(parents=True, exist_ok=True)
-                except OSError as exc:
-                    raise InputError(f"{flag} {path}: cannot make its folder ({exc.strerror})") from exc
-                check_writable(path, flag)
+                check_writable(path, flag, make_parent=True)
         load_benchmark(args.data, "3DMatch")
     except InputError as exc:
         ap.error(str(exc))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from yoho.confidence import (FEATURES, ConfidenceModel, Evidence, assess, feature_vector, fit,
+from yoho.confidence import (CONDITIONING_FLOOR, FEATURES, ConfidenceModel, Evidence, assess, feature_vector, fit,
                              precision_recall, shipped_model)
 from yoho.ransac import runner_up_inliers
 from yoho.geometry import make_transform
@@ -27,6 +27,12 @@ def test_feature_vector_values_and_order():
     # no overlap at all: the residual counts as the 2-voxel gate; no inliers: fully ambiguous
     none = dict(zip(FEATURES, feature_vector(_evidence(num_inliers=0, icp_rmse=None), 0.025)))
     assert none["icp_rmse_voxels"] == 2.0 and none["runner_up_ratio"] == 1.0 and none["inlier_ratio"] == 0.0
+    # the overlap conditioning as log10, floored where too little overlaps to measure it
+    assert dict(zip(FEATURES, feature_vector(_evidence(overlap_conditioning=0.01), 0.025)))["log_conditioning"] == \
+        pytest.approx(-2.0)
+    assert dict(zip(FEATURES, feature_vector(_evidence(overlap_conditioning=0.0), 0.025)))["log_conditioning"] == \
+        pytest.approx(np.log10(CONDITIONING_FLOOR))
+    assert np.isnan(dict(zip(FEATURES, feature_vector(_evidence(), 0.025)))["log_conditioning"])  # not measured
     # a model picks its own features, in its own order
     assert feature_vector(_evidence(), 0.025, ("overlap", "log_inliers")).tolist() == [0.5, pytest.approx(np.log(41))]
 
@@ -106,7 +112,7 @@ def test_alignment_evidence_sees_the_flipped_room_and_the_icp_shift():
 
     from yoho.confidence import alignment_evidence
     from yoho.geometry import invert_transform
-    from yoho.icp import prepare_icp_cloud
+    from yoho.icp import DEGENERATE_CONDITIONING, overlap_conditioning, prepare_icp_cloud
 
     (T_wt, T_ws) = _poses()
     target, source = _scan(T_wt[:3, 3], seed=1), _scan(T_ws[:3, 3], seed=2)
@@ -121,6 +127,9 @@ def test_alignment_evidence_sees_the_flipped_room_and_the_icp_shift():
     assert alignment_evidence(cs, ct, T, moved, zero, zero)["icp_shift"] == pytest.approx(0.05)
     far = np.array([5e5, 4e6, 0.0])  # the sensors as a georeferenced file's frame would put them
     assert alignment_evidence(cs, ct, T, T, far, zero)["free_space_conflict"] is None
+    # the conditioning of the final estimate's overlap, as the registration reports it
+    assert right["overlap_conditioning"] == pytest.approx(overlap_conditioning(cs, ct, T))
+    assert right["overlap_conditioning"] > DEGENERATE_CONDITIONING  # a room pins the pose down
 
 
 def test_fit_confidence_gives_old_records_the_geometric_evidence(tmp_path):
@@ -154,6 +163,13 @@ def test_fit_confidence_gives_old_records_the_geometric_evidence(tmp_path):
     assert right["log_icp_shift_voxels"] == 0.0 and wrong["log_icp_shift_voxels"] == pytest.approx(np.log1p(8.0))
     assert right["fine_fitness_ratio"] > wrong["fine_fitness_ratio"]
     assert np.isfinite(right["free_space_conflict"]) and np.isfinite(wrong["free_space_conflict"])
+    assert np.isfinite(right["log_conditioning"]) and np.isfinite(wrong["log_conditioning"])
+    # a record that has some geometric fields keeps them and gets only the missing ones
+    records[0]["evidence"] = {**old, "fine_fitness": 0.123, "icp_shift": 0.0, "free_space_conflict": 0.0}
+    with gzip.open(path, "wt") as fh:
+        fh.write(json.dumps({"header": True}) + "\n" + json.dumps(records[0]) + "\n")
+    (kept,) = (dict(zip(FEATURES, r["x"])) for r in _rows_from_pairs(str(path), "yoho-o", str(tmp_path / "data")))
+    assert kept["fine_fitness_ratio"] == pytest.approx(0.123 / 0.5) and np.isfinite(kept["log_conditioning"])
 
 
 def test_confident_means_the_models_own_threshold():
@@ -304,6 +320,16 @@ def test_confidence_screen_adds_the_generated_rows_to_the_fits_only(tmp_path, ca
         res = report[name]
         assert set(res["by_scene"]) == {"a", "b", "c"}
         assert round(res["recall_rr"] * positives) == pytest.approx(res["recall_rr"] * positives, abs=1e-6)
+    # rows made before the last feature existed: the candidates that need it are skipped, with a line
+    short = [{**r, "x": r["x"][:-1]} for r in real]
+    with gzip.open(tmp_path / "short.json.gz", "wt") as fh:
+        json.dump({"key": {}, "rows": short}, fh)
+    capsys.readouterr()
+    assert cs.main(["--rows", str(tmp_path / "short.json.gz"), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"skipped (rows made before {FEATURES[-1]} existed" in printed
+    report = json.loads(out.read_text())["candidates"]
+    assert "eleven (the geometric refit)" in report and not any(n.startswith("twelve") for n in report)
     with pytest.raises(SystemExit):  # the rows without their folder
         cs.main(["--rows", str(tmp_path / "real.json.gz"), "--generated-rows", str(tmp_path / "generated.json.gz"),
                  "--out", str(out)])

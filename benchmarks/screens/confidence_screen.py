@@ -34,6 +34,7 @@ from yoho.errors import InputError  # noqa: E402
 from yoho.io import check_writable  # noqa: E402
 
 SHIPPED_EIGHT = tuple(shipped_model().features)  # the features of weights/confidence.json
+ELEVEN = tuple(f for f in FEATURES if f != "log_conditioning")  # the eight and the geometric three
 NEAR_MISS_DEG = 10.0
 
 
@@ -42,7 +43,7 @@ def _columns(names: tuple[str, ...]) -> list[int]:
 
 
 def design(x: np.ndarray, names: tuple[str, ...], interactions: bool = False) -> tuple[np.ndarray, tuple[str, ...]]:
-    """The candidate's design matrix (N, F'): the named feature columns of ``x`` (N, 11), and
+    """The candidate's design matrix (N, F'): the named feature columns of ``x`` (N, <= len(FEATURES)), and
     with ``interactions`` every pairwise product of their values standardised over all rows
     (no labels used, so no held-out label leaks; not-measured
     entries count as the column mean, as :func:`yoho.confidence.fit` treats them)."""
@@ -59,11 +60,13 @@ def design(x: np.ndarray, names: tuple[str, ...], interactions: bool = False) ->
 
 CANDIDATES = {
     "the shipped model's eight features, refitted": dict(names=SHIPPED_EIGHT),
-    "eleven (the geometric refit)": dict(names=FEATURES),
-    "eleven, l2 1e-1": dict(names=FEATURES, l2=1e-1),
-    "eleven + pairwise products, l2 1e-1": dict(names=FEATURES, interactions=True, l2=1e-1),
-    "eleven + pairwise products, l2 1": dict(names=FEATURES, interactions=True, l2=1.0),
-    "eleven, positives' scenes only (no negatives in the fit)": dict(names=FEATURES, no_negatives=True),
+    "eleven (the geometric refit)": dict(names=ELEVEN),
+    "eleven, l2 1e-1": dict(names=ELEVEN, l2=1e-1),
+    "eleven + pairwise products, l2 1e-1": dict(names=ELEVEN, interactions=True, l2=1e-1),
+    "eleven + pairwise products, l2 1": dict(names=ELEVEN, interactions=True, l2=1.0),
+    "eleven, positives' scenes only (no negatives in the fit)": dict(names=ELEVEN, no_negatives=True),
+    "twelve (+ the overlap conditioning)": dict(names=FEATURES),
+    "twelve, l2 1e-1": dict(names=FEATURES, l2=1e-1),
 }
 # beside these with --generated-rows: the same fits with the generated scenes' rows added
 WITH_GENERATED = ("the shipped model's eight features, refitted", "eleven (the geometric refit)", "eleven, l2 1e-1")
@@ -87,7 +90,8 @@ def score(rows: list[dict], names: tuple[str, ...], target: float, interactions:
     extra = extra or []
     home = np.array([r["scene"] for r in rows] + [home_of[r["scene"]] for r in extra])
     rows = rows + extra
-    x_all = np.array([r["x"] for r in rows], dtype=np.float64)
+    width = min(len(r["x"]) for r in rows)  # rows made before a feature existed lack its column
+    x_all = np.array([r["x"][:width] for r in rows], dtype=np.float64)
     y = np.array([r["label"] for r in rows])
     scene_of = np.array([r["scene"] for r in rows])
     kind = np.array([r["kind"] for r in rows])
@@ -152,6 +156,10 @@ def main(argv=None) -> int:
     report = {"rows": args.rows, "n": len(rows), "generated_rows": args.generated_rows, "n_generated": len(extra),
               "target_precision": args.target_precision, "candidates": {}}
     for name, spec in candidates.items():
+        width = min(len(r["x"]) for r in rows + spec.get("extra", []))
+        if max(_columns(spec["names"])) >= width:
+            print(f"{name}: skipped (rows made before {FEATURES[width]} existed; make them again)")
+            continue
         res = score(rows, target=args.target_precision, **spec)
         report["candidates"][name] = res
         negatives = ", ".join(f"{k} {v}" for k, v in res.items() if k.endswith("confident"))

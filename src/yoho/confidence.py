@@ -22,14 +22,18 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from yoho.geometry import apply_transform, make_transform
-from yoho.icp import IcpCloud, alignment_fitness
+from yoho.icp import IcpCloud, alignment_fitness, overlap_conditioning
 from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
 
 FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels", "overlap",
             "log_inlier_spread_voxels", "runner_up_ratio", "rotation_agreement",
-            "fine_fitness_ratio", "log_icp_shift_voxels", "free_space_conflict")
+            "fine_fitness_ratio", "log_icp_shift_voxels", "free_space_conflict", "log_conditioning")
 """Every feature :func:`feature_vector` can compute; a model uses those it names."""
+GEOMETRIC_FIELDS = frozenset({"fine_fitness", "icp_shift", "free_space_conflict", "overlap_conditioning"})
+"""The :class:`Evidence` fields :func:`alignment_evidence` measures."""
 DEFAULT_PATH = Path(__file__).parent / "weights" / "confidence.json"
+CONDITIONING_FLOOR = 1e-4
+"""The overlap conditioning's floor in its log feature (0 means fewer overlapping points than ICP needs)."""
 THRESHOLD = 0.5
 """Confident when the probability reaches this, unless the model carries its own threshold
 (:attr:`ConfidenceModel.threshold`: the one its held-out pairs reached the target precision at)."""
@@ -57,6 +61,9 @@ class Evidence:
         free_space_conflict: fraction of either cloud's points that the final estimate puts into
             the space the other's sensor saw through (:mod:`yoho.visibility`); None where a
             sensor is not near its cloud's frame origin.
+        overlap_conditioning: how well the final estimate's overlap pins the transform down, in
+            [0, 1] (:func:`yoho.icp.overlap_conditioning`; small for planar or sliding overlaps,
+            where a pose can be off along the free direction and still fit); None when not measured.
     Features not measured count as the model's mean (they move no prediction).
     """
 
@@ -71,6 +78,7 @@ class Evidence:
     fine_fitness: float | None = None
     icp_shift: float | None = None
     free_space_conflict: float | None = None
+    overlap_conditioning: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -87,7 +95,8 @@ def feature_vector(evidence: Evidence, voxel_size: float, names: tuple[str, ...]
     ICP fitness, ICP RMSE in voxels (no overlap at all counts as 2 voxels, the correspondence
     gate), overlap, log(1 + inlier spread in voxels), runner-up / inliers (0 for no inliers),
     rotation agreement, fine fitness over ICP fitness (0 without fitness), log(1 + ICP shift
-    in voxels) and the free-space conflict (the last three NaN where not measured)."""
+    in voxels), the free-space conflict and log10 of the overlap conditioning (floored at
+    1e-4; the last four NaN where not measured)."""
     e = evidence
     rmse = e.icp_rmse / voxel_size if e.icp_rmse is not None and np.isfinite(e.icp_rmse) else 2.0
     fine = _measured(e.fine_fitness)
@@ -99,7 +108,9 @@ def feature_vector(evidence: Evidence, voxel_size: float, names: tuple[str, ...]
               "rotation_agreement": e.rotation_agreement,
               "fine_fitness_ratio": fine / e.icp_fitness if e.icp_fitness > 0 else (0.0 if np.isfinite(fine) else fine),
               "log_icp_shift_voxels": np.log1p(_measured(e.icp_shift) / voxel_size),
-              "free_space_conflict": _measured(e.free_space_conflict)}
+              "free_space_conflict": _measured(e.free_space_conflict),
+              "log_conditioning": np.log10(max(_measured(e.overlap_conditioning), CONDITIONING_FLOOR))
+              if e.overlap_conditioning is not None else float("nan")}
     return np.array([values[n] for n in names], dtype=np.float64)
 
 
@@ -192,10 +203,10 @@ def alignment_evidence(source: IcpCloud, target: IcpCloud, T_final: NDArray, T_c
                        sensor_source: NDArray | None = None, sensor_target: NDArray | None = None) -> dict:
     """The geometric evidence of a final estimate ``T_final`` (4, 4, source into target): the
     :class:`Evidence` fields ``fine_fitness``, ``icp_shift`` (against ``T_coarse``, the RANSAC
-    estimate; None when that is None) and ``free_space_conflict`` (with the sensors' positions
-    in each cloud's frame, data units; None when either is None or far from its cloud,
-    :func:`yoho.visibility.sensor_is_plausible`). The range images are of the clouds' 2-voxel ICP
-    level."""
+    estimate; None when that is None), ``overlap_conditioning`` (:func:`yoho.icp.overlap_conditioning`)
+    and ``free_space_conflict`` (with the sensors' positions in each cloud's frame, data units;
+    None when either is None or far from its cloud, :func:`yoho.visibility.sensor_is_plausible`).
+    The range images are of the clouds' 2-voxel ICP level."""
     fine = alignment_fitness(source, target, T_final, distance_voxels=1.0)[0]
     shift = None
     pts = source.points[-1][:: max(1, len(source.points[-1]) // 2000)]
@@ -212,7 +223,8 @@ def alignment_evidence(source: IcpCloud, target: IcpCloud, T_final: NDArray, T_c
         seen, bad = free_space_conflict(RangeImage.of_scan(pt - st), pt - st, RangeImage.of_scan(ps - ss), ps - ss, T,
                                         MARGIN_VOXELS * source.voxel_size)
         conflict = bad / seen if seen else None
-    return {"fine_fitness": float(fine), "icp_shift": shift, "free_space_conflict": conflict}
+    return {"fine_fitness": float(fine), "icp_shift": shift, "free_space_conflict": conflict,
+            "overlap_conditioning": overlap_conditioning(source, target, T_final)}
 
 
 _LOADED: dict[str, ConfidenceModel | None] = {}

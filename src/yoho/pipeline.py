@@ -442,7 +442,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
                                   -o_src, -o_tgt)  # the sensors at the files' origins
     verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra, **geometry), cfg.voxel_size,
                      min_inliers=cfg.min_inliers)
-    conditioning = overlap_conditioning(src_icp, tgt_icp, T)
+    conditioning = geometry["overlap_conditioning"]
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message
     if degenerate:
