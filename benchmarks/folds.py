@@ -572,8 +572,8 @@ def main(argv=None) -> int:
         scenes = [s for s in scenes if s in args.folds]
     out = Path(args.out) if args.out else args.records_dir / f"{name}{'.screen' if args.screen else ''}.json"
     try:
-        for folder, what in ((out.parent, "--out's folder"), (args.records_dir, "--records-dir"),
-                             (args.weights_dir, "--weights-dir")):
+        for folder, what in ((args.records_dir, "--records-dir"), (args.weights_dir, "--weights-dir"),
+                             (out.parent, "--out's folder")):
             make_folder(folder, what)
     except InputError as exc:
         ap.error(str(exc))

@@ -270,3 +270,7 @@ def test_output_folders_are_made_or_refused_in_one_line(tmp_path):
     assert not (tmp_path / "e").exists()
     with pytest.raises(InputError, match="is a folder"):
         check_writable(made, "--report", make_parent=True)
+    with pytest.raises(InputError, match="a file is there, not a folder"):  # a file where the folder should be
+        make_folder(blocker, "--out")
+    with pytest.raises(InputError, match=r"file\.txt is a file, not a folder"):
+        check_writable(blocker / "r.json", "--report", make_parent=True)

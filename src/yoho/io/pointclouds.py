@@ -381,6 +381,8 @@ def make_folder(path: str | Path, what: str = "output folder") -> Path:
     """Make the folder ``path`` (and its parents) and raise InputError, with the reason in one
     line, unless it then exists and is writable. Called before any work. Returns it as a Path."""
     p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{what} {p}: a file is there, not a folder")
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -398,6 +400,8 @@ def check_writable(path: str | Path, what: str = "output", make_parent: bool = F
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
     if make_parent and not parent.is_dir():
+        if parent.exists():
+            raise InputError(f"{what} {p}: {parent} is a file, not a folder")
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
