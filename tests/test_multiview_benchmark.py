@@ -99,4 +99,4 @@ def test_multiview_refuses_an_unwritable_output_before_the_work(tmp_path, capsys
     blocker.write_text("")
     with pytest.raises(SystemExit) as exc:
         multiview.main(["--data", str(tmp_path), "--out", str(blocker / "mv.json")])
-    assert exc.value.code == 2 and "cannot make its folder" in capsys.readouterr().err
+    assert exc.value.code == 2 and f"{blocker} is a file, not a folder" in capsys.readouterr().err
