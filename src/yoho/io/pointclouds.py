@@ -377,16 +377,22 @@ def validate_points(points: NDArray, name: str = "points", min_points: int = 3) 
     return pts
 
 
+def _make_dir(folder: Path, a_file_there: str, cannot: str) -> None:
+    """mkdir -p ``folder``; InputError ``a_file_there`` when a file holds its place, ``cannot``
+    with the system's reason when it cannot be made."""
+    if folder.exists() and not folder.is_dir():
+        raise InputError(a_file_there)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{cannot} ({exc.strerror or exc})") from exc
+
+
 def make_folder(path: str | Path, what: str = "output folder") -> Path:
     """Make the folder ``path`` (and its parents) and raise InputError, with the reason in one
     line, unless it then exists and is writable. Called before any work. Returns it as a Path."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise InputError(f"{what} {p}: a file is there, not a folder")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{what} {p}: cannot make it ({exc.strerror or exc})") from exc
+    _make_dir(p, f"{what} {p}: a file is there, not a folder", f"{what} {p}: cannot make it")
     if not os.access(p, os.W_OK):
         raise InputError(f"{what} {p}: not writable")
     return p
@@ -399,13 +405,8 @@ def check_writable(path: str | Path, what: str = "output", make_parent: bool = F
     write."""
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
-    if make_parent and not parent.is_dir():
-        if parent.exists():
-            raise InputError(f"{what} {p}: {parent} is a file, not a folder")
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"{what} {p}: cannot make its folder ({exc.strerror or exc})") from exc
+    if make_parent:
+        _make_dir(parent, f"{what} {p}: {parent} is a file, not a folder", f"{what} {p}: cannot make its folder")
     if p.is_dir():
         raise InputError(f"{what} {p} is a folder; give a file name")
     if not parent.is_dir():
