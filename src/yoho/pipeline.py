@@ -446,12 +446,16 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message
     if degenerate:
-        message = "; ".join(m for m in (message, (
-            f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): planar "
-            "or sliding geometry leaves the transform loosely constrained along some direction")) if m)
+        message = "; ".join(m for m in (message, _degenerate_note(conditioning)) if m)
     T = from_local_origins(T, o_src, o_tgt)
     return RegistrationResult(T, res.num_inliers, n_corr, ratio, verdict.confidence, verdict.confident,
                               method, seed, timings, message, refine, fitness, rmse, conditioning, degenerate)
+
+
+def _degenerate_note(conditioning: float) -> str:
+    """The result message's note on an overlap below :data:`yoho.icp.DEGENERATE_CONDITIONING`."""
+    return (f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): planar "
+            "or sliding geometry leaves the transform loosely constrained along some direction")
 
 
 PEER_VOXEL_RATIO = 2.0
@@ -480,8 +484,7 @@ def _register_peer(method, source: NDArray, target: NDArray, voxel_size: float, 
     messages = [f"{method.name} has no calibrated confidence (yoho's is fitted on yoho's own evidence); "
                 "judge the alignment by its fitness and RMSE"]
     if degenerate:
-        messages.append(f"degenerate overlap (conditioning {conditioning:.2g} < {DEGENERATE_CONDITIONING}): "
-                        "planar or sliding geometry leaves the transform loosely constrained along some direction")
+        messages.append(_degenerate_note(conditioning))
     return RegistrationResult(T, out.num_inliers, n_corr, out.num_inliers / n_corr if n_corr else 0.0,
                               float("nan"), False, method.name, seed, timings, "; ".join(messages), refine,
                               fitness, rmse, conditioning, degenerate)
