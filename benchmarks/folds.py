@@ -24,7 +24,9 @@ over pairs and as the mean over folds:
 Fold models go to ``benchmarks/weights/folds/HASH/SCENE.npz``, per-pair records (one gzipped
 JSON line a pair, as ``screens/compare.py --pairs-out`` writes them) to
 ``benchmarks/results/folds/HASH/SCENE.seedS.jsonl.gz``; both are reused whenever the recipe, the
-weights and the seed match, so a recipe costs its four trainings and evaluations once.
+weights and the seed match, so a recipe costs its four trainings and evaluations once. A fold
+training longer than a session runs in parts: ``--time-limit MINUTES`` stops it after an epoch,
+its state beside the fold model (``SCENE.resume.pt``), and the same command continues it.
 """
 
 from __future__ import annotations
@@ -170,13 +172,22 @@ def fold_weights(recipe: dict, scene: str, folder: Path = WEIGHTS_DIR) -> Path:
     return folder / recipe_hash(recipe) / f"{scene}.npz"
 
 
+class FoldStopped(Exception):
+    """A fold's training stopped at its time limit; its state lies beside the fold model."""
+
+
 def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder: Path, log,
-               allow_training: bool = True, generated: str | None = None) -> tuple[Path, float]:
+               allow_training: bool = True, generated: str | None = None,
+               time_limit_s: float | None = None) -> tuple[Path, float]:
     """The fold model of ``recipe`` with ``scene`` held out and the seconds its training took
     here: the stored one (0 s) when its own recipe matches, else a new training (its summary
     and log beside it; ``generated``: the folder of the recipe's generated scenes), or an
-    InputError when ``allow_training`` is off."""
-    from yoho.train.trainer import TrainConfig, train
+    InputError when ``allow_training`` is off.
+
+    A training continues from the state of a stopped one beside the fold model
+    (``SCENE.resume.pt``). With ``time_limit_s`` it stops after the first epoch that ends past
+    that many seconds and raises :class:`FoldStopped` unless it finished."""
+    from yoho.train.trainer import TrainConfig, resume_path, train
 
     out = fold_weights(recipe, scene, folder)
     if out.exists():
@@ -192,12 +203,16 @@ def train_fold(recipe: dict, overrides: dict, scene: str, data_root: str, folder
     out.parent.mkdir(parents=True, exist_ok=True)
     cfg = TrainConfig(data_root=data_root, out=str(out), val_scene=scene, **overrides)
     log_path = out.with_suffix(".train.log")
-    with open(log_path, "w") as fh:
+    resuming = resume_path(out).exists()
+    with open(log_path, "a" if resuming else "w") as fh:  # a continued training's log goes on
         def both(msg: str) -> None:
             log(f"  [{scene[:24]}] {msg}")
             fh.write(msg + "\n")
             fh.flush()
-        result = train(cfg, both)
+        result = train(cfg, both, resume=resuming, time_limit_s=time_limit_s)
+    if result.get("stopped"):
+        raise FoldStopped(f"{scene}: training stopped at the time limit after {time.perf_counter() - t0:.0f} s; "
+                          f"the same command continues it (state in {result['resume']})")
     out.with_suffix(".train.json").write_text(json.dumps(result, indent=1) + "\n")
     return out, time.perf_counter() - t0
 
@@ -489,7 +504,7 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tu
     t_train = t_eval = 0.0
     for scene in scenes:
         weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log, not args.stored_only,
-                                 args.generated)
+                                 args.generated, None if args.time_limit is None else 60 * args.time_limit)
         t_train += dt
         recs = []
         for seed in args.seeds:
@@ -537,7 +552,13 @@ def main(argv=None) -> int:
     ap.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
     ap.add_argument("--records-dir", type=Path, default=RECORDS_DIR)
     ap.add_argument("--out", default=None, help="JSON report (default: RECORDS_DIR/NAME.json)")
+    ap.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
+                    help="a fold training stops after the first epoch that ends past this many minutes, its state "
+                         "beside the fold model; the same command continues it (and writes no report until every "
+                         "fold is trained)")
     args = ap.parse_args(argv)
+    if args.time_limit is not None and not args.time_limit > 0:
+        ap.error(f"--time-limit must be > 0 minutes, got {args.time_limit}")
     if any(s < 0 for s in args.seeds) or not args.seeds:
         ap.error("--seeds: one or more seeds, each >= 0")
     if args.workers < 1 or args.bootstrap < 100:
@@ -586,6 +607,9 @@ def main(argv=None) -> int:
         report, pairs = score_recipe(name, overrides, args, scenes, log)
     except InputError as exc:
         ap.error(str(exc))
+    except FoldStopped as exc:
+        print(f"folds.py: {exc}; no report written")
+        return 0
     if args.baseline != "none":
         base_set = recipes[args.baseline]["set"]
         if resolve_recipe(base_set) == report["recipe"]:
@@ -595,6 +619,9 @@ def main(argv=None) -> int:
                 base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log)
             except InputError as exc:
                 ap.error(str(exc))
+            except FoldStopped as exc:
+                print(f"folds.py: the baseline's {exc}; no report written")
+                return 0
             report["baseline_report"] = base_report
             diffs = {b: paired(base_pairs, pairs, (b,), args.bootstrap, 0) for b in BENCHMARKS}
             diffs["both"] = paired(base_pairs, pairs, BENCHMARKS, args.bootstrap, 0)

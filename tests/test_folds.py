@@ -279,3 +279,31 @@ def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
         folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", '{"arch": 3}'])
     err = capsys.readouterr().err
     assert "the recipe" in err and "arch must be" in err
+
+
+def test_a_fold_training_stopped_at_its_time_limit_continues_where_it_stopped(tmp_path, capsys):
+    """--time-limit stops a fold's training after an epoch (its state beside the fold model, no
+    report); the same command continues it, and the fold's log and time count both parts."""
+    data = tmp_path / "data"
+    _two_scene_benchmark(data)
+    recipe = json.dumps({"quick": True, "batch_size": 16, "use_rgbd": False, "use_bunny": False})
+    argv = ["--data", str(data), "--benchmark-data", str(data), "--set", recipe, "--baseline", "none",
+            "--seeds", "0", "--weights-dir", str(tmp_path / "w"), "--records-dir", str(tmp_path / "r"),
+            "--cache-dir", str(tmp_path / "cache"), "--bootstrap", "200", "--out", str(tmp_path / "out.json"),
+            "--folds", "synthetic-room"]
+    assert folds.main([*argv, "--time-limit", "1e-9"]) == 0
+    assert "stopped at the time limit" in capsys.readouterr().out
+    assert not (tmp_path / "out.json").exists() and not list((tmp_path / "w").glob("*/*.npz"))
+    state, = (tmp_path / "w").glob("*/*.resume.pt")
+    assert folds.main(argv) == 0
+    report = json.loads((tmp_path / "out.json").read_text())
+    assert list(report["folds"]) == ["synthetic-room"] and not state.exists()
+    summary = json.loads(state.with_name("synthetic-room.train.json").read_text())
+    history = summary["history"]
+    assert [h["stage"] for h in history] == ["backbone", "embedder", "regressor"]
+    assert summary["train_seconds"] >= history[-1]["elapsed_s"] >= history[0]["elapsed_s"]
+    log = state.with_name("synthetic-room.train.log").read_text()
+    assert "stopped after stage 1 epoch 1" in log and "resumed from" in log
+    with pytest.raises(SystemExit):
+        folds.main([*argv, "--time-limit", "0"])
+    assert "--time-limit must be > 0" in capsys.readouterr().err

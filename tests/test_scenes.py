@@ -269,7 +269,8 @@ def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
 def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
     """A training stopped after every epoch (a time limit of 0 s: inside the first stage, then
     at a stage's end) and resumed from its state writes the same weights as one that ran
-    through; a missing init checkpoint and an unwritable output fail before any work."""
+    through; a missing init checkpoint, an unwritable output and no training pairs fail
+    before any work."""
     pytest.importorskip("torch")
     from yoho.train.trainer import TrainConfig, resume_path, train
 
@@ -299,3 +300,5 @@ def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
         train(config("a_file/x.npz"), lambda m: None)
     with pytest.raises(ValueError, match="generated_kinds"):
         config("x.npz", generated_kinds=("castle",))
+    with pytest.raises(SystemExit, match="no training pairs .* with synthetic-room held out"):
+        train(config("x.npz", val_scene="synthetic-room"), lambda m: None)  # its only scene

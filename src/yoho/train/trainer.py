@@ -391,6 +391,9 @@ def _collect_pairs(cfg: TrainConfig, log) -> tuple[list[FragmentPair], list[Frag
         train = [p for p, d in zip(train, shifts) if d <= cfg.max_icp_shift]
         log(f"dropped {len(dropped)} training pairs whose ICP from the ground truth moves them more than "
             f"{cfg.max_icp_shift} m: {', '.join(dropped[:20])}{' ...' if len(dropped) > 20 else ''}")
+    if not train:
+        held = f" with {cfg.val_scene} held out" if cfg.val_scene else ""
+        raise SystemExit(f"yoho train: no training pairs under {root}{held}")
     if not val:  # no held-out scene: validate on a seeded 10% of the training pairs
         rng = np.random.default_rng(cfg.seed)
         pick = set(rng.choice(len(train), size=max(1, len(train) // 10), replace=False).tolist())
@@ -483,11 +486,13 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
         load_init(model, cfg.init)
         log(f"started from {cfg.init}")
     history = []
+    before_s = 0.0  # seconds the stopped parts of a resumed training took: the times count every part
     epochs = (1, 1, 1) if cfg.quick else cfg.epochs
     done = (0, 0)  # (stage, epochs of it) finished
     if saved is not None:
         model.load_state_dict(saved["model"])
         history, done = saved["history"], tuple(saved["done"])
+        before_s = history[-1]["elapsed_s"] if history else 0.0  # the earlier parts' time
         if done[0] >= 1:  # the point network was frozen after the backbone stage
             for data in (train_data, val_data, seen_data):
                 _bin_learned_channels(model, data)
@@ -533,7 +538,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
             val = evaluate(model, val_data)
             on_train = {f"train_pairs_{k}": v for k, v in evaluate(model, seen_data).items()}
             entry = {"stage": name, "epoch": epoch + 1, "loss": float(np.mean(losses)),
-                     "elapsed_s": round(time.time() - t_start, 1), **val, **on_train}
+                     "elapsed_s": round(before_s + time.time() - t_start, 1), **val, **on_train}
             history.append(entry)
             log(json.dumps(entry))
             last = epoch + 1 == epochs[stage]
@@ -557,7 +562,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
             "n_train_patch_pairs": int(n), "n_val_patch_pairs": int(len(val_data["g"])),
             "validation": final_val, "validation_on_training_pairs": final_seen,
             "n_train_pair_check_patch_pairs": int(len(seen_data["g"])),
-            "train_seconds": round(time.time() - t_start, 1)}
+            "train_seconds": round(before_s + time.time() - t_start, 1)}
     if cfg.generated:  # what the generated scenes were, wherever they lie (benchmarks/folds.py names recipes by it)
         from yoho.train.generate import dataset_tag
 
@@ -567,6 +572,6 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
     export_weights(model, cfg.out, meta)
     torch.save({"arch": model.arch, "model": model.state_dict(), "meta": meta}, checkpoint_path(cfg.out))
     resume_path(cfg.out).unlink(missing_ok=True)
-    log(f"wrote {cfg.out} ({time.time() - t_start:.0f} s); validation {json.dumps(final_val)}; "
+    log(f"wrote {cfg.out} ({before_s + time.time() - t_start:.0f} s); validation {json.dumps(final_val)}; "
         f"on fresh patches of training pairs {json.dumps(final_seen)}")
     return {"history": history, **meta}
