@@ -264,6 +264,32 @@ def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz"),
                  "--init", str(tmp_path / "pre.pt")]) == 2
     assert "checkpoint not found" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz"),
+                 "--generated-pairs-per-scene", "24"]) == 2
+    assert "--generated-pairs-per-scene needs --generated" in capsys.readouterr().err
+
+
+def test_train_passes_the_schedule_and_the_generated_pair_cap_to_the_trainer(tmp_path, monkeypatch, capsys):
+    """``--decay-every`` and ``--generated-pairs-per-scene`` reach ``TrainConfig`` (a recipe of
+    benchmarks/recipes.json is a yoho train command), their defaults leave the shipped recipe's
+    values, and a rate that never halves is refused by argparse."""
+    pytest.importorskip("torch")
+    import yoho.train.trainer as trainer
+    from yoho.cli import main
+
+    seen = []
+    monkeypatch.setattr(trainer, "train", lambda cfg, log, resume=False, time_limit_s=None: seen.append(cfg) or {})
+    (tmp_path / "scenes" / "fragments").mkdir(parents=True)
+    base = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz")]
+    assert main(base) == 0
+    assert main(base + ["--generated", str(tmp_path / "scenes"), "--generated-pairs-per-scene", "24",
+                        "--decay-every", "1.0", "--epochs", "2", "2", "2"]) == 0
+    default, long = seen
+    assert (default.decay_every, default.generated_pairs_per_scene) == (trainer.TrainConfig.decay_every, 0)
+    assert (long.decay_every, long.generated_pairs_per_scene, long.epochs) == (1.0, 24, (2, 2, 2))
+    with pytest.raises(SystemExit):
+        main(base + ["--decay-every", "0"])
+    assert "must be a positive number" in capsys.readouterr().err
 
 
 def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):

@@ -24,13 +24,13 @@ def positive_int(text: str) -> int:
 
 
 def positive_float(text: str) -> float:
-    """argparse type: a finite length > 0 (voxel sizes)."""
+    """argparse type: a finite number > 0 (voxel sizes in metres, epochs)."""
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a length, got '{text}'") from None
+        raise argparse.ArgumentTypeError(f"expected a number, got '{text}'") from None
     if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive length, got {text}")
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
 
 

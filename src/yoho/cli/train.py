@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from yoho.cli.options import positive_int
+from yoho.cli.options import positive_float, positive_int
 from yoho.errors import InputError
 from yoho.train.sources import GENERATED_KINDS
 
@@ -36,6 +36,12 @@ def _cmd_train(args) -> int:
         cfg.epochs = tuple(args.epochs)
     if args.patches_per_pair:
         cfg.patches_per_pair = args.patches_per_pair
+    if args.decay_every:
+        cfg.decay_every = args.decay_every
+    if args.generated_pairs_per_scene:
+        if not args.generated:
+            raise InputError("--generated-pairs-per-scene needs --generated (the scenes it draws from)")
+        cfg.generated_pairs_per_scene = args.generated_pairs_per_scene
     log_file = open(args.log, "a" if args.resume else "w") if args.log else None
 
     def log(msg: str) -> None:
@@ -95,8 +101,13 @@ def add_parser(sub) -> None:
     p.add_argument("--epochs", type=positive_int, nargs=3, default=None, help="epochs per stage")
     p.add_argument("--patches-per-pair", type=positive_int, default=None,
                    help="patch pairs drawn from each fragment pair (default: the shipped recipe's)")
+    p.add_argument("--decay-every", type=positive_float, default=None, metavar="EPOCHS",
+                   help="the learning rate halves this often, in epochs of its stage (default: the shipped "
+                        "recipe's)")
     p.add_argument("--generated", default=None,
                    help="a yoho make-scenes folder whose scenes join the training pairs")
+    p.add_argument("--generated-pairs-per-scene", type=positive_int, default=None, metavar="N",
+                   help="at most N pairs of each generated scene train, drawn seeded (default: all)")
     p.add_argument("--generated-kinds", nargs="+", default=list(GENERATED_KINDS), choices=GENERATED_KINDS,
                    help="which of the generated scenes train (default: all; 'room' alone holds no development "
                         "scene, so one pre-training on it serves every fold)")
