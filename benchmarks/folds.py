@@ -15,8 +15,8 @@ over pairs and as the mean over folds:
   averaged over seeds, with a bootstrap 95 % interval that resamples pairs within each fold;
 * the same intervals widened by the spread between two trainings of one recipe, which the pairs
   do not see (each fold model is one training): measured on the stored fold models of the
-  recipes in ``recipes.json`` that differ by their training seed alone (shipped and
-  shipped-seed1, ...), and combined in quadrature (:func:`widen`). The verdict is read from
+  recipes in ``recipes.json`` that differ by their training seed alone (more-pairs and
+  more-pairs-seed1, ...), and combined in quadrature (:func:`widen`). The verdict is read from
   these where such twins are stored.
 
     python benchmarks/folds.py --data ../shared/data --recipe 128x3 --workers 2
@@ -53,6 +53,7 @@ from yoho.train.sources import GENERATED_KINDS
 
 ROOT = Path(__file__).resolve().parent
 RECIPES = ROOT / "recipes.json"
+SHIPPED = "generated-rough-long"  # the recipe in RECIPES that made src/yoho/weights/yoho_pn.npz (TRAINING.md)
 WEIGHTS_DIR = ROOT / "weights" / "folds"
 RECORDS_DIR = ROOT / "results" / "folds"
 BENCHMARKS = ("3DMatch", "3DLoMatch")
@@ -535,7 +536,8 @@ def main(argv=None) -> int:
     who = ap.add_mutually_exclusive_group(required=True)
     who.add_argument("--recipe", help=f"a recipe named in {RECIPES.name}")
     who.add_argument("--set", help="JSON overrides of TrainConfig: an unnamed recipe")
-    ap.add_argument("--baseline", default="shipped", help="recipe compared against (a name; 'none': no comparison)")
+    ap.add_argument("--baseline", default=SHIPPED,
+                    help=f"recipe compared against (a name; default: the shipped one, {SHIPPED}; 'none': no comparison)")
     ap.add_argument("--folds", nargs="*", default=None, help="held-out scenes (default: every development scene)")
     ap.add_argument("--screen", action="store_true",
                     help="the cheap screen: only the fold with the most pairs, seed 0 (judge by its RR "

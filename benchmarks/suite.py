@@ -50,9 +50,9 @@ from yoho.nn import YohoNetworks
 
 def shipped_fold_dir() -> Path:
     """The shipped recipe's fold models (TRAINING.md), the default --weights."""
-    from folds import WEIGHTS_DIR, recipe_hash, resolve_recipe
+    from folds import SHIPPED, WEIGHTS_DIR, load_recipes, recipe_hash, resolve_recipe
 
-    return WEIGHTS_DIR / recipe_hash(resolve_recipe({}))
+    return WEIGHTS_DIR / recipe_hash(resolve_recipe(load_recipes()[SHIPPED]["set"]))
 
 
 def main(argv=None) -> int:

@@ -148,6 +148,21 @@ def test_every_committed_fold_model_sits_under_its_recipes_hash():
         assert json.loads((w.parent / "recipe.json").read_text())["name"] == recipes[w.parent.name]
 
 
+def test_the_shipped_recipe_made_the_shipped_weights_and_has_its_fold_models():
+    """folds.SHIPPED (the yardstick's default baseline, the suite's default fold models) is the
+    recipe the shipped weights were trained with, and its fold models are stored, one per
+    held-out scene."""
+    recipe = folds.resolve_recipe(folds.load_recipes()[folds.SHIPPED]["set"])
+    assert folds.stored_recipe(ROOT / "src" / "yoho" / "weights" / "yoho_pn.npz") == recipe
+    models = sorted((folds.WEIGHTS_DIR / folds.recipe_hash(recipe)).glob("*.npz"))
+    assert models
+    held_out = []
+    for w in models:
+        with np.load(w) as data:
+            held_out.append(json.loads(str(data["config"]))["train_config"]["val_scene"])
+    assert [f"{s}.npz" for s in held_out] == [w.name for w in models]
+
+
 # ----------------------------------------------------------------------------- figures
 
 def _records(success: dict, seeds=(0, 1), scene="a", bench="3DMatch"):
