@@ -98,16 +98,18 @@ def add_parser(sub) -> None:
     p.add_argument("--data", required=True, help="folder holding the datasets (e.g. ../shared/data)")
     p.add_argument("--out", required=True, help="output weights .npz")
     p.add_argument("--val-scene", default=None, help="3DMatch scene held out for validation")
-    p.add_argument("--epochs", type=positive_int, nargs=3, default=None, help="epochs per stage")
+    p.add_argument("--epochs", type=positive_int, nargs=3, default=None,
+                   help="epochs per stage (default: 1 1 1; the shipped recipe trains 2 2 2)")
     p.add_argument("--patches-per-pair", type=positive_int, default=None,
-                   help="patch pairs drawn from each fragment pair (default: the shipped recipe's)")
+                   help="patch pairs drawn from each fragment pair (default: 384, the shipped recipe's)")
     p.add_argument("--decay-every", type=positive_float, default=None, metavar="EPOCHS",
-                   help="the learning rate halves this often, in epochs of its stage (default: the shipped "
-                        "recipe's)")
+                   help="the learning rate halves this often, in epochs of its stage (default: 0.5; the "
+                        "shipped recipe halves it every 1.0)")
     p.add_argument("--generated", default=None,
                    help="a yoho make-scenes folder whose scenes join the training pairs")
     p.add_argument("--generated-pairs-per-scene", type=positive_int, default=None, metavar="N",
-                   help="at most N pairs of each generated scene train, drawn seeded (default: all)")
+                   help="at most N pairs of each generated scene train, an even stride through its pairs "
+                        "(default: all; the shipped recipe takes 24)")
     p.add_argument("--generated-kinds", nargs="+", default=list(GENERATED_KINDS), choices=GENERATED_KINDS,
                    help="which of the generated scenes train (default: all; 'room' alone holds no development "
                         "scene, so one pre-training on it serves every fold)")
