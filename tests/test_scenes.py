@@ -271,8 +271,8 @@ def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
 
 def test_train_passes_the_schedule_and_the_generated_pair_cap_to_the_trainer(tmp_path, monkeypatch, capsys):
     """``--decay-every`` and ``--generated-pairs-per-scene`` reach ``TrainConfig`` (a recipe of
-    benchmarks/recipes.json is a yoho train command), their defaults leave the shipped recipe's
-    values, and a rate that never halves is refused by argparse."""
+    benchmarks/recipes.json is a yoho train command), their defaults leave TrainConfig's (the
+    more-pairs recipe's), and a rate that never halves is refused by argparse."""
     pytest.importorskip("torch")
     import yoho.train.trainer as trainer
     from yoho.cli import main

@@ -21,6 +21,8 @@ def _cmd_train(args) -> int:
         raise InputError(f"--generated {args.generated}: not a yoho make-scenes folder (no fragments/)")
     if args.generated_only and not args.generated:
         raise InputError("--generated-only needs --generated (the scenes to pre-train on)")
+    if args.generated_pairs_per_scene and not args.generated:
+        raise InputError("--generated-pairs-per-scene needs --generated (the scenes it draws from)")
     if args.init and not Path(args.init).is_file():
         raise InputError(f"--init {args.init}: checkpoint not found (the .pt written beside a trained .npz)")
     if args.time_limit is not None and not args.time_limit > 0:
@@ -39,8 +41,6 @@ def _cmd_train(args) -> int:
     if args.decay_every:
         cfg.decay_every = args.decay_every
     if args.generated_pairs_per_scene:
-        if not args.generated:
-            raise InputError("--generated-pairs-per-scene needs --generated (the scenes it draws from)")
         cfg.generated_pairs_per_scene = args.generated_pairs_per_scene
     log_file = open(args.log, "a" if args.resume else "w") if args.log else None
 
