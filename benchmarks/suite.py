@@ -1,6 +1,6 @@
 """The paper's experiments on our data: every table and figure of the evidence from one command.
 
-    make results          # = python benchmarks/suite.py --data ../shared/data   (54 minutes with cached features)
+    make results          # = python benchmarks/suite.py --data ../shared/data   (every fold model: hours on 2 cores)
     make results-quick    # = the same with --quick                             (about 10 minutes)
 
 Which weights score which scenes: every ``--weights`` file is evaluated on the scene its
@@ -55,12 +55,26 @@ def shipped_fold_dir() -> Path:
     return WEIGHTS_DIR / recipe_hash(resolve_recipe(load_recipes()[SHIPPED]["set"]))
 
 
+def pick_scenes(found: list[str], wanted: list[str] | None) -> list[str]:
+    """The held-out scenes to score: ``wanted`` (``--scenes``), each of them among ``found``, in
+    the data's order; every scene found when ``wanted`` is None."""
+    if wanted is None:
+        return found
+    missing = [s for s in wanted if s not in found]
+    if missing:
+        raise InputError(f"--scenes: {', '.join(missing)} not in the data (found: {', '.join(found)})")
+    return [s for s in found if s in wanted]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="folder holding the datasets (e.g. ../shared/data)")
     ap.add_argument("--weights", nargs="+", default=None,
                     help="weights scored on the scene their training held out (default: the fold runs "
                          "under benchmarks/weights)")
+    ap.add_argument("--scenes", nargs="+", default=None,
+                    help="the held-out scenes to score with the default fold models (default: every scene "
+                         "found; the main section's time grows with their pairs)")
     ap.add_argument("--shipped", default=None, help="weights for the bunny part (default: the shipped ones)")
     ap.add_argument("--quick", action="store_true", help="a subset in about 10 minutes")
     ap.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=list(SECTIONS))
@@ -87,7 +101,12 @@ def main(argv=None) -> int:
         reg_root = find_registration_root(data)
     except InputError as exc:
         ap.error(str(exc))
-    scenes = [s.name for s in load_benchmark(reg_root, "3DMatch").scenes]
+    if args.scenes and args.weights:
+        ap.error("--scenes picks among the default fold models; with --weights, give only the weights to score")
+    try:
+        scenes = pick_scenes([s.name for s in load_benchmark(reg_root, "3DMatch").scenes], args.scenes)
+    except InputError as exc:
+        ap.error(str(exc))
     fold_dir = shipped_fold_dir() if not args.weights else None
     weights = args.weights or sorted(str(p.relative_to(ROOT.parent)) for p in fold_dir.glob("*.npz")
                                      if held_out_scene(str(p)) in scenes)

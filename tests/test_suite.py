@@ -3,6 +3,8 @@
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from evidence import SECTIONS  # noqa: E402
@@ -21,6 +23,18 @@ def test_weights_score_the_scene_their_training_held_out():
     # Data without that scene: the weights are scored on every scene, marked as not held out.
     (fold,) = make_folds([FOLD_WEIGHTS], ["kitchen"])
     assert fold.scene is None and not fold.held_out
+
+
+def test_scenes_pick_the_held_out_scenes_in_the_data_order_and_refuse_unknown_ones():
+    from suite import pick_scenes
+
+    from yoho.errors import InputError
+
+    found = ["kitchen", "home", MIT_LAB]
+    assert pick_scenes(found, None) == found
+    assert pick_scenes(found, [MIT_LAB, "kitchen"]) == ["kitchen", MIT_LAB]
+    with pytest.raises(InputError, match="office not in the data"):
+        pick_scenes(found, ["kitchen", "office"])
 
 
 def test_report_replaces_only_its_own_block(tmp_path):
