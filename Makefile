@@ -31,9 +31,12 @@ test: $(VENV)/.test
 	$(BIN)/python -m pytest
 
 # The evidence suite (benchmarks/suite.py): every table and figure of benchmarks/RESULTS.md's
-# generated part, from the data under $(DATA). 54-85 minutes on 2 cores (RESULTS.md); the quick subset ~10.
+# generated part, from the data under $(DATA), each fold model on the scene it held out. Its time
+# grows with those scenes' pairs: 1.5-2 hours on 2 cores for the two smallest development scenes
+# (RESULTS_ARGS="--scenes A B"), many hours for all four (RESULTS.md); the quick subset ~10 minutes.
+RESULTS_ARGS ?=
 results: $(VENV)/.test
-	$(BIN)/python benchmarks/suite.py --data $(DATA)
+	$(BIN)/python benchmarks/suite.py --data $(DATA) $(RESULTS_ARGS)
 
 results-quick: $(VENV)/.test
 	$(BIN)/python benchmarks/suite.py --data $(DATA) --quick
