@@ -156,11 +156,9 @@ def test_the_shipped_recipe_made_the_shipped_weights_and_has_its_fold_models():
     assert folds.stored_recipe(ROOT / "src" / "yoho" / "weights" / "yoho_pn.npz") == recipe
     models = sorted((folds.WEIGHTS_DIR / folds.recipe_hash(recipe)).glob("*.npz"))
     assert models
-    held_out = []
-    for w in models:
-        with np.load(w) as data:
-            held_out.append(json.loads(str(data["config"]))["train_config"]["val_scene"])
-    assert [f"{s}.npz" for s in held_out] == [w.name for w in models]
+    from evidence.harness import held_out_scene
+
+    assert [f"{held_out_scene(str(w))}.npz" for w in models] == [w.name for w in models]
 
 
 # ----------------------------------------------------------------------------- figures
