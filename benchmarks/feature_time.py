@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from yoho.datasets import load_benchmark
+from yoho.errors import InputError
+from yoho.io import check_writable
 from yoho.nn import YohoNetworks
 from yoho.pipeline import YohoExtractor
 
@@ -38,6 +40,10 @@ def main() -> None:
     ap.add_argument("--candidate", action="append", default=[], help="NAME=WEIGHTS, timed beside the shipped")
     ap.add_argument("--out", default="benchmarks/results/feature_time.json")
     args = ap.parse_args()
+    try:
+        check_writable(args.out, "--out", make_parent=True)
+    except InputError as exc:
+        ap.error(str(exc))
     bench = load_benchmark(args.data, "3DMatch")
     scene = bench.scenes[0]
     frags = [bench.load_fragment(scene, k) for k in range(args.fragments)]
