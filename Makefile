@@ -4,7 +4,7 @@ VENV   := .venv
 DATA   ?= ../shared/data
 BIN    := $(VENV)/bin
 
-.PHONY: demo test results results-quick clean
+.PHONY: demo test docs-check results results-quick clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ demo: $(VENV)/.core
 
 test: $(VENV)/.test
 	$(BIN)/python -m pytest
+
+# The documents' commands still parse and their links resolve (tests/test_docs.py, seconds; also in make test).
+docs-check: $(VENV)/.test
+	$(BIN)/python -m pytest tests/test_docs.py
 
 # The evidence suite (benchmarks/suite.py): every table and figure of benchmarks/RESULTS.md's
 # generated part, from the data under $(DATA), each fold model on the scene it held out. Its time
