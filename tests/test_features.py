@@ -343,3 +343,135 @@ def test_learned_channels_need_their_network_and_a_single_scale(learned_patches)
         PatchConfig(learned_channels=2, context_radius=0.6)
     with pytest.raises(ValueError, match="variation"):
         point_invariants(dataclasses.replace(learned_patches, variation=None), LEARNED)
+
+
+# ---------------------------------------------------------------- several orbits, sharper kernels
+
+FINE = PatchConfig(n_orbits=3, kappa=24.0, channels=("density", "normal_incidence", "normal_alignment",
+                                                     "normal_directions"))
+
+
+def test_every_orbit_is_generic_and_the_union_spread():
+    from yoho.features import ORBIT_SEEDS, bin_directions
+
+    dirs = bin_directions(len(ORBIT_SEEDS)).reshape(-1, 3)
+    assert len(np.unique(np.round(dirs, 6), axis=0)) == 60 * len(ORBIT_SEEDS)
+    np.testing.assert_allclose(bin_directions(1)[0], BIN_DIRECTIONS)
+    for n, least in ((1, 19.0), (2, 17.5), (3, 12.0), (4, 10.0)):  # the ORBIT_SEEDS docstring's angles
+        d = bin_directions(n).reshape(-1, 3)
+        cos = d @ d.T
+        np.fill_diagonal(cos, -1.0)
+        assert np.degrees(np.arccos(cos.max())) > least
+    with pytest.raises(ValueError, match="n_orbits"):
+        PatchConfig(n_orbits=len(ORBIT_SEEDS) + 1)
+    with pytest.raises(ValueError, match="one orbit"):
+        PatchConfig(n_orbits=2, learned_channels=2)
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_several_orbits_rotating_patch_permutes_rows(normal_patches, m):
+    """Three orbits, sharp kernels, every channel: rotating the patch by R_g permutes the 60
+    rows exactly, the same permutation for every orbit."""
+    R = np.broadcast_to(G.ROTATIONS[m], (len(normal_patches), 3, 3))
+    base = bin_patches(normal_patches, cfg=FINE)
+    assert base.shape == (len(normal_patches), 60, FINE.bin_features) and FINE.bin_features == 3 * 4 * 4
+    np.testing.assert_allclose(bin_patches(normal_patches.rotated(R), cfg=FINE), base[:, BIN_PERMUTATIONS[m]],
+                               atol=1e-6)
+
+
+def test_several_orbits_layout_is_orbit_major(normal_patches):
+    """Orbit o's block of the last axis is the histogram over that orbit's directions: the
+    one-orbit histogram is the first block up to the normalisation over all orbits, and the
+    density sums to 1 over every orbit together."""
+    one = dataclasses.replace(FINE, n_orbits=1)
+    h1, h3 = bin_patches(normal_patches, cfg=one), bin_patches(normal_patches, cfg=FINE)
+    per = FINE.bin_features // 3
+    dens = h3.reshape(len(h3), 60, 3, per)[..., :FINE.n_shells]
+    np.testing.assert_allclose(dens.sum(axis=(1, 2, 3)), 1.0, atol=1e-5)
+    first = h3[..., :per]
+    ratio = h1[..., :FINE.n_shells].sum(axis=(1, 2)) / first[..., :FINE.n_shells].sum(axis=(1, 2))
+    assert np.all(ratio > 1.5)  # the first orbit holds about a third of each point's vote
+    assert np.corrcoef(h1[..., :per].ravel(), first.ravel())[0, 1] > 0.9
+
+
+def test_sharper_kernels_concentrate_the_vote():
+    """One point: with kappa 24 its nearest bin gets a larger share than with kappa 8."""
+    off = (BIN_DIRECTIONS[:1] * 0.1)[None].astype(np.float32)  # (1, 1, 3) along bin 0
+    valid = np.ones((1, 1), bool)
+    soft = bin_patches(off, valid, PatchConfig())[0, :, 1]
+    sharp = bin_patches(off, valid, PatchConfig(kappa=24.0))[0, :, 1]
+    assert soft.argmax() == sharp.argmax() == 0 and sharp[0] > 2 * soft[0]
+
+
+# ---------------------------------------------------------------- the points encoding (YOHO-PN)
+
+POINTS = PatchConfig(encoding="points", max_neighbours=48)
+
+
+def random_point_networks(rng, widths=(8, 12), head=(10, 6)):
+    p = {}
+    dims = [11, *widths]
+    for k, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+        p[f"point_net.{k}.weight"] = rng.normal(size=(a, b)).astype(np.float32) / np.sqrt(a)
+        p[f"point_net.{k}.bias"] = rng.normal(size=b).astype(np.float32) * 0.1
+    dims = [widths[-1], *head]
+    for k, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+        p[f"backbone.{k}.weight"] = rng.normal(size=(a, b)).astype(np.float32) / np.sqrt(a)
+        p[f"backbone.{k}.bias"] = rng.normal(size=b).astype(np.float32) * 0.1
+    return YohoNetworks(p, {})
+
+
+@pytest.fixture
+def point_patches(rng):
+    cloud = rng.uniform(-0.3, 0.3, size=(900, 3))
+    return extract_patches(support_cloud(cloud, POINTS), rng.uniform(-0.05, 0.05, size=(4, 3)), POINTS)
+
+
+def test_point_inputs_layout(point_patches):
+    from yoho.features import POINT_INPUTS, point_inputs
+
+    x = point_inputs(point_patches, POINTS)
+    assert x.shape == (4, POINTS.max_neighbours, POINT_INPUTS) and POINTS.bin_features == POINT_INPUTS
+    np.testing.assert_array_equal(x[..., 11], point_patches.valid)
+    np.testing.assert_allclose(np.linalg.norm(x[..., 3:6], axis=-1)[point_patches.valid], 1.0, atol=1e-5)
+    assert not np.any(x[~point_patches.valid])  # padding is all zeros
+    assert np.abs(x[..., 0:3]).max() <= 1.0 + 1e-6  # offsets over the radius
+
+
+@pytest.mark.parametrize("m", range(60))
+def test_point_backbone_rotating_patch_permutes_rows(rng, point_patches, m):
+    """Exact equivariance of the point network over all 60 rotations: rotating the patch by
+    R_m gives f0'[g] = f0[index(R_g R_m)]; each row g is the network on R_g · patch."""
+    from yoho.features import point_inputs
+
+    nets = random_point_networks(np.random.default_rng(5))
+    R = np.broadcast_to(G.ROTATIONS[m], (len(point_patches), 3, 3))
+    f0 = nets.backbone(point_inputs(point_patches, POINTS))
+    f0_rot = nets.backbone(point_inputs(point_patches.rotated(R), POINTS))
+    np.testing.assert_allclose(f0_rot, f0[:, G.MULTIPLICATION[:, m]], atol=1e-5)
+
+
+def test_point_backbone_row_is_the_network_on_the_rotated_copy(point_patches):
+    """Row g equals the literal point network on R_g · patch (copy 0 is the identity)."""
+    from yoho.features import point_inputs
+
+    nets = random_point_networks(np.random.default_rng(6))
+    f0 = nets.backbone(point_inputs(point_patches, POINTS))
+    for g in (0, 17, 59):
+        R = np.broadcast_to(G.ROTATIONS[g], (len(point_patches), 3, 3))
+        np.testing.assert_allclose(f0[:, g], nets.backbone(point_inputs(point_patches.rotated(R), POINTS))[:, 0],
+                                   atol=1e-5)
+
+
+def test_point_backbone_ignores_normal_signs_and_padding(point_patches):
+    from yoho.features import point_inputs
+
+    nets = random_point_networks(np.random.default_rng(7))
+    x = point_inputs(point_patches, POINTS)
+    flipped = x.copy()
+    flipped[..., 3:6] *= -1
+    np.testing.assert_allclose(nets.backbone(flipped), nets.backbone(x), atol=1e-6)
+    padded = np.concatenate([x, np.zeros((len(x), 5, x.shape[-1]), np.float32)], axis=1)
+    np.testing.assert_allclose(nets.backbone(padded), nets.backbone(x), atol=1e-6)
+    with pytest.raises(ValueError, match="points encoding"):
+        PatchConfig(encoding="points", learned_channels=2)

@@ -113,3 +113,24 @@ def test_learned_channels_numpy_equal_torch(tmp_path, rng):
     np.testing.assert_allclose(hist_n, hist_t.numpy(), atol=1e-6)
     np.testing.assert_allclose(nets.backbone(hist_n), f0_t.numpy(), atol=1e-5)
     assert not np.allclose(hist_n[..., fixed.shape[2]:], 0.0)
+
+
+def test_point_backbone_numpy_equals_torch(tmp_path, rng):
+    """The points encoding's network (YOHO-PN) exports to the numpy backbone exactly."""
+    import dataclasses
+
+    from yoho.features import PatchConfig, extract_patches, point_inputs, support_cloud
+
+    cfg = PatchConfig(encoding="points", max_neighbours=40)
+    torch.manual_seed(2)
+    model = YohoModel({**DEFAULT_ARCH, "bin_features": cfg.bin_features, "patch": dataclasses.asdict(cfg),
+                       "point_net": [8, 16], "backbone": [12]}).eval()
+    export_weights(model, tmp_path / "w.npz", {"tag": "test"})
+    nets = YohoNetworks.load(tmp_path / "w.npz")
+    patches = extract_patches(support_cloud(rng.uniform(-0.3, 0.3, size=(800, 3)), cfg),
+                              rng.uniform(-0.05, 0.05, size=(6, 3)), cfg)
+    x = point_inputs(patches, cfg)
+    with torch.no_grad():
+        f0_t = model.backbone(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(nets.backbone(x), f0_t, atol=1e-5)
+    assert nets.patch_config.encoding == "points"

@@ -27,8 +27,29 @@ from yoho.pointops import local_pca, voxel_downsample
 ORBIT_SEED_DIRECTION = np.array([0.26, 0.41, 0.87])
 """A generic direction: its 60 images under G are distinct (tested)."""
 
+ORBIT_SEEDS: NDArray[np.float64] = np.array([
+    ORBIT_SEED_DIRECTION,
+    [-0.4330, -0.1749, -0.8843],
+    [-0.2307, -0.2000, -0.9523],
+    [0.4208, 0.3382, 0.8418],
+    [-0.5453, 0.8254, -0.1462],
+])
+"""Seed directions of the orbits a histogram may bin over (``PatchConfig.n_orbits`` takes the
+first n). Each is generic (60 distinct images under G, tested); after the first, each was picked
+greedily from a Fibonacci sphere to maximise the least angle between any two directions of the
+union: 19.1 degrees for one orbit, 17.9 for two, 12.3 for three, 10.2 for four, 10.1 for five."""
+
 BIN_DIRECTIONS: NDArray[np.float64] = G.orbit(ORBIT_SEED_DIRECTION)
 """(60, 3) unit directions D_k = R_k u."""
+
+
+def bin_directions(n_orbits: int = 1) -> NDArray[np.float64]:
+    """(n_orbits, 60, 3) unit directions R_k u_o of the first ``n_orbits`` orbits of
+    :data:`ORBIT_SEEDS`. G permutes each orbit on its own, by the same permutation
+    (BIN_PERMUTATIONS), so a histogram over several orbits still only permutes its 60 rows."""
+    if not 1 <= n_orbits <= len(ORBIT_SEEDS):
+        raise ValueError(f"n_orbits must be 1..{len(ORBIT_SEEDS)}, got {n_orbits}")
+    return np.stack([G.orbit(u / np.linalg.norm(u)) for u in ORBIT_SEEDS[:n_orbits]])
 
 BIN_PERMUTATIONS: NDArray[np.int64] = G.MULTIPLICATION[G.INVERSE]
 """(60, 60): row g lists, for each bin k, the bin of the unrotated histogram it reads,
@@ -68,6 +89,20 @@ POINT_INVARIANTS = ("radius", "incidence", "alignment", "height", "variation")
 """
 
 
+ENCODINGS = ("histogram", "points")
+"""What the backbone reads of a patch (``PatchConfig.encoding``):
+
+* ``histogram``: the soft spherical histogram of :func:`bin_patches`, whose rows G permutes;
+* ``points``: the patch's points themselves (:func:`point_inputs`), for the point network of
+  the paper's YOHO-PN, which the backbone runs on each of the 60 rotated copies
+  (:meth:`yoho.nn.YohoNetworks.backbone`).
+"""
+
+POINT_INPUTS = 12
+"""Values per point of the ``points`` encoding (:func:`point_inputs`): the offset over the patch
+radius (3), the unit normal (3), the :data:`POINT_INVARIANTS` (5) and 1 for a valid point."""
+
+
 @dataclass(frozen=True)
 class PatchConfig:
     """Sizes of the local patch and its histogram (lengths in metres)."""
@@ -86,6 +121,11 @@ class PatchConfig:
     # Learned channels per bin after the fixed ones (0: none); their per-point network comes
     # with the weights (YohoNetworks.point_channels). Single-scale patches only.
     learned_channels: int = 0
+    # Orbits of 60 directions binned (from ORBIT_SEEDS): more, finer angular bins. Every
+    # orbit's bins sit in the same row of the histogram, orbit-major on the last axis.
+    n_orbits: int = 1
+    # What the backbone reads (ENCODINGS): the histogram, or the points themselves.
+    encoding: str = "histogram"
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(self.channels))  # a list from JSON
@@ -94,16 +134,34 @@ class PatchConfig:
             raise ValueError(f"patch channels must be a non-empty subset of {CHANNELS}, got {self.channels}")
         if self.learned_channels < 0 or (self.learned_channels and self.context_radius > 0):
             raise ValueError("learned_channels must be >= 0, and a patch with a context scale has none")
+        if not (isinstance(self.n_orbits, int) and 1 <= self.n_orbits <= len(ORBIT_SEEDS)):
+            raise ValueError(f"n_orbits must be an integer 1..{len(ORBIT_SEEDS)}, got {self.n_orbits!r}")
+        if self.learned_channels and self.n_orbits > 1:
+            raise ValueError("learned channels bin over one orbit only (n_orbits 1)")
+        if not self.kappa > 0:
+            raise ValueError(f"kappa must be > 0, got {self.kappa}")
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}, got {self.encoding!r}")
+        if self.encoding == "points" and (self.learned_channels or self.context_radius > 0):
+            raise ValueError("the points encoding has no learned channels and no context scale")
 
     @property
     def needs_normals(self) -> bool:
-        return self.channels != ("density",) or self.learned_channels > 0
+        return self.channels != ("density",) or self.learned_channels > 0 or self.encoding == "points"
+
+    @property
+    def needs_variation(self) -> bool:
+        """Whether the points need their surface variation (a point invariant)."""
+        return self.learned_channels > 0 or self.encoding == "points"
 
     @property
     def bin_features(self) -> int:
-        """Values per direction bin: shells x (fixed + learned channels), times 2 with a
-        context scale (the last axis of a histogram)."""
-        per_scale = self.n_shells * (len(self.channels) + self.learned_channels)
+        """Values per direction bin: orbits x shells x (fixed + learned channels), times 2
+        with a context scale (the last axis of a histogram); for the points encoding, the
+        values per point (:data:`POINT_INPUTS`)."""
+        if self.encoding == "points":
+            return POINT_INPUTS
+        per_scale = self.n_orbits * self.n_shells * (len(self.channels) + self.learned_channels)
         return per_scale * (2 if self.context_radius > 0 else 1)
 
     def context(self) -> "PatchConfig | None":
@@ -153,7 +211,7 @@ def support_cloud(points: NDArray, cfg: PatchConfig) -> Support:
         if cfg.needs_normals:
             evals, evecs = local_pca(support, support, 2.5 * voxel, 32, tree)
             normals = evecs[:, :, 0].astype(np.float32)
-            if cfg.learned_channels:
+            if cfg.needs_variation:
                 ev = np.clip(evals, 0.0, None)
                 variation = (3.0 * ev[:, 0] / np.maximum(ev.sum(axis=1), 1e-12)).astype(np.float32)
         return Support(support, normals, tree, variation=variation)
@@ -244,8 +302,8 @@ def patch_offsets(support: NDArray, keypoints: NDArray, cfg: PatchConfig,
 
 
 def _direction_weights(unit: NDArray, kappa: float, dirs: NDArray) -> NDArray[np.float32]:
-    """Soft direction weights exp(kappa (cos - 1)) of unit vectors (n, K, 3), normalised over
-    the 60 bins: (n, K, 60)."""
+    """Soft direction weights exp(kappa (cos - 1)) of unit vectors (n, K, 3) against the D
+    directions ``dirs`` (D, 3), normalised over them: (n, K, D)."""
     ang = unit @ (kappa * dirs.T)
     ang -= np.float32(kappa)
     np.exp(ang, out=ang)
@@ -284,9 +342,10 @@ def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: P
             invariants (n, K, 5) (:func:`point_invariants`) to the points' C values (n, K, C),
             e.g. :meth:`yoho.nn.YohoNetworks.point_channels`.
     Returns:
-        (N, 60, cfg.bin_features) float32: per scale (fine, then context), channel-major on
-        the last axis (fixed channels, then learned ones); the density channel of each scale
-        sums to 1 (0 for an empty patch). Rotating a patch by R_g permutes axis 1 by
+        (N, 60, cfg.bin_features) float32: per scale (fine, then context), orbit-major on the
+        last axis, then channel-major (fixed channels, then learned ones), then shells; the
+        density channel of each scale sums to 1 over all orbits (0 for an empty patch).
+        Row k of orbit o is the direction R_k u_o. Rotating a patch by R_g permutes axis 1 by
         BIN_PERMUTATIONS[g].
     """
     if not isinstance(patches, Patches):
@@ -304,23 +363,25 @@ def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: P
                                bin_patches(patches.context, cfg=ctx, chunk=chunk)], axis=-1)
     n = len(patches)
     s_count = cfg.n_shells
+    n_orb = cfg.n_orbits
     out = np.zeros((n, 60, cfg.bin_features), dtype=np.float32)
-    dirs = BIN_DIRECTIONS.astype(np.float32)
+    dirs = bin_directions(n_orb).reshape(-1, 3).astype(np.float32)  # (O 60, 3), orbit-major
     centres = (np.arange(s_count, dtype=np.float32) + 0.5) / s_count
     width = 1.0 / s_count
     for s in range(0, n, chunk):
         sl = slice(s, s + chunk)
         off = patches.offsets[sl]
+        m = len(off)
         w = patches.valid[sl].astype(np.float32)
         r = np.linalg.norm(off, axis=-1)
         unit = off / np.maximum(r, 1e-9)[..., None]
-        ang = _direction_weights(unit, cfg.kappa, dirs)  # (n, K, 60)
+        ang = _direction_weights(unit, cfg.kappa, dirs)  # (n, K, O 60)
         rho = r / cfg.radius
         shell = np.clip(1.0 - np.abs(rho[..., None] - centres) / width, 0.0, None)  # (n, K, S)
         total = np.maximum(w.sum(axis=1), 1.0)
         shell *= (w / np.maximum(shell.sum(axis=-1), 1e-9) / total[:, None])[..., None]
         ang_t = ang.transpose(0, 2, 1)
-        blocks = []  # (n, 60, S) per channel, in the order of cfg.channels
+        blocks = []  # (n, O 60, S) per channel, in the order of cfg.channels
         for name in cfg.channels:
             if name == "normal_directions":  # its own direction weights, voting with +n and -n
                 nrm = patches.normals[sl]
@@ -338,9 +399,33 @@ def bin_patches(patches: Patches | NDArray, valid: NDArray | None = None, cfg: P
         if cfg.learned_channels:  # (n, K, C) values, each a weight like normal_incidence's
             values = np.asarray(point_channels(point_invariants(patches.take(sl), cfg)), dtype=np.float32)
             weight = (values[..., :, None] * shell[..., None, :]).reshape(*shell.shape[:2], -1)
-            blocks.append(np.matmul(ang_t, weight))  # (n, 60, C S), channel-major
-        out[sl] = np.concatenate(blocks, axis=-1)
+            blocks.append(np.matmul(ang_t, weight))  # (n, 60, C S), channel-major (one orbit)
+        per_orbit = np.concatenate(blocks, axis=-1).reshape(m, n_orb, 60, -1)  # (n, O, 60, C S)
+        out[sl] = per_orbit.transpose(0, 2, 1, 3).reshape(m, 60, -1)
     return out
+
+
+def point_inputs(patches: Patches, cfg: PatchConfig) -> NDArray[np.float32]:
+    """The ``points`` encoding: (N, K, :data:`POINT_INPUTS`) float32 per patch point, its offset
+    over the patch radius (3), its unit normal (3; sign arbitrary), its point invariants
+    (:func:`point_invariants`, 5) and its validity (1, 0 for padding, whose other values are 0).
+    Rotating a patch by R rotates the first six values and leaves the rest, so the point
+    network on R_g times them is exactly equivariant (:meth:`yoho.nn.YohoNetworks.backbone`)."""
+    if patches.normals is None or patches.variation is None:
+        raise ValueError("the points encoding needs the patches' normals and variation "
+                         "(read them from support_cloud(points, cfg) of a points config)")
+    valid = patches.valid.astype(np.float32)[..., None]
+    out = np.concatenate([patches.offsets / np.float32(cfg.radius), patches.normals,
+                          point_invariants(patches, cfg), np.ones_like(valid)], axis=-1) * valid
+    return out.astype(np.float32)
+
+
+def encode_patches(patches: Patches, cfg: PatchConfig, point_channels=None) -> NDArray[np.float32]:
+    """What the backbone of ``cfg`` reads: the histograms of :func:`bin_patches` (N, 60, F), or
+    the points of :func:`point_inputs` (N, K, 12)."""
+    if cfg.encoding == "points":
+        return point_inputs(patches, cfg)
+    return bin_patches(patches, cfg=cfg, point_channels=point_channels)
 
 
 def patch_planarity(offsets: NDArray, valid: NDArray) -> NDArray[np.float64]:

@@ -201,11 +201,62 @@ class YohoNetworks:
         logits = mlp(x.reshape(-1, x.shape[-1]), layers)
         return (1.0 / (1.0 + np.exp(-logits))).reshape(*x.shape[:-1], -1)
 
+    def _point_first_layer(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """The point network's first layer for all 60 rotated copies at once: (3, 60 C) maps of
+        the offset and the normal, whose column block g is R_g^T W (so x @ it is (R_g x) @ W),
+        the (5, C) map of the invariants and the bias."""
+        if "point_first" not in self._derived:
+            w, b = self.params["point_net.0.weight"], self.params["point_net.0.bias"]  # (11, C)
+            rot = G.ROTATIONS.astype(np.float32)  # (60, 3, 3)
+            def every_copy(w3):  # (3, C) -> (3, 60 C): block g = R_g^T w3
+                return np.einsum("gji,jc->igc", rot, w3).reshape(3, -1).astype(np.float32)
+            self._derived["point_first"] = (every_copy(w[0:3]), every_copy(w[3:6]), w[6:11], b)
+        return self._derived["point_first"]
+
+    def point_backbone(self, points: NDArray, chunk: int = 32) -> NDArray[np.float32]:
+        """The paper's YOHO-PN backbone on (N, K, 12) patch points (:func:`yoho.features.point_inputs`)
+        -> f0 (N, 60, n0): row g is the point network on R_g · patch.
+
+        Per point and copy g: h = relu((R_g x) W_x + |(R_g n) W_n| + v W_v + b) (the absolute
+        value makes a normal's arbitrary sign irrelevant), then the per-point layers
+        ``point_net.1..`` with a ReLU after each, a max over the patch's valid points, and the
+        MLP ``backbone.*`` (ReLU between its layers) on each copy's pooled feature. The first
+        layer of all 60 copies is one (K, 3) @ (3, 60 C) product; the per-point layers cost
+        60 K C_k C_k+1 multiply-adds a patch, so they run ``chunk`` patches at a time.
+        """
+        w_x, w_n, w_v, b0 = self._point_first_layer()
+        per_point = self._layers("point_net")[1:]
+        head = self._layers("backbone")
+        pts = np.asarray(points, dtype=np.float32)
+        n, k, _ = pts.shape
+        c1 = b0.shape[0]
+        out = None
+        for s in range(0, n, chunk):
+            p = pts[s:s + chunk]
+            m = len(p)
+            flat = p.reshape(m * k, -1)
+            h = (flat[:, 0:3] @ w_x).reshape(m * k, 60, c1)
+            h += np.abs(flat[:, 3:6] @ w_n).reshape(m * k, 60, c1)
+            h += (flat[:, 6:11] @ w_v + b0)[:, None, :]
+            x = np.maximum(h, 0.0).reshape(m * k * 60, c1)
+            for w, b in per_point:
+                x = np.maximum(x @ w + b, 0.0)
+            x = x.reshape(m, k, 60, -1) * p[:, :, 11, None, None]  # padding out of the max
+            pooled = x.max(axis=1).reshape(m * 60, -1)
+            f0 = mlp(pooled, head).reshape(m, 60, -1)
+            if out is None:
+                out = np.empty((n, 60, f0.shape[-1]), dtype=np.float32)
+            out[s:s + chunk] = f0
+        return out
+
     def backbone(self, hist: NDArray) -> NDArray[np.float32]:
         """(N, 60, S) histograms of the unrotated patches -> f0 (N, 60, n0).
 
-        Row g is phi applied to the histogram of R_g · patch.
+        Row g is phi applied to the histogram of R_g · patch. Weights of the points encoding
+        take (N, K, 12) patch points instead (:meth:`point_backbone`).
         """
+        if "point_net.0.weight" in self.params:
+            return self.point_backbone(hist)
         n = len(hist)
         layers = self._layers("backbone")
         if 60 * hist.shape[-1] != layers[0][0].shape[0]:

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from yoho import group as G
 from yoho.confidence import Evidence, alignment_evidence, assess
 from yoho.errors import InputError
-from yoho.features import (PatchConfig, Patches, Support, bin_patches, extract_patches, select_keypoints,
+from yoho.features import (PatchConfig, Patches, Support, encode_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix, rotation_error_deg
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
@@ -134,8 +134,9 @@ class YohoExtractor:
         return self.networks.describe(self.histograms(patches))
 
     def histograms(self, patches: Patches) -> NDArray[np.float32]:
-        """The (N, 60, S) histograms of patches the weights read (their learned channels included)."""
-        return bin_patches(patches, cfg=self.config.patch, point_channels=self.networks.point_channels)
+        """What the weights' backbone reads of patches: (N, 60, S) histograms (their learned
+        channels included), or (N, K, 12) points for the points encoding (:func:`encode_patches`)."""
+        return encode_patches(patches, self.config.patch, point_channels=self.networks.point_channels)
 
     def extract(self, points: NDArray, seed: int = 0, name: str = "points") -> Features:
         """Features of one cloud.

@@ -104,6 +104,41 @@ class Backbone(nn.Module):
         return x.reshape(b, 60, -1)
 
 
+ROTATIONS_T = torch.as_tensor(G.ROTATIONS, dtype=torch.float32)
+
+
+class PointBackbone(nn.Module):
+    """The paper's YOHO-PN backbone: a point network on each of the 60 rotated copies of a
+    patch, (B, K, 12) points (:func:`yoho.features.point_inputs`) -> f0 (B, 60, n0), as
+    :meth:`yoho.nn.YohoNetworks.point_backbone` computes it.
+
+    ``widths`` are the per-point layers (the first reads the rotated offset, the rotated normal
+    through an absolute value, and the invariants); ``head`` the MLP after the max pool.
+    """
+
+    def __init__(self, widths: list[int], head: list[int]):
+        super().__init__()
+        dims = [11] + widths
+        self.point = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.head = MLP([widths[-1]] + head, batch_norm=False)
+
+    def forward(self, pts: torch.Tensor) -> torch.Tensor:
+        b, k, _ = pts.shape
+        first = self.point[0]
+        w = first.weight.T  # (11, C)
+        w_x = torch.einsum("gji,jc->igc", ROTATIONS_T, w[0:3]).reshape(3, -1)  # block g: R_g^T W_x
+        w_n = torch.einsum("gji,jc->igc", ROTATIONS_T, w[3:6]).reshape(3, -1)
+        c1 = w.shape[1]
+        h = (pts[..., 0:3] @ w_x).reshape(b, k, 60, c1) + (pts[..., 3:6] @ w_n).abs().reshape(b, k, 60, c1)
+        h = h + (pts[..., 6:11] @ w[6:11] + first.bias)[:, :, None, :]
+        x = torch.relu(h)
+        for lin in self.point[1:]:
+            x = torch.relu(lin(x))
+        x = x * pts[..., 11, None, None]  # padding out of the max (the values are >= 0)
+        pooled = x.max(dim=1).values  # (B, 60, C)
+        return self.head(pooled.reshape(b * 60, -1)).reshape(b, 60, -1)
+
+
 class Embedder(nn.Module):
     """Four group convolutions plus a residual from f0; returns (f_l row-normalised, d)."""
 
@@ -182,7 +217,10 @@ class YohoModel(nn.Module):
         c = self.patch.learned_channels
         self.point_mlp = (MLP([len(POINT_INVARIANTS)] + arch.get("point_mlp", [16]) + [c], batch_norm=False)
                           if c else None)
-        self.backbone = Backbone(60 * arch["bin_features"], arch["backbone"] + [n0])
+        if self.patch.encoding == "points":
+            self.backbone = PointBackbone(arch.get("point_net", [32, 64]), arch["backbone"] + [n0])
+        else:
+            self.backbone = Backbone(60 * arch["bin_features"], arch["backbone"] + [n0])
         self.embedder = Embedder(n0, arch["embedder_layers"])
         self.regressor = Regressor(4 * n0, arch["regressor_channels"], arch["regressor_mlp"],
                                    arch.get("regressor_projection", 0))
@@ -220,7 +258,13 @@ def export_weights(model: YohoModel, path, extra_config: dict) -> None:
     def put(prefix, k, wb):
         params[f"{prefix}.{k}.weight"], params[f"{prefix}.{k}.bias"] = wb
 
-    for k, lin in enumerate(model.backbone.mlp.linears):
+    if isinstance(model.backbone, PointBackbone):
+        for k, lin in enumerate(model.backbone.point):
+            put("point_net", k, _fold(lin, None))
+        head = model.backbone.head.linears
+    else:
+        head = model.backbone.mlp.linears
+    for k, lin in enumerate(head):
         put("backbone", k, _fold(lin, None))
     if model.point_mlp is not None:
         for k, lin in enumerate(model.point_mlp.linears):

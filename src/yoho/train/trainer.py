@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from yoho import group as G
 from yoho.datasets import find_bunny_scans
-from yoho.features import (PatchConfig, bin_patches, extract_patches, point_invariants, support_cloud,
+from yoho.features import (PatchConfig, encode_patches, extract_patches, point_invariants, support_cloud,
                            usable_patches)
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
@@ -100,7 +100,7 @@ class TrainConfig:
 # What an ``arch`` override may set: counts (>= 1, or >= 0 where 0 switches a part off) and
 # lists of layer widths. bin_features and patch follow from ``patch``, not from ``arch``.
 ARCH_COUNTS = {"n0": 1, "embedder_layers": 1, "regressor_channels": 1, "regressor_projection": 0}
-ARCH_WIDTHS = ("backbone", "regressor_mlp", "point_mlp")
+ARCH_WIDTHS = ("backbone", "regressor_mlp", "point_mlp", "point_net")
 
 
 def check_arch(arch) -> None:
@@ -182,7 +182,7 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
         r_b = random_rotations(n, rng)
         for side, pat, rot in (("p", pat_p, r_a), ("q", pat_q, r_b)):
             rotated = pat.take(keep).rotated(rot)
-            add(f"hist_{side}", bin_patches(rotated, cfg=fixed))
+            add(f"hist_{side}", encode_patches(rotated, fixed))
             if learned:
                 add(f"offsets_{side}", rotated.offsets)
                 add(f"valid_{side}", rotated.valid)
