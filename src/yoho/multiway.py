@@ -113,6 +113,9 @@ class MergeResult:
         unplaced: scan index -> the reason it is in no component.
         points: (M, 3) union of the scene's scans, voxel-downsampled.
         pairs: every candidate registration; ``edges_used`` / ``edges_rejected`` index it.
+        joins: every join of two clusters the solve made, in order, with its evidence
+            (:func:`yoho.posegraph.join_record`; ``edge`` and the agreeing registrations'
+            ``pair`` index ``pairs``).
     """
 
     T_world_scan: list[NDArray[np.float64] | None]
@@ -127,6 +130,7 @@ class MergeResult:
     pairs: list[PairRecord] = field(default_factory=list)
     edges_used: list[int] = field(default_factory=list)
     edges_rejected: list[int] = field(default_factory=list)
+    joins: list[dict] = field(default_factory=list)
 
     @property
     def connected(self) -> list[bool]:
@@ -441,5 +445,7 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     merged = voxel_downsample(np.concatenate(placed), voxel_size) if placed else np.zeros((0, 3))
     used = [usable[k] for k in graph.inlier_edges]
     rejected = [usable[k] for k in graph.rejected_edges]
+    joins = [{**j, "edge": usable[j["edge"]], "agreeing_edges": [usable[f] for f in j["agreeing_edges"]]}
+             for j in graph.joins]
     return MergeResult(world, graph.component, graph.T_component_scan, graph.anchors, graph.support.tolist(),
-                       graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected)
+                       graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected, joins)

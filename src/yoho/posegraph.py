@@ -114,6 +114,8 @@ class PoseGraphResult:
         residuals: per edge, its final residual (NaN when a node of it is unplaced).
         triangle_support: per edge, the closed triangles through it.
         reasons: unplaced node -> why.
+        joins: the joins of the cluster growth, in order, each with its evidence
+            (:func:`join_record`; edge indices into the input edge list).
     """
 
     T_component_scan: list[NDArray[np.float64] | None]
@@ -127,6 +129,7 @@ class PoseGraphResult:
     residuals: NDArray[np.float64]
     triangle_support: NDArray[np.int64]
     reasons: dict[int, str] = field(default_factory=dict)
+    joins: list[dict] = field(default_factory=list)
 
     @property
     def T_world_scan(self) -> list[NDArray[np.float64] | None]:
@@ -245,9 +248,37 @@ def join_conflict(conflict: Conflict, A: list[int], B: list[int], pose: list[NDA
     return bad / seen if seen else float("nan")
 
 
+def join_record(edge: int, A: list[int], B: list[int], agree: list[int], edges: list[Edge], held: float,
+                strongest: float, against: float, conflict: float | None, T_AB: NDArray) -> dict:
+    """The evidence of one join of :func:`grow_clusters`, JSON-ready: the edge that proposed it,
+    the two clusters' scans, the agreeing cross edges (as scan pairs with their weight, and as
+    indices into ``edges``), how many of them share no
+    scan with one another (``independent``: a greedy matching, so two means two disjoint
+    registrations vouch for the join), their summed and largest weight, the best-supported
+    other placement's weight, and the free-space conflict (None without a test; NaN when no
+    scan pair sees any other's space). ``T_root_a_root_b`` places the first-joined scan of B
+    (``root_b``) in the frame of A's (``root_a``)."""
+    agreeing = [edges[f] for f in agree]
+    used: set[int] = set()
+    independent = 0
+    for e in sorted(agreeing, key=lambda e: -e.weight):
+        if e.a not in used and e.b not in used:
+            used |= {e.a, e.b}
+            independent += 1
+    return {"edge": int(edge), "root_a": int(A[0]), "root_b": int(B[0]),
+            "cluster_a": sorted(int(m) for m in A), "cluster_b": sorted(int(m) for m in B),
+            "agreeing": [[int(e.a), int(e.b), round(float(e.weight), 4)] for e in agreeing],
+            "agreeing_edges": [int(f) for f in agree],
+            "independent": independent, "held": round(float(held), 4), "strongest": round(float(strongest), 4),
+            "against": round(float(against), 4),
+            "conflict": None if conflict is None else (None if np.isnan(conflict) else round(float(conflict), 4)),
+            "T_root_a_root_b": np.round(T_AB, 6).tolist()}
+
+
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT, conflict: Conflict | None = None,
-                  max_conflict: float = MAX_JOIN_CONFLICT, refine_joins: bool = True) -> list[dict[int, NDArray]]:
+                  max_conflict: float = MAX_JOIN_CONFLICT, refine_joins: bool = True,
+                  joins: list[dict] | None = None) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
     checked against every edge between the two clusters.
 
@@ -270,6 +301,9 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     edge inside it before the next join is weighed: a cluster grown along a chain of edges
     bends (each edge's error adds up along it), and its far scans then disagree with right
     cross edges that a straightened cluster would accept.
+
+    With ``joins`` (a list), every join made is appended to it as its evidence
+    (:func:`join_record`).
 
     Returns:
         The clusters of two or more nodes: node -> (4, 4) pose in the frame of the cluster's
@@ -302,8 +336,12 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         strongest = float(weights[agree].max()) if agree else 0.0
         if not (strongest >= single_edge_weight and held > against):
             continue
-        if conflict is not None and join_conflict(conflict, members[A], members[B], pose, T_AB) > max_conflict:
+        fraction = join_conflict(conflict, members[A], members[B], pose, T_AB) if conflict is not None else None
+        if fraction is not None and fraction > max_conflict:
             continue
+        if joins is not None:
+            joins.append(join_record(k, members[A], members[B], agree, edges, held, strongest, against, fraction,
+                                     T_AB))
         for m in members[B]:
             pose[m] = T_AB @ pose[m]
             cluster[m] = A
@@ -450,8 +488,9 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
     order = sorted(trusted, key=lambda k: (-tri_weight[k], -weights[k], k))
     poses: list[NDArray | None] = [None] * n
     cluster = [-1] * n
+    joins: list[dict] = []
     for c, start in enumerate(grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict,
-                                            refine_joins=refine_joins)):
+                                            refine_joins=refine_joins, joins=joins)):
         root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
@@ -543,4 +582,4 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
     kept_set = set(kept)
     rejected = [k for k in range(len(edges)) if k not in kept_set]
     return PoseGraphResult(out, component, anchors, support, [w and c is not None for w, c in zip(weak, component)],
-                           uncertainty, kept, rejected, final, count, reasons)
+                           uncertainty, kept, rejected, final, count, reasons, joins)
