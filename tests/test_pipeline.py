@@ -153,6 +153,12 @@ def test_cli_merge_writes_poses_json_and_names_the_unplaced(tmp_path, capsys, rn
     rre, rte = transform_errors(np.array(out["T_world_scan"]["scan2.ply"]), invert_transform(poses[0]) @ poses[2])
     assert rre < 2.0 and rte < 0.05
     assert "NOT IN THE SCENE" in capsys.readouterr().out and (tmp_path / "m.ply").exists()
+    # every join with its evidence: two joins put three scans together, each held by agreeing
+    # registrations of the scans it joins, and nothing undone
+    assert len(out["joins"]) == 2 and out["joins_undone"] == [] and out["single_registration_joins"] == []
+    for j in out["joins"]:
+        assert j["in_scene"] and j["evidence"] > 0 and j["agreeing"]
+        assert {a for a, b, _ in j["agreeing"]} | {b for a, b, _ in j["agreeing"]} <= set(j["group_a"] + j["group_b"])
 
 
 def _true_records(poses, n, rng, wrong=()):
@@ -340,3 +346,19 @@ def test_merge_refuses_a_bad_scan_before_any_features(monkeypatch):
     with pytest.raises(InputError, match="scan 2: every point has a NaN"):
         merge_scans([good, good, np.full((50, 3), np.nan)])
     assert calls == []
+
+
+def test_single_registration_joins_name_where_the_scene_rests_on_one_registration():
+    """A join of two groups held by one registration is named (by its smaller group's first
+    scan); a join of a single scan, or one with two agreeing registrations, or outside the
+    scene, is not."""
+    from types import SimpleNamespace
+
+    from yoho.cli.merge import single_registration_joins
+
+    joins = [{"cluster_a": [0, 1, 2], "cluster_b": [3, 4], "agreeing": [[2, 3, 0.9]]},
+             {"cluster_a": [0, 1, 2, 3, 4], "cluster_b": [5], "agreeing": [[4, 5, 0.95]]},
+             {"cluster_a": [6, 7], "cluster_b": [8, 9], "agreeing": [[6, 8, 0.9], [7, 9, 0.9]]},
+             {"cluster_a": [10, 11], "cluster_b": [12, 13], "agreeing": [[10, 12, 0.9]]}]
+    merged = SimpleNamespace(joins=joins, component=[0] * 10 + [1] * 4)
+    assert single_registration_joins(merged) == [3]

@@ -297,3 +297,75 @@ def test_doubtful_registrations_that_agree_still_stand_against_a_single_scan():
     assert res.component[:5] == [0] * 5 and res.component[5] is None and 5 in res.reasons
     alone = solve_multiview(6, edges + [right], threshold=0.3)
     assert alone.component[5] == 0 and alone.weak[5]  # without them it is placed, weakly
+
+
+def _symmetric_room(seed=0):
+    """A room that looks alike turned 90 degrees, as mit_lab's (2026-12-21 diagnosis,
+    benchmarks/results/merge/): scans 0-3 and 4-9 two groups, each held together by confident
+    right registrations (0.95); between the groups, three registrations of 0.82, 0.67 and 0.56
+    and one of 0.29 all agree on group 4-9 turned 90 degrees about the vertical, and one right
+    one of 0.56; scan 10 registers confidently and rightly with both groups (0.95 and 0.86 to
+    scans 3 and 2, 0.98 and 0.90 to scans 4 and 5). Returns (truth, edges)."""
+    rng = np.random.default_rng(seed)
+    truth = [make_transform(Rotation.from_rotvec([0.0, 0.0, 0.3 * k]).as_matrix(),
+                            np.array([np.cos(0.5 * k), np.sin(0.5 * k), 0.1 * k]) * 2.0) for k in range(11)]
+    turn = make_transform(Rotation.from_rotvec([0.0, 0.0, np.pi / 2]).as_matrix(), np.array([0.5, -0.3, 0.0]))
+
+    def rel(a, b, world=None, noise_deg=0.3, noise_m=0.005):
+        T = (world if world is not None else np.eye(4)) @ truth[b]
+        return _noisy(invert_transform(truth[a]) @ T, rng, noise_deg, noise_m)
+
+    group_a, group_b = [0, 1, 2, 3], [4, 5, 6, 7, 8, 9]
+    edges = [Edge(a, b, rel(a, b), 0.95) for g in (group_a, group_b) for i, a in enumerate(g) for b in g[i + 1:]
+             if b - a <= 2]
+    edges += [Edge(a, b, rel(a, b, turn), w) for (a, b), w in (((2, 6), 0.82), ((2, 5), 0.67), ((1, 6), 0.56),
+                                                                  ((0, 6), 0.29))]
+    # the right registrations across carry real errors (mit_lab's: 1.6-3.9 degrees, 0.1-0.2 m)
+    edges += [Edge(3, 4, rel(3, 4, noise_deg=3.0, noise_m=0.1), 0.56)]
+    edges += [Edge(3, 10, rel(3, 10, noise_deg=3.0, noise_m=0.1), 0.95),
+              Edge(2, 10, rel(2, 10, noise_deg=3.0, noise_m=0.1), 0.86),
+              Edge(10, 4, rel(10, 4), 0.98), Edge(10, 5, rel(10, 5), 0.90)]
+    return truth, edges
+
+
+def _placed_wrong(res, truth):
+    wrong = []
+    for k, c in enumerate(res.component):
+        if c is None:
+            continue
+        rre, rte = transform_errors(res.T_component_scan[k], invert_transform(truth[res.anchors[c]]) @ truth[k])
+        if rre > 15 or rte > 0.5:
+            wrong.append(k)
+    return wrong
+
+
+def test_a_room_that_looks_alike_turned_is_not_joined_turned():
+    """The merge of 2026-12-20 (commit d7a548d) joined this room turned: it summed the
+    confidences of the registrations that agree with a join (2.05 for the three turned ones of
+    0.5 or more) against the best other placement, and scan 10's right registrations, each
+    with its own few degrees of error, did not add up against it. Weighed as independent
+    evidence (log-odds over registrations that share no scan, and the loop through scan 10),
+    the turned join loses: no scan is placed wrong, and the scene is whole and right. Over
+    seeds 0-5 and errors of 0.3-4 degrees no seed places a scan wrong (2026-12-21); where the
+    right ones spread wider than this, the groups stay apart instead."""
+    truth, edges = _symmetric_room()
+    res = solve_multiview(11, edges, threshold=0.2)
+    assert _placed_wrong(res, truth) == []
+    assert res.component == [0] * 11
+    _check_poses(res, truth, range(11), rre_max=4.0, rte_max=0.3)
+    assert all(j["strongest"] >= 0.8 for j in res.joins)
+
+
+def test_a_scan_held_by_one_registration_against_another_is_left_out():
+    """Scan 5 has one confident registration (0.83) to the ring and one of 0.64 that puts it
+    elsewhere (home_at's scan 8, 2026-12-21: both were wrong). One registration against
+    another is no check: unplaced, with the reason, where the merge of 2026-12-20 placed it
+    on the heavier one."""
+    truth, edges = scene_graph(n=5, steps=(1, 2))
+    rng = np.random.default_rng(5)
+    truth = truth + [make_transform(random_rotations(1, rng)[0], rng.uniform(-3, 3, 3))]
+    one = Edge(4, 5, invert_transform(truth[4]) @ truth[5], 0.83)
+    other = Edge(1, 5, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.64)
+    res = solve_multiview(6, edges + [one, other], threshold=0.3)
+    assert res.component[:5] == [0] * 5 and res.component[5] is None
+    assert "contradict each other" in res.reasons[5]

@@ -116,6 +116,8 @@ class MergeResult:
         joins: every join of two clusters the solve made, in order, with its evidence
             (:func:`yoho.posegraph.join_record`; ``edge`` and the agreeing registrations'
             ``pair`` index ``pairs``).
+        undone: the joins the solve undid because a verified registration contradicted them
+            (:func:`yoho.posegraph.solve_multiview`), with that registration.
     """
 
     T_world_scan: list[NDArray[np.float64] | None]
@@ -131,6 +133,7 @@ class MergeResult:
     edges_used: list[int] = field(default_factory=list)
     edges_rejected: list[int] = field(default_factory=list)
     joins: list[dict] = field(default_factory=list)
+    undone: list[dict] = field(default_factory=list)
 
     @property
     def connected(self) -> list[bool]:
@@ -445,7 +448,9 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     merged = voxel_downsample(np.concatenate(placed), voxel_size) if placed else np.zeros((0, 3))
     used = [usable[k] for k in graph.inlier_edges]
     rejected = [usable[k] for k in graph.rejected_edges]
-    joins = [{**j, "edge": usable[j["edge"]], "agreeing_edges": [usable[f] for f in j["agreeing_edges"]]}
-             for j in graph.joins]
+    def in_pairs(j: dict) -> dict:  # a join's edge indices, as indices into ``pairs``
+        return {**j, "edge": usable[j["edge"]], "agreeing_edges": [usable[f] for f in j["agreeing_edges"]]}
+
     return MergeResult(world, graph.component, graph.T_component_scan, graph.anchors, graph.support.tolist(),
-                       graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected, joins)
+                       graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected,
+                       [in_pairs(j) for j in graph.joins], [in_pairs(j) for j in graph.undone])

@@ -9,22 +9,35 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
    is the number of such triangles (weighted by the other two edges' weights).
 2. **Clusters joined on confident evidence** (:func:`grow_clusters`). The trusted edges
    (triangle-verified, or confident enough on their own), most-supported first, join scans
-   and clusters into rigid clusters; a join needs a confident agreeing edge among the cross
-   edges, and more agreeing weight than weight against it. Given a free-space test
+   and clusters into rigid clusters. A join needs a confident agreeing edge among the cross
+   edges, and more evidence for it than for the best-supported other placement, counted as
+   independent evidence: the log-odds of each registration of 0.5 or more
+   (:func:`log_odds`), between two groups only over registrations that share no scan
+   (:func:`independent_evidence`), with the loops through a third scan outside both groups
+   (:func:`_two_hop_paths`). One registration against another is no check: a join that any
+   registration contradicts needs two that agree. Given a free-space test
    (:mod:`yoho.visibility`), a join must also not put one scan's surface into the space
    another scan's sensor saw through. After each join the cluster is straightened by the
    refinement of step 3 over the edges inside it, so that errors added up along a chain do not
-   turn away the right edges of the next join.
+   turn away the right edges of the next join. Every join is recorded with its evidence
+   (:func:`join_record`).
 3. **Iteratively reweighted least squares over every edge** of the component: rotations
    first (chordal averaging, linear in the rotations, then projected onto SO(3)), then
    translations (linear given the rotations). Each edge's weight is its own weight times a
    Cauchy kernel of the mean of its residuals so far (the residual history).
 4. **Classification.** Edges with a final residual within the threshold agree. A scan is
    placed when two or more agreeing edges hold it (a loop) with a total weight of at least
-   ``single_edge_weight``, or one agreeing edge of that weight that outweighs the best-supported
-   other placement its edges to placed scans propose (:func:`best_alternative`; flagged weakly
-   supported); the others are left unplaced with the reason. The
-   largest component is the scene; the rest are listed.
+   ``single_edge_weight``, or one agreeing edge of that weight that no other registration to
+   a placed scan contradicts (:func:`best_alternative`; flagged weakly supported); the others
+   are left unplaced with the reason. The largest component is the scene; the rest are listed.
+5. **Undo what a verified registration contradicts** (:func:`solve_multiview`). A confident
+   registration that a loop of confident registrations verifies, and that the solved scene
+   contradicts grossly (:func:`verified_contradictions`), shows a group joined wrong: the
+   join that first put its two scans together is undone (its agreeing registrations leave the
+   graph) and the graph is solved again.
+
+A scan left out is honest; a group placed turned corrupts the scene without a sign. So every
+rule above refuses when the evidence is split, at the price of scans left out.
 
 Residuals combine rotation and translation: the rotation angle (radians) times
 ``length_scale`` plus the translation error (data units). Open3D's ``global_optimization``
@@ -62,14 +75,13 @@ the smaller weight of its other two edges; :func:`triangle_support`), or when it
 reaches ``single_edge_weight``."""
 
 CONTRADICTING_WEIGHT = 0.8
-"""Against a join of two clusters, a disagreeing edge of at least this weight (one confident
-enough to place a scan alone) proposes an alternative placement (:func:`best_alternative`),
-which the join must outweigh: one registration against another is no check. Doubtful edges do
-not veto such a join, however many agree: on the development scenes a coherent doubtful
-alternative was as often the truth (hotel_umd3) as a flat turned 90 degrees (home_at, 13
-registrations of 0.50-0.68 against two right ones of 0.96-0.99). Two clusters joined turned
-(a symmetric room) are refused by the free-space test over all their scan pairs instead
-(:mod:`yoho.visibility`)."""
+"""Against a join of two clusters, a disagreeing edge (or loop through a third scan) of at
+least this weight (one confident enough to place a scan alone) proposes an alternative
+placement (:func:`best_alternative`), which the join must outweigh. Doubtful edges propose
+none, however many agree: on the development scenes a coherent doubtful alternative was as
+often the truth (hotel_umd3) as a flat turned 90 degrees (home_at, 13 registrations of
+0.50-0.68 against two right ones of 0.96-0.99); once proposed, an alternative gathers every
+registration of ``EVIDENCE_WEIGHT`` or more that agrees with it."""
 
 CONTRADICTING_WEIGHT_SCAN = 0.5
 """The same for a single scan, joining a cluster or held by one agreeing edge at the end: it has
@@ -77,6 +89,37 @@ no loop and little free-space evidence of its own, so any edge more likely right
 that places it elsewhere proposes an alternative (a scan of hotel_umd3 was placed 180 degrees
 turned at 0.8)."""
 
+
+EVIDENCE_WEIGHT = 0.5
+"""Registrations below this weight (more likely wrong than right, for a calibrated confidence)
+add nothing to the weight that holds a join or the weight of an alternative
+(:func:`grow_clusters`, :func:`best_alternative`): in a nearly symmetric room many doubtful
+registrations agree on the room turned (mit_lab: 0.29 and 0.56 beside 0.67 and 0.82, against
+confident ones of 0.86 and 0.95 through a third scan)."""
+
+ALTERNATIVE_SPREAD = 2.0
+"""Registrations that place a cluster within this many agreement thresholds of each other
+support one alternative placement (:func:`best_alternative`): an alternative is a placement
+far from the join's, and the registrations of one group of scans to another, each with its own
+small error, spread wider than those of one scan pair."""
+
+PATH_EDGE_WEIGHT = 0.8
+"""A join of two clusters is also weighed by the loops through a third scan outside both
+(:func:`grow_clusters`): paths of two registrations, each at least this confident. A group of
+scans taken turned in a symmetric room agrees with itself across many registrations at once,
+all wrong the same way; a scan that registers confidently with both groups shows where they
+lie relative to each other."""
+
+GROSS_ROTATION_DEG = 15.0
+"""A registration off the solved placement of its two scans by more than this rotation (or by
+``GROSS_TRANSLATION`` times the agreement threshold) is grossly contradicted
+(:func:`verified_contradictions`): far beyond drift, the error of a group placed wrong."""
+
+GROSS_TRANSLATION = 2.5
+"""In agreement thresholds (8 voxels in yoho.multiway: 0.5 m at 2.5 cm voxels)."""
+
+MAX_UNDONE_JOINS = 5
+"""Joins :func:`solve_multiview` may undo before it returns the solve as it stands."""
 
 MAX_JOIN_CONFLICT = 0.05
 """A join whose scan pairs put more than this fraction of the points they see into each other's
@@ -116,6 +159,8 @@ class PoseGraphResult:
         reasons: unplaced node -> why.
         joins: the joins of the cluster growth, in order, each with its evidence
             (:func:`join_record`; edge indices into the input edge list).
+        undone: the joins undone because a verified registration contradicted them
+            (:func:`solve_multiview`), each with the registration (scan, scan, weight).
     """
 
     T_component_scan: list[NDArray[np.float64] | None]
@@ -130,6 +175,7 @@ class PoseGraphResult:
     triangle_support: NDArray[np.int64]
     reasons: dict[int, str] = field(default_factory=dict)
     joins: list[dict] = field(default_factory=list)
+    undone: list[dict] = field(default_factory=list)
 
     @property
     def T_world_scan(self) -> list[NDArray[np.float64] | None]:
@@ -213,15 +259,50 @@ def _agrees(T: NDArray, U: NDArray, threshold: float, length_scale: float) -> bo
     return sum(_error(invert_transform(T) @ U, length_scale)) <= threshold
 
 
+MAX_LOG_ODDS_WEIGHT = 0.999
+"""Weights are capped here before :func:`log_odds`: no single registration is certain."""
+
+
+def log_odds(weight: float) -> float:
+    """The evidence of one registration of calibrated confidence ``weight``, log(p / (1 - p)),
+    0 at or below 0.5 (a registration more likely wrong than right vouches for nothing), at
+    most that of ``MAX_LOG_ODDS_WEIGHT``: independent registrations add up in these units, so
+    two of 0.95 and 0.86 (4.7) outweigh three of 0.82, 0.67 and 0.56 (2.5), which a sum of
+    confidences would not."""
+    p = min(max(float(weight), 0.5), MAX_LOG_ODDS_WEIGHT)
+    return float(np.log(p / (1.0 - p)))
+
+
+def independent_evidence(entries: list[int], weights: NDArray, scans: dict[int, tuple[int, ...]] | None) -> float:
+    """The evidence (:func:`log_odds`) of the registrations ``entries`` that share no scan,
+    the heaviest first (a greedy matching; without ``scans``, every entry counts). Registrations
+    through one scan repeat its evidence: a scan that looks alike turned is registered turned
+    by all its neighbours at once, wrong the same way."""
+    used: set[int] = set()
+    total = 0.0
+    for f in sorted(entries, key=lambda f: (-weights[f], f)):
+        if weights[f] < EVIDENCE_WEIGHT:
+            continue
+        mine = set(scans[f]) if scans is not None else set()
+        if mine & used:
+            continue
+        used |= mine
+        total += log_odds(weights[f])
+    return total
+
+
 def best_alternative(cross: list[tuple[int, NDArray, NDArray]], agreeing: set[int], weights: NDArray,
-                     threshold: float, length_scale: float, min_weight: float = CONTRADICTING_WEIGHT) -> float:
+                     threshold: float, length_scale: float, min_weight: float = CONTRADICTING_WEIGHT,
+                     scans: dict[int, tuple[int, ...]] | None = None) -> float:
     """The weight of the best-supported placement of cluster B in cluster A's frame other than
     the one the edges ``agreeing`` support.
 
     ``cross`` lists the edges between the clusters as (edge, Q, P): Q places the edge's scan of
     B in A's frame, P is that scan's pose in B's frame, so the edge puts B at Q P^-1. Every
     disagreeing edge of at least ``min_weight`` proposes its placement; its support is
-    the summed weight of the disagreeing edges that agree with it. Wrong registrations scatter
+    the evidence of the disagreeing edges that place B within ``ALTERNATIVE_SPREAD``
+    thresholds of it (:func:`independent_evidence`, the edges' scans from ``scans``: edge ->
+    its scans). Wrong registrations scatter
     (each wrong its own way) and count one by one; a coherent alternative (a symmetric room
     taken 180 degrees turned, seen from many scans) gathers them all."""
     others = [(f, Q, P) for f, Q, P in cross if f not in agreeing]
@@ -230,7 +311,9 @@ def best_alternative(cross: list[tuple[int, NDArray, NDArray]], agreeing: set[in
         if weights[f] < min_weight:
             continue
         B_in_A = Q @ invert_transform(P)
-        support = sum(weights[h] for h, Qh, Ph in others if _agrees(Qh, B_in_A @ Ph, threshold, length_scale))
+        support = independent_evidence([h for h, Qh, Ph in others
+                                         if _agrees(Qh, B_in_A @ Ph, ALTERNATIVE_SPREAD * threshold, length_scale)],
+                                        weights, scans)
         best = max(best, float(support))
     return best
 
@@ -275,6 +358,38 @@ def join_record(edge: int, A: list[int], B: list[int], agree: list[int], edges: 
             "T_root_a_root_b": np.round(T_AB, 6).tolist()}
 
 
+def _two_hop_paths(A: list[int], B: list[int], confident: dict[int, list[int]], edges: list[Edge],
+                   pose: list[NDArray]) -> list[tuple[NDArray, NDArray, float]]:
+    """Independent paths a -> k -> b of two edges of ``confident`` (node -> edge indices) from
+    a scan a of cluster A through a scan k in neither cluster to a scan b of B, as (Q, P,
+    weight, (a, k, b)): Q places b in A's frame along the path, P is b's pose in B's frame, the
+    weight is the path's weaker edge. Independent: no two share a scan (the heaviest first), since paths
+    through one scan, or onto one scan, repeat one registration's evidence."""
+    in_a, in_b = set(A), set(B)
+
+    def maps(f: int, into: int) -> tuple[int, NDArray]:  # (the edge's other node, T into <- other)
+        g = edges[f]
+        return (g.b, g.T_a_b) if g.a == into else (g.a, invert_transform(g.T_a_b))
+
+    out = []
+    for a in A:
+        for f in confident[a]:
+            k, T_a_k = maps(f, a)
+            if k in in_a or k in in_b:
+                continue
+            for h in confident[k]:
+                b, T_k_b = maps(h, k)
+                if b in in_b:
+                    out.append((a, k, b, pose[a] @ T_a_k @ T_k_b, pose[b], min(edges[f].weight, edges[h].weight)))
+    used: set[int] = set()
+    chosen = []
+    for a, k, b, Q, P, w in sorted(out, key=lambda p: (-p[5], p[0], p[1], p[2])):
+        if not {a, k, b} & used:
+            used |= {a, k, b}
+            chosen.append((Q, P, w, (a, k, b)))
+    return chosen
+
+
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT, conflict: Conflict | None = None,
                   max_conflict: float = MAX_JOIN_CONFLICT, refine_joins: bool = True,
@@ -313,6 +428,11 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     members: dict[int, list[int]] = {i: [i] for i in range(n)}
     pose = [np.eye(4) for _ in range(n)]
     weights = np.array([e.weight for e in edges])
+    confident: dict[int, list[int]] = {i: [] for i in range(n)}  # node -> its edges of a loop path
+    for f, g in enumerate(edges):
+        if g.a != g.b and g.weight >= PATH_EDGE_WEIGHT:
+            confident[g.a].append(f)
+            confident[g.b].append(f)
     for k in order:
         e = edges[k]
         A, B = cluster[e.a], cluster[e.b]
@@ -320,22 +440,42 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
             continue
         T_AB = pose[e.a] @ e.T_a_b @ invert_transform(pose[e.b])  # frame of B into frame of A
         cross = []  # (edge, its scan pb of B placed in A's frame, pb's pose in B's frame)
+        scans_of: dict[int, tuple[int, ...]] = {}  # each entry's scans
         for f, g in enumerate(edges):
             if {cluster[g.a], cluster[g.b]} != {A, B} or g.a == g.b:
                 continue
             pa, pb = (g.a, g.b) if cluster[g.a] == A else (g.b, g.a)
             T = g.T_a_b if pa == g.a else invert_transform(g.T_a_b)  # maps pb into pa
             cross.append((f, pose[pa] @ T, pose[pb]))
+            scans_of[f] = (pa, pb)
+        # loops through a third scan: a -> k -> b over two confident registrations, k outside both
+        # clusters, each such path one more placement of B (weight: its weaker edge), indexed
+        # after the edges
+        # (not for a single scan: every such path ends in one of its own registrations, which share
+        # its mistake when it looks alike turned)
+        paths = (_two_hop_paths(members[A], members[B], confident, edges, pose)
+                 if len(members[A]) > 1 and len(members[B]) > 1 else [])
+        cross += [(len(edges) + m, Q, P) for m, (Q, P, _, _) in enumerate(paths)]
+        scans_of.update({len(edges) + m: path for m, (_, _, _, path) in enumerate(paths)})
+        weights_ext = np.concatenate([weights, [w for _, _, w, _ in paths]])
         agree = [f for f, Q, P in cross if _agrees(Q, T_AB @ P, threshold, length_scale)]
+        direct = [f for f in agree if f < len(edges)]
         # a scan joining alone has no loop and no free-space evidence beyond its own edges:
         # any registration more likely right than wrong that places it elsewhere stands against
         alone = len(members[A]) == 1 or len(members[B]) == 1
-        against = best_alternative(cross, set(agree), weights, threshold, length_scale,
-                                   CONTRADICTING_WEIGHT_SCAN if alone else CONTRADICTING_WEIGHT)
-        held = float(weights[agree].sum()) if agree else 0.0
-        strongest = float(weights[agree].max()) if agree else 0.0
+        against = best_alternative(cross, set(agree), weights_ext, threshold, length_scale,
+                                   CONTRADICTING_WEIGHT_SCAN if alone else CONTRADICTING_WEIGHT,
+                                   None if alone else scans_of)
+        counted = [f for f in agree if weights_ext[f] >= EVIDENCE_WEIGHT]  # doubtful ones vouch for nothing
+        # between two groups, registrations that share a scan repeat its evidence; a single scan's
+        # all share it, so there each counts (and one against another is no check, below)
+        held = independent_evidence(counted, weights_ext, None if alone else scans_of)
+        strongest = float(weights[direct].max()) if direct else 0.0
         if not (strongest >= single_edge_weight and held > against):
             continue
+        if against > 0 and len(counted) < 2:  # one registration against another is no check
+            continue
+        agree = direct
         fraction = join_conflict(conflict, members[A], members[B], pose, T_AB) if conflict is not None else None
         if fraction is not None and fraction > max_conflict:
             continue
@@ -464,8 +604,86 @@ def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: 
 
 def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                     solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
-                    conflict: Conflict | None = None, refine_joins: bool = True) -> PoseGraphResult:
-    """Place ``n`` nodes from ``edges`` by components (see the module docstring).
+                    conflict: Conflict | None = None, refine_joins: bool = True,
+                    max_undone: int = MAX_UNDONE_JOINS) -> PoseGraphResult:
+    """Place ``n`` nodes from ``edges`` by components (see the module docstring), then undo
+    every join that a verified registration contradicts (:func:`verified_contradictions`):
+    the join's agreeing registrations leave the graph and it is solved again, up to
+    ``max_undone`` times. The result lists them (``undone``).
+
+    Args: as :func:`solve_once`, and ``max_undone``.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
+    banned: set[int] = set()
+    undone: list[dict] = []
+    while True:
+        active = [k for k in range(len(edges)) if k not in banned]
+        res = solve_once(n, [edges[k] for k in active], threshold, length_scale, solver, single_edge_weight,
+                         conflict, refine_joins)
+        res = _with_edge_indices(res, active, len(edges))
+        found = verified_contradictions(edges, res, threshold, length_scale) if len(undone) < max_undone else []
+        culprit = None
+        for k in found:  # the heaviest first; the join that first put its two scans together
+            e = edges[k]
+            culprit = next((j for j in res.joins if (e.a in j["cluster_a"] and e.b in j["cluster_b"])
+                            or (e.b in j["cluster_a"] and e.a in j["cluster_b"])), None)
+            if culprit is not None:
+                break
+        if culprit is None:
+            res.undone = undone
+            return res
+        banned |= set(culprit["agreeing_edges"])
+        undone.append({**{key: v for key, v in culprit.items() if key != "T_root_a_root_b"},
+                       "contradicted_by": [int(e.a), int(e.b), round(float(e.weight), 4)]})
+
+
+def _with_edge_indices(res: PoseGraphResult, active: list[int], n_edges: int) -> PoseGraphResult:
+    """``res`` of a solve over the edges ``active`` (indices into the full list of ``n_edges``),
+    with every edge index and per-edge array in terms of the full list (the edges left out are
+    rejected, their residual NaN and triangle support 0)."""
+    m = np.asarray(active, dtype=np.int64)
+    residuals = np.full(n_edges, np.nan)
+    residuals[m] = res.residuals
+    support = np.zeros(n_edges, dtype=np.int64)
+    support[m] = res.triangle_support
+    inlier = [int(m[k]) for k in res.inlier_edges]
+    kept = set(inlier)
+    rejected = [k for k in range(n_edges) if k not in kept]
+    joins = [{**j, "edge": int(m[j["edge"]]), "agreeing_edges": [int(m[f]) for f in j["agreeing_edges"]]}
+             for j in res.joins]
+    return PoseGraphResult(res.T_component_scan, res.component, res.anchors, res.support, res.weak, res.uncertainty,
+                           inlier, rejected, residuals, support, res.reasons, joins)
+
+
+def verified_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: float, length_scale: float,
+                            min_weight: float = CONTRADICTING_WEIGHT) -> list[int]:
+    """The registrations the solved scene grossly contradicts although a loop verifies them,
+    heaviest first: edges of weight ``min_weight`` or more between two scans of one component
+    whose placement differs from the edge by more than ``GROSS_ROTATION_DEG`` or
+    ``GROSS_TRANSLATION`` thresholds, and that close a triangle with two other edges of that
+    weight (:func:`triangle_support`). A verified registration is evidence that the solve
+    joined a group of scans wrong (a room turned): the group's placement rests on registrations
+    that agree with each other, not with the rest of the scene."""
+    n = len(res.component)
+    count, _ = triangle_support(n, edges, threshold, length_scale, min_weight)
+    poses = res.T_component_scan
+    out = []
+    for k, e in enumerate(edges):
+        if e.weight < min_weight or count[k] == 0 or e.a == e.b:
+            continue
+        if res.component[e.a] is None or res.component[e.a] != res.component[e.b]:
+            continue
+        rot, trans = _error(_edge_error(e, poses), 1.0)
+        if np.rad2deg(rot) > GROSS_ROTATION_DEG or trans > GROSS_TRANSLATION * threshold:
+            out.append(k)
+    return sorted(out, key=lambda k: (-edges[k].weight, k))
+
+
+def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
+               solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
+               conflict: Conflict | None = None, refine_joins: bool = True) -> PoseGraphResult:
+    """One solve: place ``n`` nodes from ``edges`` by components (see the module docstring).
 
     Args:
         threshold: residual (rotation angle x ``length_scale`` + translation, data units) within
@@ -478,8 +696,6 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
         refine_joins: straighten each cluster by :func:`irls` after every join
             (:func:`grow_clusters`).
     """
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
     refine = irls if solver == "irls" else refine_open3d
     count, tri_weight = triangle_support(n, edges, threshold, length_scale, TRIANGLE_EDGE_WEIGHT)
     weights = np.array([e.weight for e in edges])
@@ -521,7 +737,7 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
             against = best_alternative(proposals, set(mine), weights, threshold, length_scale,
                                        CONTRADICTING_WEIGHT_SCAN) if len(mine) == 1 else 0.0
             if (len(mine) >= 2 and held >= single_edge_weight) or (
-                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and weights[mine[0]] > against):
+                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and against == 0):
                 weak[i] = len(mine) == 1
                 continue
             if not mine:
@@ -531,7 +747,8 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                               f"together (confidence {held:.2f} < {single_edge_weight})")
             elif weights[mine[0]] >= single_edge_weight:
                 reasons[i] = (f"its registrations disagree: one (confidence {weights[mine[0]]:.2f}) agrees with the "
-                              f"others' placement, others of confidence {against:.2f} place it elsewhere")
+                              f"others' placement, others of confidence {against:.2f} place it elsewhere, and "
+                              "no second registration decides between them")
             else:
                 reasons[i] = (f"held by one registration that no loop checks, of confidence "
                               f"{weights[mine[0]]:.2f} < {single_edge_weight}")
@@ -547,7 +764,8 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
                           f"{weights[own].max():.2f} < {single_edge_weight})")
         else:
             reasons[i] = (f"its registrations contradict each other: its confident ones are outweighed by others "
-                          f"that disagree (best confidence {weights[own].max():.2f})")
+                          f"that disagree, or one stands against another with no second to decide (best confidence "
+                          f"{weights[own].max():.2f})")
     # components of the agreeing edges between placed nodes, largest first
     kept = [k for k in agree if poses[edges[k].a] is not None and poses[edges[k].b] is not None]
     labels = _components(n, [(edges[k].a, edges[k].b) for k in kept])

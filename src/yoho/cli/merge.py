@@ -12,8 +12,10 @@ from yoho.cli.options import (add_method_options, add_parallel_options, add_pict
 
 def poses_document(merged, names: list[str]) -> dict:
     """The poses.json of a merge: the scene's poses with each scan's component, support,
-    weak flag and rough uncertainty, the further components, and the reason for every scan
-    left out."""
+    weak flag and rough uncertainty, the further components, the reason for every scan left
+    out, every join of the pose graph with its evidence (:func:`join_entry`), the joins undone
+    because a verified registration contradicted them, and the scans where the scene rests on
+    a join held by a single registration (:func:`single_registration_joins`)."""
     scans = {}
     for k, name in enumerate(names):
         c = merged.component[k]
@@ -35,7 +37,35 @@ def poses_document(merged, names: list[str]) -> dict:
             "edges_rejected": len(merged.edges_rejected),
             # further components and unplaced scans registered onto scene scans (yoho.multiway.join_components)
             "component_joins": {"registered": sum(p.round == 2 for p in merged.pairs),
-                                "used": sum(merged.pairs[k].round == 2 for k in merged.edges_used)}}
+                                "used": sum(merged.pairs[k].round == 2 for k in merged.edges_used)},
+            "joins": [join_entry(merged, j, names) for j in merged.joins],
+            "joins_undone": [{**join_entry(merged, j, names),
+                              "contradicted_by": [names[j["contradicted_by"][0]], names[j["contradicted_by"][1]],
+                                                  j["contradicted_by"][2]]} for j in merged.undone],
+            "single_registration_joins": [names[k] for k in single_registration_joins(merged)]}
+
+
+def join_entry(merged, j: dict, names: list[str]) -> dict:
+    """One join of the merge's pose graph (:func:`yoho.posegraph.join_record`) as poses.json
+    gives it: the two groups of scans, the registrations that agree with it (scan, scan,
+    confidence), their evidence and that of the best other placement (log-odds), and the
+    fraction of points the join put into space a sensor saw through (null: not tested)."""
+    return {"group_a": [names[k] for k in j["cluster_a"]], "group_b": [names[k] for k in j["cluster_b"]],
+            "agreeing": [[names[a], names[b], w] for a, b, w in j["agreeing"]],
+            "evidence": j["held"], "against": j["against"], "free_space_conflict": j["conflict"],
+            "in_scene": merged.component[j["cluster_a"][0]] == 0}
+
+
+def single_registration_joins(merged) -> list[int]:
+    """The scans at which the scene rests on a join of two groups of scans held by one
+    registration alone (no second registration and no loop checks it): the first scan of the
+    smaller group of each such join in the scene."""
+    out = []
+    for j in merged.joins:
+        a, b = j["cluster_a"], j["cluster_b"]
+        if len(a) > 1 and len(b) > 1 and len(j["agreeing"]) == 1 and merged.component[a[0]] == 0:
+            out.append(min(a if len(a) < len(b) else b))
+    return out
 
 
 def _cmd_merge(args) -> int:
@@ -75,6 +105,11 @@ def _cmd_merge(args) -> int:
     if args.show:
         placed = [k for k, T in enumerate(merged.T_world_scan) if T is not None]
         show([merged.T_world_scan[k] for k in placed], [clouds[k] for k in placed])
+    weak = single_registration_joins(merged)
+    if weak:
+        say(f"warning: the scene rests on {len(weak)} join(s) of two groups of scans held by a single registration "
+            f"(at {', '.join(names[k] for k in weak)}); a group there may be turned: check it, or see 'joins' in "
+            "--poses")
     placed = sum(merged.connected)
     say(f"wrote {args.out} ({len(merged.points)} points; {placed} of {len(clouds)} scans in the scene; "
         f"{len(merged.pairs)} pairs registered, {len(merged.edges_used)} agree, "
