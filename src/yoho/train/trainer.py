@@ -135,7 +135,8 @@ def sample_patch_pairs(pairs: list[FragmentPair], per_pair: int, cfg: YohoConfig
     of the aligned p, drawn at random among those (the nearest one when ``jitter`` is 0), so
     that, as at test time, the two keypoints need not be the same surface point.
 
-    Returns arrays: hist_p, hist_q (P, 60, F) float32, R_gt (P, 3, 3) with
+    Returns arrays: hist_p, hist_q (P, 60, F) float32 (for the points encoding the patch points,
+    (P, K, 12): :func:`yoho.features.point_inputs`), R_gt (P, 3, 3) with
     q-patch = R_gt p-patch, pair (P,) int64 (the index of each patch pair's fragment pair in
     ``pairs``) and position (P, 3) float32 (its source keypoint in the target frame, metres).
     With learned channels, hist_* hold the fixed channels only, and for each side s the
