@@ -114,8 +114,8 @@ class MergeResult:
         points: (M, 3) union of the scene's scans, voxel-downsampled.
         pairs: every candidate registration; ``edges_used`` / ``edges_rejected`` index it.
         joins: every join of two clusters the solve made, in order, with its evidence
-            (:func:`yoho.posegraph.join_record`; ``edge`` and the agreeing registrations'
-            ``pair`` index ``pairs``).
+            (:func:`yoho.posegraph.join_record`; its ``edge`` and ``agreeing_edges`` index
+            ``pairs``).
         undone: the joins the solve undid because a verified registration contradicted them
             (:func:`yoho.posegraph.solve_multiview`), with that registration.
     """
@@ -448,6 +448,7 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     merged = voxel_downsample(np.concatenate(placed), voxel_size) if placed else np.zeros((0, 3))
     used = [usable[k] for k in graph.inlier_edges]
     rejected = [usable[k] for k in graph.rejected_edges]
+
     def in_pairs(j: dict) -> dict:  # a join's edge indices, as indices into ``pairs``
         return {**j, "edge": usable[j["edge"]], "agreeing_edges": [usable[f] for f in j["agreeing_edges"]]}
 
