@@ -273,22 +273,29 @@ def log_odds(weight: float) -> float:
     return float(np.log(p / (1.0 - p)))
 
 
-def independent_evidence(entries: list[int], weights: NDArray, scans: dict[int, tuple[int, ...]] | None) -> float:
-    """The evidence (:func:`log_odds`) of the registrations ``entries`` that share no scan,
-    the heaviest first (a greedy matching; without ``scans``, every entry counts). Registrations
-    through one scan repeat its evidence: a scan that looks alike turned is registered turned
-    by all its neighbours at once, wrong the same way."""
+def _disjoint(items: list, scans_of: Callable[[object], tuple[int, ...]]) -> list:
+    """The ``items`` (in priority order) that share no scan with an item taken before them: a
+    greedy matching, each item's scans given by ``scans_of``."""
     used: set[int] = set()
-    total = 0.0
-    for f in sorted(entries, key=lambda f: (-weights[f], f)):
-        if weights[f] < EVIDENCE_WEIGHT:
-            continue
-        mine = set(scans[f]) if scans is not None else set()
-        if mine & used:
-            continue
-        used |= mine
-        total += log_odds(weights[f])
-    return total
+    out = []
+    for item in items:
+        mine = set(scans_of(item))
+        if not mine & used:
+            used |= mine
+            out.append(item)
+    return out
+
+
+def independent_evidence(entries: list[int], weights: NDArray, scans: dict[int, tuple[int, ...]] | None) -> float:
+    """The evidence (:func:`log_odds`) of the registrations ``entries`` of weight
+    ``EVIDENCE_WEIGHT`` or more that share no scan, the heaviest first (:func:`_disjoint`;
+    without ``scans``, every such entry counts). Registrations through one scan repeat its
+    evidence: a scan that looks alike turned is registered turned by all its neighbours at
+    once, wrong the same way."""
+    counted = sorted((f for f in entries if weights[f] >= EVIDENCE_WEIGHT), key=lambda f: (-weights[f], f))
+    if scans is not None:
+        counted = _disjoint(counted, scans.__getitem__)
+    return float(sum(log_odds(weights[f]) for f in counted))
 
 
 def best_alternative(cross: list[tuple[int, NDArray, NDArray]], agreeing: set[int], weights: NDArray,
@@ -342,12 +349,7 @@ def join_record(edge: int, A: list[int], B: list[int], agree: list[int], edges: 
     scan pair sees any other's space). ``T_root_a_root_b`` places the first-joined scan of B
     (``root_b``) in the frame of A's (``root_a``)."""
     agreeing = [edges[f] for f in agree]
-    used: set[int] = set()
-    independent = 0
-    for e in sorted(agreeing, key=lambda e: -e.weight):
-        if e.a not in used and e.b not in used:
-            used |= {e.a, e.b}
-            independent += 1
+    independent = len(_disjoint(sorted(agreeing, key=lambda e: -e.weight), lambda e: (e.a, e.b)))
     return {"edge": int(edge), "root_a": int(A[0]), "root_b": int(B[0]),
             "cluster_a": sorted(int(m) for m in A), "cluster_b": sorted(int(m) for m in B),
             "agreeing": [[int(e.a), int(e.b), round(float(e.weight), 4)] for e in agreeing],
@@ -359,7 +361,7 @@ def join_record(edge: int, A: list[int], B: list[int], agree: list[int], edges: 
 
 
 def _two_hop_paths(A: list[int], B: list[int], confident: dict[int, list[int]], edges: list[Edge],
-                   pose: list[NDArray]) -> list[tuple[NDArray, NDArray, float]]:
+                   pose: list[NDArray]) -> list[tuple[NDArray, NDArray, float, tuple[int, int, int]]]:
     """Independent paths a -> k -> b of two edges of ``confident`` (node -> edge indices) from
     a scan a of cluster A through a scan k in neither cluster to a scan b of B, as (Q, P,
     weight, (a, k, b)): Q places b in A's frame along the path, P is b's pose in B's frame, the
@@ -381,13 +383,8 @@ def _two_hop_paths(A: list[int], B: list[int], confident: dict[int, list[int]], 
                 b, T_k_b = maps(h, k)
                 if b in in_b:
                     out.append((a, k, b, pose[a] @ T_a_k @ T_k_b, pose[b], min(edges[f].weight, edges[h].weight)))
-    used: set[int] = set()
-    chosen = []
-    for a, k, b, Q, P, w in sorted(out, key=lambda p: (-p[5], p[0], p[1], p[2])):
-        if not {a, k, b} & used:
-            used |= {a, k, b}
-            chosen.append((Q, P, w, (a, k, b)))
-    return chosen
+    chosen = _disjoint(sorted(out, key=lambda p: (-p[5], p[0], p[1], p[2])), lambda p: p[:3])
+    return [(Q, P, w, (a, k, b)) for a, k, b, Q, P, w in chosen]
 
 
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
