@@ -32,19 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from common import write_report
+from evidence.harness import find_registration_root
 from yoho.errors import InputError
 from yoho.io import check_writable
 
 DEFAULT_PATCH = {"channels": ["density", "normal_incidence", "normal_alignment"]}  # the shipped encoding's overrides
 GROUP = 256  # patch pairs per top-1 group, as in training's validation
-
-
-def match_root(data: Path) -> Path:
-    """The 3DMatch-layout folder under ``data`` (itself or a sub-folder)."""
-    for p in [data, *sorted(q for q in data.iterdir() if q.is_dir())] if data.is_dir() else []:
-        if (p / "fragments").is_dir() or (p / "benchmarks").is_dir():
-            return p
-    raise InputError(f"{data}: no 3DMatch-layout data (a folder with fragments/ and benchmarks/)")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -108,7 +101,7 @@ def main(argv=None) -> int:
         from yoho.features import PatchConfig
 
         patch = PatchConfig(**{**args.patch_overrides})
-        root = match_root(Path(args.data))
+        root = find_registration_root(Path(args.data))
     except (InputError, ValueError, TypeError) as exc:
         print(f"fit_ceiling: {exc}", file=sys.stderr)
         return 2

@@ -25,11 +25,9 @@ import numpy as np
 
 from common import write_report
 from merge_eval import is_wrong, merge_scene
-from multiview import placed_wrong, scene_weights
-from yoho.datasets import BENCHMARKS, load_benchmark
-from yoho.errors import InputError
+from multiview import add_merge_options, chosen_scenes, scene_parts, scene_weights, wrong_placements
+from yoho.datasets import BENCHMARKS
 from yoho.geometry import invert_transform, transform_errors
-from yoho.io import check_writable
 
 
 def judge_joins(result, truth: list) -> list[dict]:
@@ -54,47 +52,31 @@ def judge_joins(result, truth: list) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="a 3DMatch-layout root")
-    ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene found")
-    ap.add_argument("--weights", default=None, help="one weights file for every scene (default: multiview.py's)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
-    ap.add_argument("--out", required=True)
+    add_merge_options(ap)
     args = ap.parse_args(argv)
-    try:
-        check_writable(args.out, make_parent=True)
-        bench = load_benchmark(Path(args.data), BENCHMARKS[0])
-    except InputError as exc:
-        print(f"merge_joins: {exc}", file=sys.stderr)
-        return 2
-    scenes = [s for s in bench.scenes if not args.scenes or s.name in args.scenes]
+    benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
+    bench = benches[BENCHMARKS[0]]
     report = {"scenes": {}}
-    for scene in scenes:
-        ids = sorted({k for b in BENCHMARKS for s in load_benchmark(Path(args.data), b).scenes
-                      if s.name == scene.name for p in s.pairs for k in (p.i, p.j)})
-        res, ids, _, seconds, _ = merge_scene(bench, scene, 0, scene_weights(scene.name, args.weights), args.seed,
+    for name in names:
+        per_bench, ids = scene_parts(benches, name)
+        scene = per_bench[BENCHMARKS[0]]
+        res, ids, _, seconds, _ = merge_scene(bench, scene, 0, scene_weights(name, args.weights), args.seed,
                                               "irls", Path(args.pairs_dir) if args.pairs_dir else None,
                                               args.workers, ids=ids)
         truth = [bench.fragment_pose(scene, k) for k in ids]
         joins = judge_joins(res, truth)
-        wrong_scans = []
-        for n, c in enumerate(res.component):
-            if c is None:
-                continue
-            anchor = res.anchors[c]
-            rre, rte = transform_errors(res.T_component_scan[n], invert_transform(truth[anchor]) @ truth[n])
-            if is_wrong(rre, rte):
-                via = [k for k, j in enumerate(joins) if n in j["cluster_b"] or n in j["cluster_a"]]
-                wrong_scans.append({"scan": n, "fragment": ids[n], "component": c, "RRE_deg": round(float(rre), 1),
-                                    "RTE_m": round(float(rte), 2), "joins": via})
-        report["scenes"][scene.name] = {"placed_wrong": placed_wrong(res, truth), "wrong_scans": wrong_scans,
-                                        "joins": joins, "wrong_joins": [k for k, j in enumerate(joins) if j["wrong"]],
-                                        "n_scans": len(ids), "in_scene": int(sum(res.connected)),
-                                        "unplaced": len(res.unplaced), "seconds": round(seconds, 1)}
-        print(f"{scene.name}: {len(joins)} joins, wrong {report['scenes'][scene.name]['wrong_joins']}; "
+        wrong = wrong_placements(res, truth)
+        wrong_scans = [{"scan": n, "fragment": ids[n], "component": res.component[n], "RRE_deg": round(rre, 1),
+                        "RTE_m": round(rte, 2),
+                        "joins": [k for k, j in enumerate(joins) if n in j["cluster_b"] or n in j["cluster_a"]]}
+                       for n, rre, rte in wrong or []]
+        report["scenes"][name] = {"placed_wrong": None if wrong is None else len(wrong), "wrong_scans": wrong_scans,
+                                  "joins": joins, "wrong_joins": [k for k, j in enumerate(joins) if j["wrong"]],
+                                  "n_scans": len(ids), "in_scene": int(sum(res.connected)),
+                                  "unplaced": len(res.unplaced), "seconds": round(seconds, 1)}
+        print(f"{name}: {len(joins)} joins, wrong {report['scenes'][name]['wrong_joins']}; "
               f"{len(wrong_scans)} scans placed wrong", flush=True)
-        for k in report["scenes"][scene.name]["wrong_joins"]:
+        for k in report["scenes"][name]["wrong_joins"]:
             j = joins[k]
             print(f"  join {k}: {j['size_a']} + {j['size_b']} scans, {j['RRE_deg']} deg {j['RTE_m']} m; "
                   f"agreeing {[(a['scans'], a['confidence'], 'W' if a['wrong'] else 'R') for a in j['agreeing']]}; "

@@ -103,11 +103,12 @@ def score_pairs(result, ids: list[int], bench, icp_cloud=None) -> dict:
                                         if "success_icp" in r)} if icp_cloud is not None else {})}
 
 
-def placed_wrong(result, truth: list) -> int | None:
-    """How many placed scans lie more than ``merge_eval.WRONG`` (15 degrees or 0.5 m) from their recorded
-    pose (``truth``: per merged scan, its (4, 4) world pose or None), each relative to its
-    component's first scan; None when a placed scan has no recorded pose."""
-    wrong = 0
+def wrong_placements(result, truth: list) -> list[tuple[int, float, float]] | None:
+    """The placed scans that lie more than ``merge_eval.WRONG`` (15 degrees or 0.5 m) from their
+    recorded pose (``truth``: per merged scan, its (4, 4) world pose or None), each relative to
+    its component's first scan, as (scan, rotation error in degrees, translation error in
+    metres); None when a placed scan has no recorded pose."""
+    wrong = []
     for n, c in enumerate(result.component):
         if c is None:
             continue
@@ -115,8 +116,48 @@ def placed_wrong(result, truth: list) -> int | None:
         if truth[n] is None or truth[anchor] is None:
             return None
         rre, rte = transform_errors(result.T_component_scan[n], invert_transform(truth[anchor]) @ truth[n])
-        wrong += is_wrong(rre, rte)
+        if is_wrong(rre, rte):
+            wrong.append((n, float(rre), float(rte)))
     return wrong
+
+
+def placed_wrong(result, truth: list) -> int | None:
+    """How many placed scans :func:`wrong_placements` finds (None without a recorded pose)."""
+    wrong = wrong_placements(result, truth)
+    return None if wrong is None else len(wrong)
+
+
+def add_merge_options(ap: argparse.ArgumentParser) -> None:
+    """The options of a script that merges every development scene as this one does."""
+    ap.add_argument("--data", required=True, help="a 3DMatch-layout root")
+    ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene found")
+    ap.add_argument("--weights", default=None, help="one weights file for every scene (default: see above)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
+    ap.add_argument("--out", required=True)
+
+
+def chosen_scenes(ap: argparse.ArgumentParser, args) -> tuple[dict, list[str]]:
+    """The benchmarks under ``--data`` (name -> loaded) and the scenes to merge (``--scenes``, or
+    all), the output checked first: a one-line error, before the work, for a bad one of them."""
+    try:
+        check_writable(args.out, "--out", make_parent=True)
+        benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
+    except InputError as exc:
+        ap.error(str(exc))
+    names = [s.name for s in benches["3DMatch"].scenes if not args.scenes or s.name in args.scenes]
+    if args.scenes and set(args.scenes) - set(names):
+        ap.error(f"--scenes: {', '.join(sorted(set(args.scenes) - set(names)))} not found under {args.data}")
+    return benches, names
+
+
+def scene_parts(benches: dict, name: str) -> tuple[dict, list[int]]:
+    """Scene ``name`` in each benchmark that has it (benchmark -> scene), and the ids of every
+    fragment either names."""
+    per_bench = {b: next(s for s in benches[b].scenes if s.name == name) for b in BENCHMARKS
+                 if any(s.name == name for s in benches[b].scenes)}
+    return per_bench, sorted(set().union(*(set(s.fragment_ids()) for s in per_bench.values())))
 
 
 def scene_weights(scene: str, weights: str | None) -> str | None:
@@ -134,31 +175,16 @@ def scene_weights(scene: str, weights: str | None) -> str | None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="a 3DMatch-layout root")
-    ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene found")
-    ap.add_argument("--weights", default=None, help="one weights file for every scene (default: see above)")
-    ap.add_argument("--seed", type=int, default=0)
+    add_merge_options(ap)
     ap.add_argument("--solver", default="irls")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
     ap.add_argument("--pair-icp", action="store_true",
                     help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
-    ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    try:  # the output and the data, before the work
-        check_writable(args.out, "--out", make_parent=True)
-        benches = {b: load_benchmark(args.data, b) for b in BENCHMARKS}
-    except InputError as exc:
-        ap.error(str(exc))
-    names = [s.name for s in benches["3DMatch"].scenes if not args.scenes or s.name in args.scenes]
-    if args.scenes and set(args.scenes) - set(names):
-        ap.error(f"--scenes: {', '.join(sorted(set(args.scenes) - set(names)))} not found under {args.data}")
+    benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
     out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "scenes": {}}
     t_all = time.perf_counter()
     for name in names:
-        per_bench = {b: next(s for s in benches[b].scenes if s.name == name) for b in BENCHMARKS
-                     if any(s.name == name for s in benches[b].scenes)}
-        ids = sorted(set().union(*(set(s.fragment_ids()) for s in per_bench.values())))
+        per_bench, ids = scene_parts(benches, name)
         weights = scene_weights(name, args.weights)
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,

@@ -17,10 +17,13 @@ A renamed flag, command, script, target or extra breaks this test, not a user's 
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 import json
 import re
 import shlex
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -148,12 +151,14 @@ def test_yoho_inline_command_names_real_options(where, toks):
     assert not unknown, f"{where}: `{' '.join(toks)}`: no such option {unknown}"
 
 
+@functools.cache
 def _script_options(script: Path) -> set[str]:
-    text = script.read_text()
-    opts = set(re.findall(r"[\"'](--[a-z0-9][a-z0-9-]*)[\"']", text))
-    if "BooleanOptionalAction" in text:
-        opts |= {"--no-" + o[2:] for o in opts}
-    return opts | {"--help", "-h"}
+    """The options the script's own parser takes, read off its ``--help`` (options a helper adds
+    count too)."""
+    done = subprocess.run([sys.executable, str(script), "--help"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, f"{_rel(script)} --help failed: {done.stderr.strip()[-300:]}"
+    return set(re.findall(r"(?<![\w-])(--[a-z0-9][a-z0-9-]*)", done.stdout)) | {"--help", "-h"}
 
 
 def test_benchmark_scripts_take_the_options_shown():

@@ -89,7 +89,7 @@ def make_folds(weights: list[str], scenes: list[str]) -> list[Fold]:
 
 def find_registration_root(data: Path) -> Path:
     """The 3DMatch-layout folder under ``data`` (``data`` itself, or the first child that loads)."""
-    for candidate in [data] + sorted(p for p in data.iterdir() if p.is_dir()):
+    for candidate in [data] + (sorted(p for p in data.iterdir() if p.is_dir()) if data.is_dir() else []):
         try:
             load_benchmark(candidate, "3DMatch")
             return candidate
