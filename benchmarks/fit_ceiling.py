@@ -35,6 +35,7 @@ from common import write_report
 from evidence.harness import find_registration_root
 from yoho.errors import InputError
 from yoho.io import check_writable
+from yoho.train.trainer import DESCRIPTOR_LOSSES
 
 DEFAULT_PATCH = {"channels": ["density", "normal_incidence", "normal_alignment"]}  # the shipped encoding's overrides
 GROUP = 256  # patch pairs per top-1 group, as in training's validation
@@ -54,6 +55,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--check-pairs", type=int, default=4096, help="patch pairs each top-1 is read on")
     ap.add_argument("--max-epochs", type=int, nargs=2, default=[12, 12], metavar=("BACKBONE", "EMBEDDER"))
     ap.add_argument("--patience", type=int, default=2, help="halvings of the rate without a gain that end a stage")
+    ap.add_argument("--descriptor-loss", choices=DESCRIPTOR_LOSSES, default="paper",
+                    help="the descriptor loss l1 (yoho.train.trainer.DESCRIPTOR_LOSSES; default paper, as shipped)")
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
@@ -175,7 +178,7 @@ def main(argv=None) -> int:
             losses = []
             for s in range(0, len(order) - 127, 128):
                 batch = {k: v[torch.as_tensor(order[s:s + 128])] for k, v in train.items()}
-                loss = _stage_loss(stage, model, batch)
+                loss = _stage_loss(stage, model, batch, loss=args.descriptor_loss)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -207,6 +210,7 @@ def main(argv=None) -> int:
         print(f"{args.name} {name}: ceiling {best_entry['fit']['top1']:.3f} at epoch {best_entry['epoch']}, "
               f"fresh {best_entry['fresh']['top1']:.3f}, held out {best_entry['held_out']['top1']:.3f}", flush=True)
     report = {"name": args.name, "patch": dataclasses.asdict(patch), "arch": args.arch_overrides,
+              "descriptor_loss": args.descriptor_loss,
               "train_scenes": train_names, "held_out_scene": held_name,
               "n_train_patch_pairs": int(len(train["g"])), "n_fresh": int(len(fresh["g"])),
               "n_held_out": int(len(held["g"])), "check_pairs": args.check_pairs, "seed": args.seed,

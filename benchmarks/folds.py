@@ -123,7 +123,7 @@ def locate_generated(overrides: dict, folder: str | None) -> dict:
 # would break).
 INERT = {"keypoint_jitter": 0.0, "batch_pairs": 0, "negative_radius": 0.0, "max_icp_shift": 0.0,
          "generated": "", "generated_pairs_per_scene": 0, "generated_kinds": list(GENERATED_KINDS),
-         "use_match": True, "init": ""}
+         "use_match": True, "init": "", "descriptor_loss": "paper"}
 
 
 def recipe_hash(recipe: dict) -> str:

@@ -85,6 +85,43 @@ def test_near_patch_pairs_of_one_fragment_pair_are_no_negatives():
     assert torch.isclose(batch_hard_loss(d, d, torch.zeros(4, 4, dtype=torch.bool)), plain)
 
 
+def test_triplet_loss_is_the_hardest_negatives_margin_on_squared_distances():
+    import torch
+
+    from yoho.train.trainer import TRIPLET_MARGIN, TrainConfig, batch_hard_loss, triplet_loss
+
+    # Unit descriptors in the plane: row i's positive at angle_i; row 1's lies near row 0's anchor.
+    d = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    angles = torch.tensor([0.45, 0.72, np.pi])
+    d_pos = torch.stack([torch.cos(angles), torch.sin(angles)], dim=1)
+    sq = ((d[:, None] - d_pos[None]) ** 2).sum(-1)  # (3, 3) squared distances
+    hardest = torch.stack([sq[i][torch.arange(3) != i].min() for i in range(3)])
+    expected = torch.clamp(torch.diagonal(sq) - hardest + TRIPLET_MARGIN, min=0).mean()
+    assert expected > 0  # row 0's nearest negative (row 1's positive) is within its margin
+    assert torch.isclose(triplet_loss(d, d_pos), expected, atol=1e-6)
+    # Far apart negatives satisfy the margin: no loss, unlike the paper's formula, which is never 0.
+    far = torch.eye(3)
+    assert triplet_loss(far, far) == 0 and batch_hard_loss(far, far) != 0
+    # A row whose only negatives are masked out has no hardest negative closer than infinity.
+    assert triplet_loss(d, d, torch.ones(3, 3, dtype=torch.bool)) == 0
+    with pytest.raises(ValueError, match="descriptor_loss"):
+        TrainConfig(data_root=".", out="x.npz", descriptor_loss="hinge")
+
+
+def test_triplet_loss_pulls_harder_than_the_papers_formula():
+    """The paper's l1 divides by the sum over all negatives: its gradient on a batch of 128 is
+    orders of magnitude below the triplet loss's, which is why the triplet loss was fitted."""
+    import torch
+
+    from yoho.train.trainer import batch_hard_loss, triplet_loss
+
+    g = torch.Generator().manual_seed(0)
+    a = torch.nn.functional.normalize(torch.randn(128, 32, generator=g), dim=1).requires_grad_()
+    b = torch.nn.functional.normalize(a.detach() + 0.15 * torch.randn(128, 32, generator=g), dim=1)
+    grad = {f.__name__: torch.autograd.grad(f(a, b), a)[0].norm() for f in (batch_hard_loss, triplet_loss)}
+    assert grad["triplet_loss"] > 20 * grad["batch_hard_loss"]
+
+
 def test_icp_shift_from_truth_is_small_for_the_truth_and_flags_an_offset_one():
     from yoho.geometry import make_transform
     from yoho.synthetic import example_pair

@@ -34,6 +34,11 @@ from yoho.train.sources import (GENERATED_KINDS, FragmentPair, bunny_pairs, gene
                                 rgbd_pairs, threedmatch_pairs)
 
 LAMBDA_DESCRIPTOR = 5.0
+# The descriptor loss l1: "paper", the formula of the paper's equation; "triplet", what the
+# authors' code trains (YOHO, train/loss_val.py): the hardest negative's margin on squared
+# distances. See batch_hard_loss and triplet_loss.
+DESCRIPTOR_LOSSES = ("paper", "triplet")
+TRIPLET_MARGIN = 0.3  # squared distance between unit descriptors (the authors' code)
 
 
 @dataclass
@@ -84,8 +89,11 @@ class TrainConfig:
     arch: dict = field(default_factory=dict)  # overrides of models.DEFAULT_ARCH
     # overrides of features.PatchConfig; normal channels chosen by validation (TRAINING.md)
     patch: dict = field(default_factory=lambda: {"channels": ["density", "normal_incidence", "normal_alignment"]})
+    descriptor_loss: str = "paper"  # one of DESCRIPTOR_LOSSES
 
     def __post_init__(self):
+        if self.descriptor_loss not in DESCRIPTOR_LOSSES:
+            raise ValueError(f"descriptor_loss must be one of {', '.join(DESCRIPTOR_LOSSES)}, got {self.descriptor_loss!r}")
         PatchConfig(**self.patch)  # a bad patch setting fails here (ValueError / TypeError), before the work
         self.generated_kinds = tuple(self.generated_kinds)
         unknown = set(self.generated_kinds) - set(GENERATED_KINDS)
@@ -214,6 +222,33 @@ def batch_hard_loss(d: torch.Tensor, d_pos: torch.Tensor, not_negative: torch.Te
     return ((e_pos - e_neg.min(dim=1).values) / (e_pos + e_neg_sum)).mean()
 
 
+def triplet_loss(d: torch.Tensor, d_pos: torch.Tensor, not_negative: torch.Tensor | None = None,
+                 margin: float = TRIPLET_MARGIN) -> torch.Tensor:
+    """The descriptor loss of the authors' code: mean over rows of
+    max(0, |d_i - d+_i|^2 - min_j |d_i - d+_j|^2 + margin), j over the negatives of row i.
+
+    Unlike :func:`batch_hard_loss`, whose sum over all negatives in the denominator scales its
+    gradient down by about the batch size, every row that breaks the margin pulls with a
+    gradient of order one.
+
+    d, d_pos: (B, D) unit descriptors of the two sides, row i of each a positive pair.
+    not_negative: optional (B, B) bool, True where column j is no negative of row i (besides
+    the diagonal, which never is).
+    """
+    sq = (2.0 - 2.0 * d @ d_pos.T).clamp(min=0.0)  # (B, B) squared distances of unit vectors
+    eye = torch.eye(len(d), dtype=torch.bool)
+    if not_negative is not None:
+        eye = eye | not_negative
+    hardest = sq.masked_fill(eye, float("inf")).min(dim=1).values
+    return torch.clamp(torch.diagonal(sq) - hardest + margin, min=0.0).mean()
+
+
+def descriptor_loss(kind: str, d: torch.Tensor, d_pos: torch.Tensor,
+                    not_negative: torch.Tensor | None = None) -> torch.Tensor:
+    """l1 of the kind named in DESCRIPTOR_LOSSES; arguments as :func:`batch_hard_loss`."""
+    return (triplet_loss if kind == "triplet" else batch_hard_loss)(d, d_pos, not_negative)
+
+
 def rotation_scores(f_q: torch.Tensor, f_p: torch.Tensor) -> torch.Tensor:
     """(B, 60) <f_q, P_m f_p> for every group element m."""
     gram = torch.einsum("bgc,bhc->bgh", f_q, f_p)
@@ -310,14 +345,17 @@ def _aligned_inputs(model: YohoModel, batch: dict) -> torch.Tensor:
     return torch.cat([f0_q, fl_q, f0_pa, fl_pa], dim=-1)
 
 
-def _stage_loss(stage: int, model: YohoModel, batch: dict, negative_radius: float = 0.0) -> torch.Tensor:
+def _stage_loss(stage: int, model: YohoModel, batch: dict, negative_radius: float = 0.0,
+                loss: str = "paper") -> torch.Tensor:
+    """The loss of a stage (0 backbone, 1 embedder, 2 regressor) on one batch; ``loss`` names
+    the descriptor loss l1 (DESCRIPTOR_LOSSES)."""
     near = near_in_same_pair(batch, negative_radius) if stage < 2 else None
     if stage == 0:
         f0_p, f0_q = model.backbone(_hist(model, batch, "p")), model.backbone(_hist(model, batch, "q"))
         d_p = torch.nn.functional.normalize(f0_p.mean(1), dim=-1)
         d_q = torch.nn.functional.normalize(f0_q.mean(1), dim=-1)
         fn = torch.nn.functional.normalize
-        return (LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p, near)
+        return (LAMBDA_DESCRIPTOR * descriptor_loss(loss, d_q, d_p, near)
                 + rotation_loss(fn(f0_q, dim=-1), fn(f0_p, dim=-1), batch["g"]))
     if stage == 1:
         with torch.no_grad():
@@ -325,7 +363,7 @@ def _stage_loss(stage: int, model: YohoModel, batch: dict, negative_radius: floa
         fl, d = model.embedder(torch.cat([f0_p, f0_q]))  # one pass for both sides
         b = len(f0_p)
         fl_p, fl_q, d_p, d_q = fl[:b], fl[b:], d[:b], d[b:]
-        return LAMBDA_DESCRIPTOR * batch_hard_loss(d_q, d_p, near) + rotation_loss(fl_q, fl_p, batch["g"])
+        return LAMBDA_DESCRIPTOR * descriptor_loss(loss, d_q, d_p, near) + rotation_loss(fl_q, fl_p, batch["g"])
     q = model.regressor(_aligned_inputs(model, batch))
     return torch.linalg.norm(q - batch["q_res"], dim=-1).mean()
 
@@ -530,7 +568,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
             losses = []
             for idx in batches:
                 batch = {k: v[torch.as_tensor(idx)] for k, v in train_data.items()}
-                loss = _stage_loss(stage, model, batch, cfg.negative_radius)
+                loss = _stage_loss(stage, model, batch, cfg.negative_radius, cfg.descriptor_loss)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
