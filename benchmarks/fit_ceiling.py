@@ -35,7 +35,7 @@ from common import write_report
 from evidence.harness import find_registration_root
 from yoho.errors import InputError
 from yoho.io import check_writable
-from yoho.train.trainer import DESCRIPTOR_LOSSES
+from yoho.train import DESCRIPTOR_LOSSES
 
 DEFAULT_PATCH = {"channels": ["density", "normal_incidence", "normal_alignment"]}  # the shipped encoding's overrides
 GROUP = 256  # patch pairs per top-1 group, as in training's validation

@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     for name in names:
         per_bench, ids = scene_parts(benches, name)
         scene = per_bench[BENCHMARKS[0]]
-        res, ids, _, seconds, _ = merge_scene(bench, scene, 0, scene_weights(name, args.weights), args.seed,
+        res, ids, _, seconds, _ = merge_scene(bench, scene, 0, scene_weights(name, args.weights, args.data), args.seed,
                                               "irls", Path(args.pairs_dir) if args.pairs_dir else None,
                                               args.workers, ids=ids)
         truth = [bench.fragment_pose(scene, k) for k in ids]

@@ -19,6 +19,10 @@ merged pose (how many pairs the merge turns right that way).
 Which weights merge which scene: ``--weights`` for all; by default each development scene is
 merged by the shipped recipe's fold model that held it out (``benchmarks/folds.py``), and a scene
 no fold model held out by the shipped weights (a held-out benchmark scene, which they never saw).
+A ``yoho make-scenes`` folder is a 3DMatch-layout root too: a re-scan of a development scene is
+merged by the fold model that held out that scene (which saw neither it nor its re-scans), and a
+procedural room by the shipped weights, which trained on it (so a room's figures test the
+merge's rules on exact poses and symmetric rooms, not features on an unseen scene).
 
     python benchmarks/multiview.py --data ../shared/data/3dmatch_test_predator --workers 2 \
         --pairs-dir /tmp/yoho_merge_pairs --out benchmarks/results/multiview.json
@@ -27,6 +31,7 @@ no fold model held out by the shipped weights (a held-out benchmark scene, which
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -160,15 +165,26 @@ def scene_parts(benches: dict, name: str) -> tuple[dict, list[int]]:
     return per_bench, sorted(set().union(*(set(s.fragment_ids()) for s in per_bench.values())))
 
 
-def scene_weights(scene: str, weights: str | None) -> str | None:
-    """``weights`` if given; else the shipped recipe's fold model that held ``scene`` out; else
-    None (the shipped weights)."""
+def source_scene(data: str, scene: str) -> str:
+    """The development scene that a ``yoho make-scenes`` scene re-scans (its ``scene.json``,
+    ``source_scene``), else ``scene`` itself (a real scene, or a procedural room)."""
+    card = Path(data) / "fragments" / scene / "scene.json"
+    if card.is_file():
+        return json.loads(card.read_text()).get("source_scene") or scene
+    return scene
+
+
+def scene_weights(scene: str, weights: str | None, data: str | None = None) -> str | None:
+    """``weights`` if given; else the shipped recipe's fold model that held ``scene`` out (for a
+    re-scan under a ``yoho make-scenes`` folder ``data``, the one that held out the scene it
+    re-scans: that training saw neither); else None (the shipped weights)."""
     if weights:
         return weights
     from suite import shipped_fold_dir
 
+    held = source_scene(data, scene) if data else scene
     for w in sorted(shipped_fold_dir().glob("*.npz")):
-        if held_out_scene(str(w)) == scene:
+        if held_out_scene(str(w)) == held:
             return str(w)
     return None
 
@@ -185,7 +201,7 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     for name in names:
         per_bench, ids = scene_parts(benches, name)
-        weights = scene_weights(name, args.weights)
+        weights = scene_weights(name, args.weights, args.data)
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids)
@@ -193,8 +209,8 @@ def main(argv=None) -> int:
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)
         joins = [p for p in res.pairs if p.round == 2]
-        row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights) == name
-               if weights else False, "n_fragments": len(ids),
+        row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights)
+               == source_scene(args.data, name) if weights else False, "n_fragments": len(ids),
                "placed_in_scene": float(np.mean(res.connected)),
                "placed_anywhere": float(np.mean([c is not None for c in res.component])),
                "components": len(res.anchors), "seconds": seconds, "registered_here": registered,

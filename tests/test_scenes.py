@@ -284,9 +284,12 @@ def test_train_passes_the_schedule_and_the_generated_pair_cap_to_the_trainer(tmp
     assert main(base) == 0
     assert main(base + ["--generated", str(tmp_path / "scenes"), "--generated-pairs-per-scene", "24",
                         "--decay-every", "1.0", "--epochs", "2", "2", "2"]) == 0
-    default, long = seen
+    assert main(base + ["--lr", "5e-4", "5e-4", "2e-3", "--descriptor-loss", "triplet"]) == 0
+    default, long, triplet = seen
     assert (default.decay_every, default.generated_pairs_per_scene) == (trainer.TrainConfig.decay_every, 0)
+    assert (default.lr, default.descriptor_loss) == (trainer.TrainConfig.lr, "paper")
     assert (long.decay_every, long.generated_pairs_per_scene, long.epochs) == (1.0, 24, (2, 2, 2))
+    assert (triplet.lr, triplet.descriptor_loss) == ((5e-4, 5e-4, 2e-3), "triplet")
     with pytest.raises(SystemExit):
         main(base + ["--decay-every", "0"])
     assert "must be a positive number" in capsys.readouterr().err

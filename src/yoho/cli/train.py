@@ -9,6 +9,7 @@ from pathlib import Path
 
 from yoho.cli.options import positive_float, positive_int
 from yoho.errors import InputError
+from yoho.train import DESCRIPTOR_LOSSES
 from yoho.train.sources import GENERATED_KINDS
 
 
@@ -31,7 +32,8 @@ def _cmd_train(args) -> int:
         cfg = TrainConfig(data_root=args.data, out=args.out, val_scene=args.val_scene, seed=args.seed,
                           quick=args.quick, generated=args.generated or "",
                           generated_kinds=tuple(args.generated_kinds), use_match=not args.generated_only,
-                          use_rgbd=not args.generated_only, use_bunny=not args.generated_only, init=args.init or "")
+                          use_rgbd=not args.generated_only, use_bunny=not args.generated_only, init=args.init or "",
+                          descriptor_loss=args.descriptor_loss)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     if args.epochs:
@@ -40,6 +42,8 @@ def _cmd_train(args) -> int:
         cfg.patches_per_pair = args.patches_per_pair
     if args.decay_every:
         cfg.decay_every = args.decay_every
+    if args.lr:
+        cfg.lr = tuple(args.lr)
     if args.generated_pairs_per_scene:
         cfg.generated_pairs_per_scene = args.generated_pairs_per_scene
     log_file = open(args.log, "a" if args.resume else "w") if args.log else None
@@ -123,6 +127,11 @@ def add_parser(sub) -> None:
                    help="stop after the first epoch that ends past this many minutes; --resume continues")
     p.add_argument("--resume", action="store_true",
                    help="continue a stopped training from the state beside --out (OUT.resume.pt)")
+    p.add_argument("--lr", type=positive_float, nargs=3, default=None, metavar=("BACKBONE", "EMBEDDER", "REGRESSOR"),
+                   help="Adam's starting rate of each stage (default 2e-3 2e-3 2e-3)")
+    p.add_argument("--descriptor-loss", choices=DESCRIPTOR_LOSSES, default="paper",
+                   help="the descriptor loss: the paper's formula, or the authors' code's margin on squared "
+                        "distances to the hardest negative (TRAINING.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
     p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")

@@ -29,15 +29,12 @@ from yoho.features import (PatchConfig, encode_patches, extract_patches, point_i
 from yoho.geometry import apply_transform, matrix_to_quaternion, random_rotations
 from yoho.pipeline import YohoConfig
 from yoho.pointops import voxel_downsample
+from yoho.train import DESCRIPTOR_LOSSES
 from yoho.train.models import DEFAULT_ARCH, MULTIPLICATION_T, YohoModel, export_weights
 from yoho.train.sources import (GENERATED_KINDS, FragmentPair, bunny_pairs, generated_pairs, icp_shifts_from_truth,
                                 rgbd_pairs, threedmatch_pairs)
 
 LAMBDA_DESCRIPTOR = 5.0
-# The descriptor loss l1: "paper", the formula of the paper's equation; "triplet", what the
-# authors' code trains (YOHO, train/loss_val.py): the hardest negative's margin on squared
-# distances. See batch_hard_loss and triplet_loss.
-DESCRIPTOR_LOSSES = ("paper", "triplet")
 TRIPLET_MARGIN = 0.3  # squared distance between unit descriptors (the authors' code)
 
 
