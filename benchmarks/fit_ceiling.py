@@ -56,7 +56,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--max-epochs", type=int, nargs=2, default=[12, 12], metavar=("BACKBONE", "EMBEDDER"))
     ap.add_argument("--patience", type=int, default=2, help="halvings of the rate without a gain that end a stage")
     ap.add_argument("--descriptor-loss", choices=DESCRIPTOR_LOSSES, default="paper",
-                    help="the descriptor loss l1 (yoho.train.trainer.DESCRIPTOR_LOSSES; default paper, as shipped)")
+                    help="the descriptor loss l1 (yoho.train.DESCRIPTOR_LOSSES; default paper, as shipped)")
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)

@@ -100,3 +100,28 @@ def test_multiview_refuses_an_unwritable_output_before_the_work(tmp_path, capsys
     with pytest.raises(SystemExit) as exc:
         multiview.main(["--data", str(tmp_path), "--out", str(blocker / "mv.json")])
     assert exc.value.code == 2 and f"{blocker} is a file, not a folder" in capsys.readouterr().err
+
+
+def test_a_rescan_is_merged_by_the_fold_model_that_held_out_its_source_scene(tmp_path, monkeypatch):
+    """Under a yoho make-scenes folder, a re-scan's weights are those of the fold model that held
+    out the development scene it re-scans; a room, or a scene without a card, keeps its name."""
+    card = tmp_path / "fragments" / "kitchen.rescan0" / "scene.json"
+    card.parent.mkdir(parents=True)
+    card.write_text(json.dumps({"kind": "rescan", "source_scene": "kitchen"}))
+    room = tmp_path / "fragments" / "procedural-room-000" / "scene.json"
+    room.parent.mkdir(parents=True)
+    room.write_text(json.dumps({"kind": "room"}))
+    assert multiview.source_scene(str(tmp_path), "kitchen.rescan0") == "kitchen"
+    assert multiview.source_scene(str(tmp_path), "procedural-room-000") == "procedural-room-000"
+    assert multiview.source_scene(str(tmp_path), "no-card") == "no-card"
+    folds = tmp_path / "folds"
+    folds.mkdir()
+    for scene in ("home", "kitchen"):
+        (folds / f"{scene}.npz").touch()
+    import suite
+
+    monkeypatch.setattr(suite, "shipped_fold_dir", lambda: folds)
+    monkeypatch.setattr(multiview, "held_out_scene", lambda w: Path(w).stem)
+    assert multiview.scene_weights("kitchen.rescan0", None, str(tmp_path)) == str(folds / "kitchen.npz")
+    assert multiview.scene_weights("procedural-room-000", None, str(tmp_path)) is None  # the shipped weights
+    assert multiview.scene_weights("kitchen.rescan0", "mine.npz", str(tmp_path)) == "mine.npz"
