@@ -35,7 +35,7 @@ from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
                            ransac_evidence, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
-from yoho.posegraph import SOLVERS, Conflict, Edge, PoseGraphResult, solve_multiview
+from yoho.posegraph import SOLVERS, Conflict, Edge, PoseGraphResult, reindex_join, solve_multiview
 from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
@@ -448,10 +448,7 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     merged = voxel_downsample(np.concatenate(placed), voxel_size) if placed else np.zeros((0, 3))
     used = [usable[k] for k in graph.inlier_edges]
     rejected = [usable[k] for k in graph.rejected_edges]
-
-    def in_pairs(j: dict) -> dict:  # a join's edge indices, as indices into ``pairs``
-        return {**j, "edge": usable[j["edge"]], "agreeing_edges": [usable[f] for f in j["agreeing_edges"]]}
-
     return MergeResult(world, graph.component, graph.T_component_scan, graph.anchors, graph.support.tolist(),
                        graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected,
-                       [in_pairs(j) for j in graph.joins], [in_pairs(j) for j in graph.undone])
+                       [reindex_join(j, usable) for j in graph.joins],  # edge indices into ``pairs``
+                       [reindex_join(j, usable) for j in graph.undone])

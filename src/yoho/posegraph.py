@@ -338,6 +338,13 @@ def join_conflict(conflict: Conflict, A: list[int], B: list[int], pose: list[NDA
     return bad / seen if seen else float("nan")
 
 
+def reindex_join(j: dict, index) -> dict:
+    """Join record ``j`` (:func:`join_record`) with its edge indices (``edge``,
+    ``agreeing_edges``) mapped through ``index`` (old index -> new: a solve over a subset of the
+    edges, or the edges' places in a caller's list)."""
+    return {**j, "edge": int(index[j["edge"]]), "agreeing_edges": [int(index[f]) for f in j["agreeing_edges"]]}
+
+
 def join_record(edge: int, A: list[int], B: list[int], agree: list[int], edges: list[Edge], held: float,
                 strongest: float, against: float, conflict: float | None, T_AB: NDArray) -> dict:
     """The evidence of one join of :func:`grow_clusters`, JSON-ready: the edge that proposed it,
@@ -647,8 +654,7 @@ def _with_edge_indices(res: PoseGraphResult, active: list[int], n_edges: int) ->
     inlier = [int(m[k]) for k in res.inlier_edges]
     kept = set(inlier)
     rejected = [k for k in range(n_edges) if k not in kept]
-    joins = [{**j, "edge": int(m[j["edge"]]), "agreeing_edges": [int(m[f]) for f in j["agreeing_edges"]]}
-             for j in res.joins]
+    joins = [reindex_join(j, m) for j in res.joins]
     return PoseGraphResult(res.T_component_scan, res.component, res.anchors, res.support, res.weak, res.uncertainty,
                            inlier, rejected, residuals, support, res.reasons, joins)
 
