@@ -138,12 +138,17 @@ def test_cli_merge_writes_poses_json_and_names_the_unplaced(tmp_path, capsys, rn
         write_ply(tmp_path / f"scan{k}.ply", c)
         paths.append(str(tmp_path / f"scan{k}.ply"))
     write_ply(tmp_path / "noise.ply", rng.uniform(-2, 2, size=(4000, 3)))  # overlaps nothing
-    code = main(["merge", *paths, str(tmp_path / "noise.ply"), "--out", str(tmp_path / "m.ply"),
-                 "--poses", str(tmp_path / "poses.json")])
+    # a flat wall: valid input, but no keypoint has a non-planar neighbourhood to describe;
+    # the merge leaves it out with that reason instead of failing on it
+    xy = np.stack(np.meshgrid(np.arange(0, 2, 0.02), np.arange(0, 2, 0.02)), -1).reshape(-1, 2)
+    write_ply(tmp_path / "wall.ply", np.column_stack([xy, np.full(len(xy), 2.0)]))
+    code = main(["merge", *paths, str(tmp_path / "noise.ply"), str(tmp_path / "wall.ply"),
+                 "--out", str(tmp_path / "m.ply"), "--poses", str(tmp_path / "poses.json")])
     out = json.loads((tmp_path / "poses.json").read_text())
-    assert code == 3  # one scan unplaced
+    assert code == 3  # two scans unplaced
     assert set(out["T_world_scan"]) == {"scan0.ply", "scan1.ply", "scan2.ply"}
-    assert list(out["unplaced"]) == ["noise.ply"] and "no registration" in out["unplaced"]["noise.ply"]
+    assert list(out["unplaced"]) == ["noise.ply", "wall.ply"] and "no registration" in out["unplaced"]["noise.ply"]
+    assert "not registered" in out["unplaced"]["wall.ply"] and "non-planar" in out["unplaced"]["wall.ply"]
     assert out["components"] == [{"frame": "scan0.ply", "scans": ["scan0.ply", "scan1.ply", "scan2.ply"]}]
     for k in range(3):
         scan = out["scans"][f"scan{k}.ply"]
@@ -279,6 +284,24 @@ def test_candidate_pairs_grow_about_linearly_for_large_sets(rng):
     pairs = candidate_pairs(large, top_k=4)
     assert len(pairs) <= 60 * 4 and all(a < b for a, b in pairs)
     assert {k for p in pairs for k in p} == set(range(60))
+
+
+def test_a_scan_without_descriptors_is_in_no_candidate_pair(rng):
+    """A scan whose features could not be computed ((0, D) descriptors) is paired with nothing,
+    in the all-pairs regime and the top-k one, and takes no other scan's top-k place."""
+    from yoho.multiway import candidate_pairs, retry_pairs, similarity
+
+    small = [rng.normal(size=(20, 8)) for _ in range(5)]
+    small[2] = np.zeros((0, 8))
+    assert candidate_pairs(small) == [(0, 1), (0, 3), (0, 4), (1, 3), (1, 4), (3, 4)]
+    large = [rng.normal(size=(20, 8)) + 3 * rng.normal(size=8) for _ in range(60)]
+    large[7] = np.zeros((0, 8))
+    assert np.isneginf(similarity(large)[7]).all() and np.isneginf(similarity(large)[:, 7]).all()
+    pairs = candidate_pairs(large, top_k=4)
+    assert not any(7 in p for p in pairs) and {k for p in pairs for k in p} == set(range(60)) - {7}
+    per_scan = {a: sum(a in p for p in pairs) for a in range(60) if a != 7}
+    assert min(per_scan.values()) >= 4  # each usable scan still has its 4 nearest usable ones
+    assert not any(7 in p for p in retry_pairs(large, [3, 7], set(pairs), 4, 4))
 
 
 def test_refined_rotations_feed_the_regressor_the_coarsely_aligned_source(rng):

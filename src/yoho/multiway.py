@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from yoho.confidence import Evidence, alignment_evidence, assess
-from yoho.errors import InputError
+from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.io import validate_points
@@ -153,10 +153,12 @@ class MergeResult:
 
 def similarity(descriptors: list[NDArray]) -> NDArray[np.float64]:
     """(N, N) cosine similarity of the scans' global descriptors (the mean of the unit local
-    descriptors, re-normalised); -inf on the diagonal."""
-    g = np.stack([d.mean(axis=0) for d in descriptors])
+    descriptors, re-normalised); -inf on the diagonal and for a scan without descriptors (0, D)."""
+    g = np.stack([d.mean(axis=0) if len(d) else np.zeros(d.shape[1]) for d in descriptors])
     g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     sim = g @ g.T
+    empty = [k for k, d in enumerate(descriptors) if not len(d)]
+    sim[empty, :] = sim[:, empty] = -np.inf
     np.fill_diagonal(sim, -np.inf)
     return sim
 
@@ -164,15 +166,18 @@ def similarity(descriptors: list[NDArray]) -> NDArray[np.float64]:
 def candidate_pairs(descriptors: list[NDArray], top_k: int = 10,
                     all_pairs_up_to: int = ALL_PAIRS_UP_TO) -> list[tuple[int, int]]:
     """(a, b) pairs with a < b to register: all of them for up to ``all_pairs_up_to`` scans,
-    else each scan with its ``top_k`` nearest scans by :func:`similarity`."""
+    else each scan with its ``top_k`` nearest scans by :func:`similarity`. A scan without
+    descriptors ((0, D): its features could not be computed) is in no pair."""
     n = len(descriptors)
     if n <= all_pairs_up_to:
-        return [(a, b) for a in range(n) for b in range(a + 1, n)]
+        usable = [k for k, d in enumerate(descriptors) if len(d)]
+        return [(a, b) for i, a in enumerate(usable) for b in usable[i + 1:]]
     sim = similarity(descriptors)
     out = set()
     for a in range(n):
         for b in np.argsort(-sim[a], kind="stable")[:top_k]:
-            out.add((min(a, int(b)), max(a, int(b))))
+            if np.isfinite(sim[a, b]):
+                out.add((min(a, int(b)), max(a, int(b))))
     return sorted(out)
 
 
@@ -185,7 +190,7 @@ def retry_pairs(descriptors: list[NDArray], outside: list[int], done: set[tuple[
     for a in outside:
         for b in np.argsort(-sim[a], kind="stable")[top_k:top_k + retry_k]:
             pair = (min(a, int(b)), max(a, int(b)))
-            if pair not in done:
+            if pair not in done and np.isfinite(sim[a, b]):
                 out.add(pair)
     return sorted(out)
 
@@ -239,13 +244,19 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill, runner(workers, scheduler) as run:
         jobs = [(weights, cfg, c, seed + k, f"scan {k}", str(Path(spill) / str(k)), run.parallel)
                 for k, c in enumerate(clouds)]
-        prepared = run.map(_extract_task, bar(jobs, desc="features", unit=" scans"))
+        prepared = run.map(_extract_or_skip, bar(jobs, desc="features", unit=" scans"))
+        # a scan with too little geometry to describe is left out, with the reason, not the merge
+        skipped = {k: why for k, (f, _, why) in enumerate(prepared) if f is None}
+        if len(skipped) > len(clouds) - 2:
+            raise InputError(f"fewer than two scans can be described: {'; '.join(skipped.values())}")
         feats = [f for f, _, _ in prepared]
         icp_clouds = [c for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
-        candidates = candidate_pairs([f["descriptors"] for f in feats], top_k)
-        refs = [run.share(load_spilled(f) if scheduler else f) for f in feats]
-        icp_refs = [run.share(c) for c in icp_clouds]
+        dim = next(f["descriptors"].shape[1] for f in feats if f is not None)
+        descriptors = [np.zeros((0, dim)) if f is None else f["descriptors"] for f in feats]
+        candidates = candidate_pairs(descriptors, top_k)
+        refs = [None if f is None else run.share(load_spilled(f) if scheduler else f) for f in feats]
+        icp_refs = [None if c is None else run.share(c) for c in icp_clouds]
         def register(todo):
             jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
                      origins[a], origins[b]) for a, b in todo]
@@ -255,7 +266,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         outside = [k for k, c in enumerate(result.component) if c != 0]
         if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
-            more = retry_pairs([f["descriptors"] for f in feats], outside, set(candidates), top_k, retry_k)
+            more = retry_pairs(descriptors, [k for k in outside if k not in skipped], set(candidates), top_k, retry_k)
             if more:
                 retried = register(more)
                 for p in retried:
@@ -265,6 +276,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         if join:
             result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
                                      free_space, run)
+        result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
 
@@ -373,6 +385,15 @@ def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str
     pts = pts - origin
     feats = YohoExtractor(_networks(weights), cfg).extract(pts, seed, name)
     return spill_arrays(feats, Path(spill_stem), by_path), prepare_icp_cloud(pts, cfg.voxel_size), origin
+
+
+def _extract_or_skip(*job) -> tuple[dict | None, IcpCloud | None, NDArray | str]:
+    """:func:`_extract_task`, or (None, None, the reason) for a scan with too little geometry to
+    describe (:class:`yoho.errors.DegenerateScanError`)."""
+    try:
+        return _extract_task(*job)
+    except DegenerateScanError as exc:
+        return None, None, str(exc)
 
 
 def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,

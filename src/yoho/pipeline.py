@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from yoho import group as G
 from yoho.confidence import Evidence, alignment_evidence, assess
-from yoho.errors import InputError
+from yoho.errors import DegenerateScanError, InputError
 from yoho.features import (PatchConfig, Patches, Support, encode_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
 from yoho.geometry import quaternion_to_matrix, rotation_error_deg
@@ -120,7 +120,7 @@ class YohoExtractor:
         check_scale(pts, cfg.voxel_size, name)
         down = voxel_downsample(pts, cfg.voxel_size)
         if len(down) < MIN_KEYPOINTS:
-            raise InputError(f"{name}: only {len(down)} points remain after voxel downsampling at "
+            raise DegenerateScanError(f"{name}: only {len(down)} points remain after voxel downsampling at "
                              f"{cfg.voxel_size}; use a smaller --voxel-size or a denser cloud")
         return down, support_cloud(down, cfg.patch)
 
@@ -157,7 +157,7 @@ class YohoExtractor:
         keep = usable_patches(patches.offsets, patches.valid, cfg.planarity_min)
         keep_idx = np.flatnonzero(keep)[: cfg.num_keypoints]
         if len(keep_idx) < MIN_KEYPOINTS:
-            raise InputError(
+            raise DegenerateScanError(
                 f"{name}: only {len(keep_idx)} keypoints have non-planar neighbourhoods; the "
                 "geometry is degenerate (planar or too sparse) for rotation estimation")
         t1 = time.perf_counter()
