@@ -1,0 +1,129 @@
+"""The merge's pose-graph solve on kept registrations, scene by scene: placed, placed wrong, RR.
+
+A quick screen of a change to the solve or the confidence, in seconds a scene: it solves the
+registrations that ``benchmarks/multiview.py --pairs-dir DIR`` kept (the component joins are not
+registered again, so the figures are those of ``multiview.py``'s "without the component joins"),
+and scores the scene as that script does. Scenes without kept registrations are skipped.
+
+    python benchmarks/merge_cached.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
+        --data ../shared/data/3dmatch_test_predator --pairs-dir /tmp/mv/gen_pairs \\
+        --pairs-dir /tmp/mv/pairs --out benchmarks/results/merge/cached.json
+
+``--refit-leave-scene-out`` refits the confidence (``yoho.confidence.fit``, the shipped model's
+features) for each scene on the kept registrations of every other scene, labelled by the
+fragments' recorded poses (right: within 5 degrees and 0.2 m), and solves the scene with it.
+Those are the merge's candidate pairs, overlapping or not, so the refitted model's base rate
+is not that of the shipped one (fitted on benchmark pairs and chosen negatives).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from common import write_report
+from merge_eval import CORRECT, _pairs_key, is_wrong
+from multiview import BENCHMARKS, chosen_scenes, scene_parts, scene_weights, score_pairs, wrong_placements
+from yoho.confidence import Evidence, assess, feature_vector, fit, shipped_model
+from yoho.geometry import invert_transform, transform_errors
+from yoho.multiway import MIN_EDGE_INLIERS, PairRecord, place_scans
+from yoho.pipeline import REFERENCE_VOXEL
+
+
+def kept_scenes(data: list[str], pairs_dirs: list[str], scenes: list[str] | None, out: str) -> list[dict]:
+    """Every scene of each ``data`` root (``scenes``: only these) with registrations kept in
+    the matching ``pairs_dirs`` entry: its benchmarks, fragments, clouds, recorded poses and
+    registrations (first two rounds, as multiview.py keeps them)."""
+    found = []
+    for root, pairs_dir in zip(data, pairs_dirs):
+        benches, names = chosen_scenes(argparse.ArgumentParser(), argparse.Namespace(data=root, scenes=None, out=out))
+        names = [n for n in names if not scenes or n in scenes]  # --scenes may name another root's
+        for name in names:
+            per_bench, ids = scene_parts(benches, name)
+            scene = per_bench["3DMatch"]
+            key = _pairs_key(scene.name, ids, scene_weights(name, None, root), 0, "icp")
+            path = Path(pairs_dir) / f"{scene.name}.{key}.json"
+            if not path.exists():
+                continue
+            pairs = [p for p in (PairRecord.from_dict(d) for d in json.loads(path.read_text())["pairs"]) if p.round < 2]
+            found.append({"name": name, "benches": benches, "per_bench": per_bench, "ids": ids, "pairs": pairs,
+                          "truth": [benches["3DMatch"].fragment_pose(scene, k) for k in ids],
+                          "clouds": [benches["3DMatch"].load_fragment(scene, k) for k in ids]})
+    return found
+
+
+def labelled(scene: dict, features: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Feature rows (N, F) and labels (N,) (1: within ``CORRECT`` of the recorded poses) of the
+    scene's registrations that have an estimate."""
+    x, y = [], []
+    for p in scene["pairs"]:
+        if p.num_inliers < MIN_EDGE_INLIERS:
+            continue
+        t = scene["truth"]
+        rre, rte = transform_errors(p.T_a_b, invert_transform(t[p.a]) @ t[p.b])
+        x.append(feature_vector(Evidence(**p.evidence), REFERENCE_VOXEL, features))
+        y.append(float(rre <= CORRECT[0] and rte <= CORRECT[1]))
+    return np.array(x), np.array(y)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
+    ap.add_argument("--pairs-dir", action="append", required=True,
+                    help="the registrations kept for the --data of the same place")
+    ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene with kept registrations")
+    ap.add_argument("--refit-leave-scene-out", action="store_true",
+                    help="solve each scene with a confidence refitted on the other scenes' registrations")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    if len(args.data) != len(args.pairs_dir):
+        ap.error("give one --pairs-dir for each --data")
+    scenes = kept_scenes(args.data, args.pairs_dir, args.scenes, args.out)
+    if not scenes:
+        ap.error("no scene has kept registrations under --pairs-dir")
+    shipped = shipped_model()
+    data = {s["name"]: labelled(s, shipped.features) for s in scenes} if args.refit_leave_scene_out else {}
+    out: dict = {"data": args.data, "confidence": "refit, leave scene out" if data else "shipped", "scenes": {}}
+    for s in scenes:
+        model = shipped
+        if data:
+            others = [n for n in data if n != s["name"]]
+            model = fit(np.concatenate([data[n][0] for n in others]), np.concatenate([data[n][1] for n in others]),
+                        features=shipped.features, info={"fitted_on_scenes": others})
+        for p in s["pairs"]:  # the confidence of this model, from the evidence the registration kept
+            verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL, model)
+            p.confidence, p.confident = verdict.confidence, verdict.confident
+        res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL)
+        wrong = wrong_placements(res, s["truth"])
+        gross = [p for p in s["pairs"] if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS
+                 and is_wrong(*transform_errors(p.T_a_b, invert_transform(s["truth"][p.a]) @ s["truth"][p.b]))]
+        row = {"n_fragments": len(s["ids"]), "placed_in_scene": int(np.sum(res.connected)),
+               "components": len(res.anchors), "placed_wrong": len(wrong),
+               "wrong": [{"scan": s["ids"][n], "RRE_deg": round(r, 1), "RTE_m": round(t, 2)} for n, r, t in wrong],
+               "confident_08": sum(p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS for p in s["pairs"]),
+               "confident_08_gross_wrong": len(gross)}
+        for b, scene in s["per_bench"].items():
+            one = type(s["benches"][b])(s["benches"][b].root, b, [scene])
+            row[b] = {k: v for k, v in score_pairs(res, s["ids"], one).items() if k != "pairs"}
+        out["scenes"][s["name"]] = row
+        print(f"{s['name'][:45]:45s} {row['n_fragments']:3d} fragments, {row['placed_in_scene']:3d} in the scene "
+              f"({row['components']} components), {row['placed_wrong']:2d} placed wrong; RR "
+              + " / ".join(f"{row[b]['RR']:.3f}" for b in BENCHMARKS if b in row)
+              + f"; confident (>= 0.8) {row['confident_08']}, grossly wrong {row['confident_08_gross_wrong']}",
+              flush=True)
+    rows = out["scenes"].values()
+    out["placed_wrong"] = int(sum(r["placed_wrong"] for r in rows))
+    out["placed_in_scene"] = int(sum(r["placed_in_scene"] for r in rows))
+    out["n_fragments"] = int(sum(r["n_fragments"] for r in rows))
+    print(f"{len(rows)} scenes: {out['placed_in_scene']} of {out['n_fragments']} scans in their scene, "
+          f"{out['placed_wrong']} placed wrong")
+    write_report(args.out, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
