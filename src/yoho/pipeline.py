@@ -121,7 +121,7 @@ class YohoExtractor:
         down = voxel_downsample(pts, cfg.voxel_size)
         if len(down) < MIN_KEYPOINTS:
             raise DegenerateScanError(f"{name}: only {len(down)} points remain after voxel downsampling at "
-                             f"{cfg.voxel_size}; use a smaller --voxel-size or a denser cloud")
+                                      f"{cfg.voxel_size}; use a smaller --voxel-size or a denser cloud")
         return down, support_cloud(down, cfg.patch)
 
     def patches_at(self, points: NDArray, keypoints: NDArray, name: str = "points") -> Patches:
