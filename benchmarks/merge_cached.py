@@ -19,54 +19,50 @@ is not that of the shipped one (fitted on benchmark pairs and chosen negatives).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from common import write_report
-from merge_eval import CORRECT, _pairs_key, is_wrong
+from merge_eval import CORRECT, is_wrong, kept_pairs_path, load_kept_pairs, reassess
 from multiview import BENCHMARKS, chosen_scenes, scene_parts, scene_weights, score_pairs, wrong_placements
-from yoho.confidence import Evidence, assess, feature_vector, fit, shipped_model
+from yoho.confidence import Evidence, feature_vector, fit, shipped_model
 from yoho.geometry import invert_transform, transform_errors
-from yoho.multiway import MIN_EDGE_INLIERS, PairRecord, place_scans
+from yoho.multiway import MIN_EDGE_INLIERS, place_scans
 from yoho.pipeline import REFERENCE_VOXEL
 
 
-def kept_scenes(data: list[str], pairs_dirs: list[str], scenes: list[str] | None, out: str) -> list[dict]:
+def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[str], scenes: list[str] | None,
+                out: str) -> list[dict]:
     """Every scene of each ``data`` root (``scenes``: only these) with registrations kept in
     the matching ``pairs_dirs`` entry: its benchmarks, fragments, clouds, recorded poses and
     registrations (first two rounds, as multiview.py keeps them)."""
     found = []
     for root, pairs_dir in zip(data, pairs_dirs):
-        benches, names = chosen_scenes(argparse.ArgumentParser(), argparse.Namespace(data=root, scenes=None, out=out))
+        benches, names = chosen_scenes(ap, argparse.Namespace(data=root, scenes=None, out=out))
         names = [n for n in names if not scenes or n in scenes]  # --scenes may name another root's
         for name in names:
             per_bench, ids = scene_parts(benches, name)
             scene = per_bench["3DMatch"]
-            key = _pairs_key(scene.name, ids, scene_weights(name, None, root), 0, "icp")
-            path = Path(pairs_dir) / f"{scene.name}.{key}.json"
+            path = kept_pairs_path(Path(pairs_dir), scene.name, ids, scene_weights(name, None, root), 0, "icp")
             if not path.exists():
                 continue
-            pairs = [p for p in (PairRecord.from_dict(d) for d in json.loads(path.read_text())["pairs"]) if p.round < 2]
+            pairs = load_kept_pairs(path)
+            truth = [benches["3DMatch"].fragment_pose(scene, k) for k in ids]
             found.append({"name": name, "benches": benches, "per_bench": per_bench, "ids": ids, "pairs": pairs,
-                          "truth": [benches["3DMatch"].fragment_pose(scene, k) for k in ids],
-                          "clouds": [benches["3DMatch"].load_fragment(scene, k) for k in ids]})
+                          "truth": truth, "clouds": [benches["3DMatch"].load_fragment(scene, k) for k in ids],
+                          "errors": [transform_errors(p.T_a_b, invert_transform(truth[p.a]) @ truth[p.b])
+                                     for p in pairs]})  # each registration's (degrees, metres) off the truth
     return found
 
 
 def labelled(scene: dict, features: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Feature rows (N, F) and labels (N,) (1: within ``CORRECT`` of the recorded poses) of the
     scene's registrations that have an estimate."""
-    x, y = [], []
-    for p in scene["pairs"]:
-        if p.num_inliers < MIN_EDGE_INLIERS:
-            continue
-        t = scene["truth"]
-        rre, rte = transform_errors(p.T_a_b, invert_transform(t[p.a]) @ t[p.b])
-        x.append(feature_vector(Evidence(**p.evidence), REFERENCE_VOXEL, features))
-        y.append(float(rre <= CORRECT[0] and rte <= CORRECT[1]))
+    kept = [k for k, p in enumerate(scene["pairs"]) if p.num_inliers >= MIN_EDGE_INLIERS]
+    x = [feature_vector(Evidence(**scene["pairs"][k].evidence), REFERENCE_VOXEL, features) for k in kept]
+    y = [float(scene["errors"][k][0] <= CORRECT[0] and scene["errors"][k][1] <= CORRECT[1]) for k in kept]
     return np.array(x), np.array(y)
 
 
@@ -82,7 +78,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):
         ap.error("give one --pairs-dir for each --data")
-    scenes = kept_scenes(args.data, args.pairs_dir, args.scenes, args.out)
+    scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
     if not scenes:
         ap.error("no scene has kept registrations under --pairs-dir")
     shipped = shipped_model()
@@ -94,18 +90,15 @@ def main(argv=None) -> int:
             others = [n for n in data if n != s["name"]]
             model = fit(np.concatenate([data[n][0] for n in others]), np.concatenate([data[n][1] for n in others]),
                         features=shipped.features, info={"fitted_on_scenes": others})
-        for p in s["pairs"]:  # the confidence of this model, from the evidence the registration kept
-            verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL, model)
-            p.confidence, p.confident = verdict.confidence, verdict.confident
+        reassess(s["pairs"], model)
         res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL)
         wrong = wrong_placements(res, s["truth"])
-        gross = [p for p in s["pairs"] if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS
-                 and is_wrong(*transform_errors(p.T_a_b, invert_transform(s["truth"][p.a]) @ s["truth"][p.b]))]
+        confident = [k for k, p in enumerate(s["pairs"]) if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS]
+        gross = [k for k in confident if is_wrong(*s["errors"][k])]
         row = {"n_fragments": len(s["ids"]), "placed_in_scene": int(np.sum(res.connected)),
                "components": len(res.anchors), "placed_wrong": len(wrong),
                "wrong": [{"scan": s["ids"][n], "RRE_deg": round(r, 1), "RTE_m": round(t, 2)} for n, r, t in wrong],
-               "confident_08": sum(p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS for p in s["pairs"]),
-               "confident_08_gross_wrong": len(gross)}
+               "confident_08": len(confident), "confident_08_gross_wrong": len(gross)}
         for b, scene in s["per_bench"].items():
             one = type(s["benches"][b])(s["benches"][b].root, b, [scene])
             row[b] = {k: v for k, v in score_pairs(res, s["ids"], one).items() if k != "pairs"}

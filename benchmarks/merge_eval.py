@@ -62,6 +62,30 @@ def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refin
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
+def kept_pairs_path(pairs_dir: Path, scene: str, ids: list[int], weights: str | None, seed: int, refine: str
+                    ) -> Path:
+    """Where the registrations of ``scene``'s fragments ``ids`` are kept under ``pairs_dir``
+    (:func:`merge_scene`), keyed by what they depend on (:func:`_pairs_key`)."""
+    return Path(pairs_dir) / f"{scene}.{_pairs_key(scene, ids, weights, seed, refine)}.json"
+
+
+def reassess(pairs: list[PairRecord], model=None) -> None:
+    """Set each registration's confidence from the evidence it kept, by ``model`` (default: the
+    confidence model installed now)."""
+    for p in pairs:
+        if p.evidence:
+            verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL, model)
+            p.confidence, p.confident = verdict.confidence, verdict.confident
+
+
+def load_kept_pairs(path: Path) -> list[PairRecord]:
+    """The kept registrations at ``path`` of the first two rounds (the component joins are made
+    again, from today's components), with today's confidence (:func:`reassess`)."""
+    pairs = [p for p in (PairRecord.from_dict(d) for d in json.loads(Path(path).read_text())["pairs"]) if p.round < 2]
+    reassess(pairs)
+    return pairs
+
+
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
                 join: bool = True):
@@ -72,15 +96,10 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     ids = ids if ids is not None else scene.fragment_ids()
     ids = ids[:first] if first else ids
     clouds = [bench.load_fragment(scene, k) for k in ids]
-    cached = pairs_dir / f"{scene.name}.{_pairs_key(scene.name, ids, weights, seed, refine)}.json" if pairs_dir else None
+    cached = kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine) if pairs_dir else None
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
-        pairs = [PairRecord.from_dict(d) for d in json.loads(cached.read_text())["pairs"]]
-        for p in pairs:  # the confidence of today's model, from the evidence the registration kept
-            if p.evidence:
-                verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL)
-                p.confidence, p.confident = verdict.confidence, verdict.confident
-        pairs = [p for p in pairs if p.round < 2]  # joins are made again, from today's components
+        pairs = load_kept_pairs(cached)
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
             with runner(workers) as run:

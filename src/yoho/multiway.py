@@ -266,7 +266,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         outside = [k for k, c in enumerate(result.component) if c != 0]
         if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
-            more = retry_pairs(descriptors, [k for k in outside if k not in skipped], set(candidates), top_k, retry_k)
+            more = retry_pairs(descriptors, outside, set(candidates), top_k, retry_k)
             if more:
                 retried = register(more)
                 for p in retried:
