@@ -3,7 +3,9 @@
 A quick screen of a change to the solve or the confidence, in seconds a scene: it solves the
 registrations that ``benchmarks/multiview.py --pairs-dir DIR`` kept (the component joins are not
 registered again, so the figures are those of ``multiview.py``'s "without the component joins"),
-and scores the scene as that script does. Scenes without kept registrations are skipped.
+and scores the scene as that script does, with whether ``yoho merge`` would warn of the scene
+(registrations its poses contradict, or a join held by one registration). Scenes without kept
+registrations are skipped.
 
     python benchmarks/merge_cached.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
         --data ../shared/data/3dmatch_test_predator --pairs-dir /tmp/mv/gen_pairs \\
@@ -14,6 +16,14 @@ features) for each scene on the kept registrations of every other scene, labelle
 fragments' recorded poses (right: within 5 degrees and 0.2 m), and solves the scene with it.
 Those are the merge's candidate pairs, overlapping or not, so the refitted model's base rate
 is not that of the shipped one (fitted on benchmark pairs and chosen negatives).
+
+``--solved-conflict`` also runs the free-space test (``yoho.multiway.free_space_test``) on every
+two scans of a component under the solved poses, not only on the pairs that registered: the
+screen of a consistency pass over the solved scene. Per scene it counts the scan pairs whose
+solved relative placement is right or wrong (``merge_eval.WRONG`` against the recorded poses)
+among those that see ``CONFLICT_MIN_SEEN`` points, how many of each put more than each of
+``CONFLICT_FRACTIONS`` of those points (and ``CONFLICT_MIN_POINTS`` points) into free space, and,
+per scan placed wrong, how many partners it conflicts with (over 0.03).
 """
 
 from __future__ import annotations
@@ -27,9 +37,10 @@ import numpy as np
 from common import write_report
 from merge_eval import CORRECT, is_wrong, kept_pairs_path, load_kept_pairs, reassess
 from multiview import BENCHMARKS, chosen_scenes, scene_parts, scene_weights, score_pairs, wrong_placements
+from yoho.cli.merge import single_registration_joins
 from yoho.confidence import Evidence, feature_vector, fit, shipped_model
 from yoho.geometry import invert_transform, transform_errors
-from yoho.multiway import MIN_EDGE_INLIERS, place_scans
+from yoho.multiway import MIN_EDGE_INLIERS, free_space_test, place_scans
 from yoho.pipeline import REFERENCE_VOXEL
 
 
@@ -57,6 +68,39 @@ def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[s
     return found
 
 
+CONFLICT_MIN_SEEN = 50  # points of either scan in the other's claimed cells, for a pair to count
+CONFLICT_FRACTIONS = (0.01, 0.03, 0.05, 0.1)
+CONFLICT_MIN_POINTS = 10  # points in free space, for a pair to count as conflicting
+
+
+def solved_conflict(scene: dict, res) -> dict:
+    """The free-space test of every two scans of a component of ``res`` under their solved
+    poses, split by whether their solved relative placement is right (the module docstring)."""
+    test = free_space_test(scene["clouds"], REFERENCE_VOXEL)
+    found: dict[bool, list[tuple[float, int]]] = {False: [], True: []}  # (fraction, points in free space)
+    partners = [0] * len(scene["clouds"])
+    comp, pose, truth = res.component, res.T_component_scan, scene["truth"]
+    for i in range(len(comp)):
+        for j in range(i + 1, len(comp)):
+            if comp[i] is None or comp[i] != comp[j]:
+                continue
+            T_i_j = invert_transform(pose[i]) @ pose[j]
+            seen, bad = test(i, j, T_i_j)
+            if seen < CONFLICT_MIN_SEEN:
+                continue
+            found[is_wrong(*transform_errors(T_i_j, invert_transform(truth[i]) @ truth[j]))].append((bad / seen, bad))
+            if bad / seen > 0.03 and bad >= CONFLICT_MIN_POINTS:
+                partners[i] += 1
+                partners[j] += 1
+    out = {}
+    for wrong, name in ((False, "right_pairs"), (True, "wrong_pairs")):
+        f, bad = np.array(found[wrong]).reshape(-1, 2).T
+        out[name] = {"n": len(f), **{f"over_{t}": int(np.sum((f > t) & (bad >= CONFLICT_MIN_POINTS)))
+                                     for t in CONFLICT_FRACTIONS}}
+    out["wrong_scans_conflicting_partners"] = [partners[n] for n, _, _ in wrong_placements(res, truth)]
+    return out
+
+
 def labelled(scene: dict, features: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Feature rows (N, F) and labels (N,) (1: within ``CORRECT`` of the recorded poses) of the
     scene's registrations that have an estimate."""
@@ -74,6 +118,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="*", default=None, help="default: every scene with kept registrations")
     ap.add_argument("--refit-leave-scene-out", action="store_true",
                     help="solve each scene with a confidence refitted on the other scenes' registrations")
+    ap.add_argument("--solved-conflict", action="store_true",
+                    help="also test the free space of every two scans of a component under the solved poses")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):
@@ -98,7 +144,13 @@ def main(argv=None) -> int:
         row = {"n_fragments": len(s["ids"]), "placed_in_scene": int(np.sum(res.connected)),
                "components": len(res.anchors), "placed_wrong": len(wrong),
                "wrong": [{"scan": s["ids"][n], "RRE_deg": round(r, 1), "RTE_m": round(t, 2)} for n, r, t in wrong],
-               "confident_08": len(confident), "confident_08_gross_wrong": len(gross)}
+               "confident_08": len(confident), "confident_08_gross_wrong": len(gross),
+               # what `yoho merge` warns of: registrations the poses contradict, joins on one registration
+               "contradicted_registrations": len(res.contradicted),
+               "single_registration_joins": len(single_registration_joins(res))}
+        row["warned"] = bool(row["contradicted_registrations"] or row["single_registration_joins"])
+        if args.solved_conflict:
+            row["solved_conflict"] = solved_conflict(s, res)
         for b, scene in s["per_bench"].items():
             one = type(s["benches"][b])(s["benches"][b].root, b, [scene])
             row[b] = {k: v for k, v in score_pairs(res, s["ids"], one).items() if k != "pairs"}
@@ -106,7 +158,8 @@ def main(argv=None) -> int:
         print(f"{s['name'][:45]:45s} {row['n_fragments']:3d} fragments, {row['placed_in_scene']:3d} in the scene "
               f"({row['components']} components), {row['placed_wrong']:2d} placed wrong; RR "
               + " / ".join(f"{row[b]['RR']:.3f}" for b in BENCHMARKS if b in row)
-              + f"; confident (>= 0.8) {row['confident_08']}, grossly wrong {row['confident_08_gross_wrong']}",
+              + f"; confident (>= 0.8) {row['confident_08']}, grossly wrong {row['confident_08_gross_wrong']}; "
+              + ("warned" if row["warned"] else "no warning"),
               flush=True)
     rows = out["scenes"].values()
     out["placed_wrong"] = int(sum(r["placed_wrong"] for r in rows))
@@ -114,6 +167,21 @@ def main(argv=None) -> int:
     out["n_fragments"] = int(sum(r["n_fragments"] for r in rows))
     print(f"{len(rows)} scenes: {out['placed_in_scene']} of {out['n_fragments']} scans in their scene, "
           f"{out['placed_wrong']} placed wrong")
+    broken = [r["warned"] for r in rows if r["placed_wrong"]]
+    fine = [r["warned"] for r in rows if not r["placed_wrong"]]
+    out["warned"] = {"scenes_with_a_scan_placed_wrong": [int(sum(broken)), len(broken)],
+                     "scenes_without": [int(sum(fine)), len(fine)]}
+    print(f"warned: {sum(broken)} of the {len(broken)} scenes with a scan placed wrong, {sum(fine)} of the "
+          f"{len(fine)} without")
+    if args.solved_conflict:
+        for name in ("right_pairs", "wrong_pairs"):
+            out[name] = {k: int(sum(r["solved_conflict"][name][k] for r in rows))
+                         for k in ["n"] + [f"over_{t}" for t in CONFLICT_FRACTIONS]}
+            print(f"{name.replace('_', ' ')} of scans under the solved poses: {out[name]['n']}; over a free-space "
+                  "fraction of " + ", ".join(f"{t}: {out[name][f'over_{t}']}" for t in CONFLICT_FRACTIONS))
+        lonely = sum(p == 0 for r in rows for p in r["solved_conflict"]["wrong_scans_conflicting_partners"])
+        out["placed_wrong_without_conflicting_partner"] = int(lonely)
+        print(f"scans placed wrong that conflict with no other scan: {lonely} of {out['placed_wrong']}")
     write_report(args.out, out)
     return 0
 

@@ -161,6 +161,7 @@ def test_cli_merge_writes_poses_json_and_names_the_unplaced(tmp_path, capsys, rn
     # every join with its evidence: two joins put three scans together, each held by agreeing
     # registrations of the scans it joins, and nothing undone
     assert len(out["joins"]) == 2 and out["joins_undone"] == [] and out["single_registration_joins"] == []
+    assert out["contradicted_registrations"] == []
     for j in out["joins"]:
         assert j["in_scene"] and j["evidence"] > 0 and j["agreeing"]
         assert {a for a, b, _ in j["agreeing"]} | {b for a, b, _ in j["agreeing"]} <= set(j["group_a"] + j["group_b"])
@@ -196,6 +197,8 @@ def test_merge_rejects_deliberately_wrong_registrations(rng):
     res = place_scans(clouds, records, 0.025)
     assert {(records[k].a, records[k].b) for k in res.edges_rejected} == wrong
     assert all(res.connected) and not res.unplaced and res.anchors == [0]
+    # the merged poses contradict exactly the three wrong registrations: the user is told of them
+    assert {(records[k].a, records[k].b) for k in res.contradicted} == wrong
     for k in range(6):
         rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
         assert rre < 1.0 and rte < 0.03
@@ -369,6 +372,23 @@ def test_merge_refuses_a_bad_scan_before_any_features(monkeypatch):
     with pytest.raises(InputError, match="scan 2: every point has a NaN"):
         merge_scans([good, good, np.full((50, 3), np.nan)])
     assert calls == []
+
+
+def test_contradiction_entry_says_how_far_the_merged_poses_lie_from_a_registration():
+    """poses.json's entry for a contradicted registration: its scans, confidence, and the
+    rotation and translation between it and the merged placement of its scans."""
+    from types import SimpleNamespace
+
+    from yoho.cli.merge import contradiction_entry
+    from yoho.geometry import make_transform
+    from yoho.multiway import PairRecord
+
+    turned = np.diag([-1.0, -1.0, 1.0])  # 180 degrees about z
+    pair = PairRecord(0, 1, make_transform(turned, np.array([1.0, 0.5, 0.0])), 40, 0.1, 0.6, 0.93, True, 0.01)
+    merged = SimpleNamespace(pairs=[pair], T_component_scan=[np.eye(4), make_transform(np.eye(3), np.array([1.0, 0, 0]))])
+    entry = contradiction_entry(merged, 0, ["a.ply", "b.ply"])
+    assert entry["scans"] == ["a.ply", "b.ply"] and entry["confidence"] == 0.93
+    assert abs(entry["off_by_deg"] - 180.0) < 1e-6 and abs(entry["off_by"] - 0.5) < 1e-6
 
 
 def test_single_registration_joins_name_where_the_scene_rests_on_one_registration():

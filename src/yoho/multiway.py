@@ -35,7 +35,8 @@ from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
                            ransac_evidence, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
-from yoho.posegraph import SOLVERS, Conflict, Edge, PoseGraphResult, reindex_join, solve_multiview
+from yoho.posegraph import (SOLVERS, Conflict, Edge, PoseGraphResult, gross_contradictions, reindex_join,
+                            solve_multiview)
 from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
@@ -118,6 +119,10 @@ class MergeResult:
             ``pairs``).
         undone: the joins the solve undid because a verified registration contradicted them
             (:func:`yoho.posegraph.solve_multiview`), with that registration.
+        contradicted: the confident registrations (indices into ``pairs``, the most confident
+            first) that the solved placement of their two scans grossly contradicts
+            (:func:`yoho.posegraph.gross_contradictions`): each is wrong, or one of its scans is
+            placed wrong. The solve undid what a loop verified; these it could not decide.
     """
 
     T_world_scan: list[NDArray[np.float64] | None]
@@ -134,6 +139,7 @@ class MergeResult:
     edges_rejected: list[int] = field(default_factory=list)
     joins: list[dict] = field(default_factory=list)
     undone: list[dict] = field(default_factory=list)
+    contradicted: list[int] = field(default_factory=list)
 
     @property
     def connected(self) -> list[bool]:
@@ -472,4 +478,5 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     return MergeResult(world, graph.component, graph.T_component_scan, graph.anchors, graph.support.tolist(),
                        graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected,
                        [reindex_join(j, usable) for j in graph.joins],  # edge indices into ``pairs``
-                       [reindex_join(j, usable) for j in graph.undone])
+                       [reindex_join(j, usable) for j in graph.undone],
+                       [usable[k] for k in gross_contradictions(edges, graph, AGREE_VOXELS * voxel_size)])

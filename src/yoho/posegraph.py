@@ -659,21 +659,16 @@ def _with_edge_indices(res: PoseGraphResult, active: list[int], n_edges: int) ->
                            inlier, rejected, residuals, support, res.reasons, joins)
 
 
-def verified_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: float, length_scale: float,
-                            min_weight: float = CONTRADICTING_WEIGHT) -> list[int]:
-    """The registrations the solved scene grossly contradicts although a loop verifies them,
-    heaviest first: edges of weight ``min_weight`` or more between two scans of one component
-    whose placement differs from the edge by more than ``GROSS_ROTATION_DEG`` or
-    ``GROSS_TRANSLATION`` thresholds, and that close a triangle with two other edges of that
-    weight (:func:`triangle_support`). A verified registration is evidence that the solve
-    joined a group of scans wrong (a room turned): the group's placement rests on registrations
-    that agree with each other, not with the rest of the scene."""
-    n = len(res.component)
-    count, _ = triangle_support(n, edges, threshold, length_scale, min_weight)
+def gross_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: float,
+                         min_weight: float = CONTRADICTING_WEIGHT) -> list[int]:
+    """The registrations the solved scene grossly contradicts, heaviest first: edges of weight
+    ``min_weight`` or more between two scans of one component whose placement differs from the
+    edge by more than ``GROSS_ROTATION_DEG`` or ``GROSS_TRANSLATION`` thresholds. Either the
+    registration is wrong, or the solve placed one of its scans wrong (a group turned)."""
     poses = res.T_component_scan
     out = []
     for k, e in enumerate(edges):
-        if e.weight < min_weight or count[k] == 0 or e.a == e.b:
+        if e.weight < min_weight or e.a == e.b:
             continue
         if res.component[e.a] is None or res.component[e.a] != res.component[e.b]:
             continue
@@ -681,6 +676,17 @@ def verified_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: 
         if np.rad2deg(rot) > GROSS_ROTATION_DEG or trans > GROSS_TRANSLATION * threshold:
             out.append(k)
     return sorted(out, key=lambda k: (-edges[k].weight, k))
+
+
+def verified_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: float, length_scale: float,
+                            min_weight: float = CONTRADICTING_WEIGHT) -> list[int]:
+    """The registrations the solved scene grossly contradicts (:func:`gross_contradictions`)
+    although a loop verifies them, heaviest first: they close a triangle with two other edges of
+    weight ``min_weight`` or more (:func:`triangle_support`). A verified registration is evidence
+    that the solve joined a group of scans wrong (a room turned): the group's placement rests on
+    registrations that agree with each other, not with the rest of the scene."""
+    count, _ = triangle_support(len(res.component), edges, threshold, length_scale, min_weight)
+    return [k for k in gross_contradictions(edges, res, threshold, min_weight) if count[k] > 0]
 
 
 def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,

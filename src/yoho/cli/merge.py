@@ -8,14 +8,16 @@ from pathlib import Path
 
 from yoho.cli.options import (add_method_options, add_parallel_options, add_picture_options, add_refine_option,
                                add_voxel_option, check_outputs, json_rows, load_clouds, show)
+from yoho.geometry import invert_transform, transform_errors
 
 
 def poses_document(merged, names: list[str]) -> dict:
     """The poses.json of a merge: the scene's poses with each scan's component, support,
     weak flag and rough uncertainty, the further components, the reason for every scan left
     out, every join of the pose graph with its evidence (:func:`join_entry`), the joins undone
-    because a verified registration contradicted them, and the scans where the scene rests on
-    a join held by a single registration (:func:`single_registration_joins`)."""
+    because a verified registration contradicted them, the scans where the scene rests on
+    a join held by a single registration (:func:`single_registration_joins`), and the confident
+    registrations the merged poses grossly contradict (:func:`contradiction_entry`)."""
     scans = {}
     for k, name in enumerate(names):
         c = merged.component[k]
@@ -42,7 +44,19 @@ def poses_document(merged, names: list[str]) -> dict:
             "joins_undone": [{**join_entry(merged, j, names),
                               "contradicted_by": [names[j["contradicted_by"][0]], names[j["contradicted_by"][1]],
                                                   j["contradicted_by"][2]]} for j in merged.undone],
-            "single_registration_joins": [names[k] for k in single_registration_joins(merged)]}
+            "single_registration_joins": [names[k] for k in single_registration_joins(merged)],
+            "contradicted_registrations": [contradiction_entry(merged, k, names) for k in merged.contradicted]}
+
+
+def contradiction_entry(merged, k: int, names: list[str]) -> dict:
+    """A confident registration (``merged.pairs[k]``) that the merged poses of its two scans
+    grossly contradict, as poses.json gives it: the scans, its confidence, and how far the
+    merged placement lies from it (degrees; data units). Either it is wrong, or a scan of it is
+    placed wrong."""
+    p = merged.pairs[k]
+    rot, trans = transform_errors(p.T_a_b, invert_transform(merged.T_component_scan[p.a]) @ merged.T_component_scan[p.b])
+    return {"scans": [names[p.a], names[p.b]], "confidence": round(float(p.confidence), 4),
+            "off_by_deg": round(float(rot), 2), "off_by": round(float(trans), 4)}
 
 
 def join_entry(merged, j: dict, names: list[str]) -> dict:
@@ -110,6 +124,13 @@ def _cmd_merge(args) -> int:
         say(f"warning: the scene rests on {len(weak)} join(s) of two groups of scans held by a single registration "
             f"(at {', '.join(names[k] for k in weak)}); a group there may be turned: check it, or see 'joins' in "
             "--poses")
+    contradicted = poses["contradicted_registrations"]
+    if contradicted:
+        scans = sorted({name for c in contradicted for name in c["scans"]})
+        off = [c["off_by_deg"] for c in contradicted]
+        say(f"warning: the merged poses contradict {len(contradicted)} confident registration(s) (off by "
+            f"{min(off):.0f}-{max(off):.0f} degrees, at {', '.join(scans)}); either they are wrong or a scan there "
+            "is placed wrong (a group turned): check it, or see 'contradicted_registrations' in --poses")
     placed = sum(merged.connected)
     say(f"wrote {args.out} ({len(merged.points)} points; {placed} of {len(clouds)} scans in the scene; "
         f"{len(merged.pairs)} pairs registered, {len(merged.edges_used)} agree, "
