@@ -9,6 +9,7 @@ from pathlib import Path
 from yoho.cli.options import (add_method_options, add_parallel_options, add_picture_options, add_refine_option,
                                add_voxel_option, check_outputs, json_rows, load_clouds, show)
 from yoho.geometry import invert_transform, transform_errors
+from yoho.posegraph import CONTRADICTING_WEIGHT
 
 
 def poses_document(merged, names: list[str]) -> dict:
@@ -128,7 +129,8 @@ def _cmd_merge(args) -> int:
     if contradicted:
         scans = sorted({name for c in contradicted for name in c["scans"]})
         off = [c["off_by_deg"] for c in contradicted]
-        say(f"warning: the merged poses contradict {len(contradicted)} confident registration(s) (off by "
+        say(f"warning: the merged poses contradict {len(contradicted)} registration(s) of confidence "
+            f"{CONTRADICTING_WEIGHT} or more (off by "
             f"{min(off):.0f}-{max(off):.0f} degrees, at {', '.join(scans)}); either they are wrong or a scan there "
             "is placed wrong (a group turned): check it, or see 'contradicted_registrations' in --poses")
     placed = sum(merged.connected)
