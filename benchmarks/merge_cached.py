@@ -23,7 +23,7 @@ screen of a consistency pass over the solved scene. Per scene it counts the scan
 solved relative placement is right or wrong (``merge_eval.WRONG`` against the recorded poses)
 among those that see ``CONFLICT_MIN_SEEN`` points, how many of each put more than each of
 ``CONFLICT_FRACTIONS`` of those points (and ``CONFLICT_MIN_POINTS`` points) into free space, and,
-per scan placed wrong, how many partners it conflicts with (over 0.03).
+per scan placed wrong, how many partners it conflicts with (over ``CONFLICT_PARTNER_FRACTION``).
 """
 
 from __future__ import annotations
@@ -71,6 +71,7 @@ def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[s
 CONFLICT_MIN_SEEN = 50  # points of either scan in the other's claimed cells, for a pair to count
 CONFLICT_FRACTIONS = (0.01, 0.03, 0.05, 0.1)
 CONFLICT_MIN_POINTS = 10  # points in free space, for a pair to count as conflicting
+CONFLICT_PARTNER_FRACTION = 0.03  # a scan placed wrong conflicts with a partner over this fraction
 
 
 def solved_conflict(scene: dict, res) -> dict:
@@ -89,7 +90,7 @@ def solved_conflict(scene: dict, res) -> dict:
             if seen < CONFLICT_MIN_SEEN:
                 continue
             found[is_wrong(*transform_errors(T_i_j, invert_transform(truth[i]) @ truth[j]))].append((bad / seen, bad))
-            if bad / seen > 0.03 and bad >= CONFLICT_MIN_POINTS:
+            if bad / seen > CONFLICT_PARTNER_FRACTION and bad >= CONFLICT_MIN_POINTS:
                 partners[i] += 1
                 partners[j] += 1
     out = {}
