@@ -47,6 +47,7 @@ from common import write_report
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
+from yoho.matching import MATCHINGS
 from yoho.io import make_folder
 from yoho.metrics import FMR_INLIER_RATIO, paired_bootstrap
 from yoho.train.sources import GENERATED_KINDS
@@ -222,19 +223,24 @@ def _weights_sha1(path: Path) -> str:
     return hashlib.sha1(path.read_bytes()).hexdigest()
 
 
-def records_path(weights: Path, scene: str, seed: int, folder: Path = RECORDS_DIR) -> Path:
-    return folder / weights.parent.name / f"{scene}.seed{seed}.jsonl.gz"
+def records_path(weights: Path, scene: str, seed: int, folder: Path = RECORDS_DIR,
+                 matching: str = "mutual") -> Path:
+    """Where one fold's and seed's records are kept: ``SCENE.seedS.jsonl.gz`` for mutual
+    matching (the shipped one), ``SCENE.seedS.MATCHING.jsonl.gz`` for another."""
+    tail = "" if matching == "mutual" else f".{matching}"
+    return folder / weights.parent.name / f"{scene}.seed{seed}{tail}.jsonl.gz"
 
 
-def read_records(path: Path, weights_sha1: str) -> list[dict] | None:
+def read_records(path: Path, weights_sha1: str, matching: str = "mutual") -> list[dict] | None:
     """The stored per-pair records of one fold and seed, or None when absent or made by other
-    weights (its first line is a header naming them)."""
+    weights or another matching (its first line is a header naming them; no "matching" there
+    is mutual, as every record before the option was)."""
     if not path.exists():
         return None
     with gzip.open(path, "rt") as fh:
         lines = fh.read().splitlines()
     header = json.loads(lines[0])
-    if header.get("weights_sha1") != weights_sha1:
+    if header.get("weights_sha1") != weights_sha1 or header.get("matching", "mutual") != matching:
         return None
     return [json.loads(line) for line in lines[1:]]
 
@@ -249,16 +255,17 @@ def write_records(path: Path, header: dict, records: list[dict]) -> None:
 
 
 def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cache_dir: Path | None,
-                  workers: int, folder: Path = RECORDS_DIR, iters: int = 1000, stored_only: bool = False
-                  ) -> tuple[list[dict], float]:
-    """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights``:
+                  workers: int, folder: Path = RECORDS_DIR, iters: int = 1000, stored_only: bool = False,
+                  matching: str = "mutual") -> tuple[list[dict], float]:
+    """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights`` and
+    ``matching`` (:data:`yoho.matching.MATCHINGS`):
     (records, seconds; 0 when they were stored). Each record is as ``screens/compare.py --pairs-out``
     writes it: the ICP-refined scores at the top, the RANSAC ones under "unrefined"."""
     from yoho.methods import make_method
 
     sha1 = _weights_sha1(weights)
-    path = records_path(weights, scene, seed, folder)
-    stored = read_records(path, sha1)
+    path = records_path(weights, scene, seed, folder, matching)
+    stored = read_records(path, sha1, matching)
     if stored is not None:
         return stored, 0.0
     if stored_only:
@@ -266,14 +273,14 @@ def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cac
     t0 = time.perf_counter()
     records = []
     for bench in BENCHMARKS:
-        method = make_method("yoho-o", iters=iters, weights=str(weights))
+        method = make_method("yoho-o", iters=iters, weights=str(weights), matching=matching)
         res = run_benchmark(benchmark_root, bench, method, scenes=[scene], seed=seed, cache_dir=cache_dir,
                             progress=False, refine="icp", workers=workers)
         records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": seed, **r}
                     for r in res["pairs"]]
     seconds = time.perf_counter() - t0
     write_records(path, {"weights_sha1": sha1, "weights": str(weights), "scene": scene, "seed": seed,
-                         "iters": iters, "seconds": seconds}, records)
+                         "iters": iters, "matching": matching, "seconds": seconds}, records)
     return records, seconds
 
 
@@ -457,7 +464,9 @@ def _fmt_diff(x: dict) -> str:
 
 
 def render(report: dict) -> str:
-    lines = [f"recipe {report['name']} ({report['hash']}): {json.dumps(report['set'])}",
+    matching = report.get("matching", "mutual")
+    lines = [f"recipe {report['name']} ({report['hash']}): {json.dumps(report['set'])}"
+             + ("" if matching == "mutual" else f", {matching} matching"),
              "| fold | benchmark | pairs (RR) | FMR | IR | RR none (seeds) | RR icp | correct matches |",
              "|---|---|---|---|---|---|---|---|"]
     for fold, per_bench in [*report["folds"].items(), ("pooled", report["pooled"]),
@@ -496,8 +505,10 @@ def render(report: dict) -> str:
     return "\n".join(lines)
 
 
-def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tuple[dict, dict[tuple, dict]]:
-    """Train or reuse the recipe's folds, evaluate or reuse them; (report, per-pair figures)."""
+def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, matching: str = "mutual"
+                 ) -> tuple[dict, dict[tuple, dict]]:
+    """Train or reuse the recipe's folds, evaluate or reuse them with ``matching``; (report,
+    per-pair figures)."""
     recipe = resolve_recipe(overrides)
     if not args.stored_only:  # a report of what is stored writes nothing beside the models
         write_recipe_card(args.weights_dir / recipe_hash(recipe), name, recipe)
@@ -510,7 +521,7 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tu
         recs = []
         for seed in args.seeds:
             r, dt = evaluate_fold(weights, scene, seed, args.benchmark_data, args.cache_dir, args.workers,
-                                  args.records_dir, stored_only=args.stored_only)
+                                  args.records_dir, stored_only=args.stored_only, matching=matching)
             recs += r
             t_eval += dt
             log(f"{name}: {scene} seed {seed} ({dt:.0f} s)")
@@ -523,7 +534,7 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log) -> tu
     for b in BENCHMARKS:
         mean_of_folds[b]["RR_per_seed"] = list(np.mean([folds[s][b]["RR_per_seed"] for s in scenes], axis=0))
     report = {"name": name, "set": overrides, "hash": recipe_hash(recipe), "recipe": recipe,
-              "seeds": args.seeds, "folds": folds, "pooled": pooled, "mean_of_folds": mean_of_folds,
+              "matching": matching, "seeds": args.seeds, "folds": folds, "pooled": pooled, "mean_of_folds": mean_of_folds,
               "gap": gaps, "time": {"train_s": t_train, "evaluate_s": t_eval}}
     return report, per_pair(records_all)
 
@@ -546,6 +557,9 @@ def main(argv=None) -> int:
                     help="the yoho make-scenes folder of a recipe that trains on generated scenes (named in the "
                          "recipe by their tag, scenes:TAG)")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
+    ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
+                    help="the recipe's putative correspondences (the baseline keeps mutual): with the "
+                         "baseline's own recipe, the same fold models compared by their matching alone")
     ap.add_argument("--stored-only", action="store_true",
                     help="train and register nothing: report the stored fold models and records only")
     ap.add_argument("--workers", type=int, default=1)
@@ -593,7 +607,8 @@ def main(argv=None) -> int:
         if unknown:
             ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
         scenes = [s for s in scenes if s in args.folds]
-    out = Path(args.out) if args.out else args.records_dir / f"{name}{'.screen' if args.screen else ''}.json"
+    tail = ("" if args.matching == "mutual" else f".{args.matching}") + (".screen" if args.screen else "")
+    out = Path(args.out) if args.out else args.records_dir / f"{name}{tail}.json"
     try:
         for folder, what in ((args.records_dir, "--records-dir"), (args.weights_dir, "--weights-dir"),
                              (out.parent, "--out's folder")):
@@ -606,7 +621,7 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     try:
-        report, pairs = score_recipe(name, overrides, args, scenes, log)
+        report, pairs = score_recipe(name, overrides, args, scenes, log, args.matching)
     except InputError as exc:
         ap.error(str(exc))
     except FoldStopped as exc:
@@ -614,7 +629,8 @@ def main(argv=None) -> int:
         return 0
     if args.baseline != "none":
         base_set = recipes[args.baseline]["set"]
-        if resolve_recipe(base_set) == report["recipe"]:
+        same_models = resolve_recipe(base_set) == report["recipe"]
+        if same_models and args.matching == "mutual":
             report["paired"] = None
         else:
             try:
@@ -631,7 +647,9 @@ def main(argv=None) -> int:
                 diffs[f"{b}, mean of scenes"] = paired(base_pairs, pairs, (b,), args.bootstrap, 0, per_scene=True)
             report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
-            spread = training_spread(recipes, scenes, args.weights_dir, args.records_dir)
+            # Two recipes: widen by the spread of two trainings. One recipe, two matchings: both
+            # sides use the very same fold models, so no training spread lies between them.
+            spread = None if same_models else training_spread(recipes, scenes, args.weights_dir, args.records_dir)
             if spread is not None:
                 fold_pairs = {s: {b: report["folds"][s][b]["n_rr_pairs"] for b in BENCHMARKS} for s in scenes}
                 wide = widen(diffs, spread, fold_pairs)

@@ -228,6 +228,14 @@ def test_stored_records_are_reused_only_for_their_own_weights(tmp_path):
     assert folds.read_records(tmp_path / "absent.jsonl.gz", "abc") is None
     with gzip.open(path, "rt") as fh:
         assert json.loads(fh.readline()) == {"weights_sha1": "abc"}
+    # records without a "matching" are mutual ones; union ones live apart and are read as such
+    assert folds.read_records(path, "abc", "union") is None
+    union = folds.records_path(tmp_path / "h" / "s.npz", "scene", 0, tmp_path, "union")
+    assert union == tmp_path / "h" / "scene.seed0.union.jsonl.gz"
+    assert folds.records_path(tmp_path / "h" / "s.npz", "scene", 0, tmp_path) == tmp_path / "h" / "scene.seed0.jsonl.gz"
+    folds.write_records(union, {"weights_sha1": "abc", "matching": "union"}, [{"x": 3}])
+    assert folds.read_records(union, "abc", "union") == [{"x": 3}]
+    assert folds.read_records(union, "abc") is None
 
 
 # ----------------------------------------------------------------------------- the command
@@ -239,7 +247,7 @@ def _two_scene_benchmark(root: Path) -> None:
         shutil.copytree(root / sub / "synthetic-room", root / sub / "synthetic-room-copy")
 
 
-def test_folds_trains_scores_and_then_reuses(tmp_path, capsys):
+def test_folds_trains_scores_and_then_reuses(tmp_path, capsys, monkeypatch):
     data = tmp_path / "data"
     _two_scene_benchmark(data)
     recipe = json.dumps({"quick": True, "batch_size": 16, "use_rgbd": False, "use_bunny": False})
@@ -269,6 +277,19 @@ def test_folds_trains_scores_and_then_reuses(tmp_path, capsys):
     screen = json.loads((tmp_path / "out.json").read_text())
     assert list(screen["folds"]) == ["synthetic-room-copy"] and screen["seeds"] == [0]
     assert screen["folds"]["synthetic-room-copy"] == report["folds"]["synthetic-room-copy"]
+    # one recipe, two matchings: the same fold models, no training, paired pair by pair
+    monkeypatch.setattr(folds, "load_recipes", lambda path=None: {"tiny": {"set": json.loads(recipe)}})
+    capsys.readouterr()
+    union_argv = [*argv[:4], "--recipe", "tiny", "--baseline", "tiny", "--matching", "union", *argv[8:]]
+    assert folds.main(union_argv) == 0
+    union = json.loads((tmp_path / "out.json").read_text())
+    assert union["matching"] == "union" and union["hash"] == report["hash"]
+    assert union["time"]["train_s"] == 0.0 and union["time"]["evaluate_s"] > 0
+    assert union["baseline_report"]["pooled"] == report["pooled"]  # the stored mutual records
+    assert set(union["paired"]["diffs"]) >= {"3DMatch", "3DLoMatch", "both"}
+    assert "training_spread" not in union["paired"]  # the same models: no spread between trainings
+    assert "union matching" in capsys.readouterr().out
+    assert len(list((tmp_path / "r").glob("*/*.seed0.union.jsonl.gz"))) == 2
 
 
 def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):

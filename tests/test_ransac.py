@@ -3,7 +3,7 @@ import pytest
 
 from yoho import group as G
 from yoho.geometry import apply_transform, make_transform, random_rotations, transform_errors
-from yoho.matching import mutual_nearest_neighbours, nearest_neighbours
+from yoho.matching import match_descriptors, mutual_nearest_neighbours, nearest_neighbours
 from yoho.ransac import (_distinct_triplets, count_inliers, ransac_coarse_verified,
                          ransac_one_shot, ransac_triplets)
 
@@ -85,6 +85,35 @@ def test_mutual_nearest_neighbours_ties_keep_first_source(rng):
     a = np.concatenate([b[:5], b[:5]])  # sources 0-4 and 5-9 are equal: 5-9 lose the tie
     got = mutual_nearest_neighbours(a, b, chunk=3)
     assert [tuple(x) for x in got] == [(i, i) for i in range(5)]
+
+
+def test_union_matching_matches_brute_force(rng):
+    a = rng.normal(size=(300, 8))
+    b = rng.normal(size=(250, 8))
+    d = ((a[:, None] - b[None]) ** 2).sum(-1)
+    s2t, t2s = d.argmin(1), d.argmin(0)
+    expected = {(i, s2t[i]) for i in range(300)} | {(t2s[j], j) for j in range(250)}
+    got = match_descriptors(a, b, "union", chunk=64)
+    assert len(got) == len(expected)  # every pair once: the mutual ones are not repeated
+    assert {tuple(x) for x in got} == expected
+    assert [tuple(x) for x in got[:300]] == [(i, s2t[i]) for i in range(300)]
+    mutual = {tuple(x) for x in match_descriptors(a, b, "mutual", chunk=64)}
+    assert mutual == {(i, s2t[i]) for i in range(300) if t2s[s2t[i]] == i} and mutual < expected
+
+
+def test_union_matching_ties_keep_first_source(rng):
+    b = rng.normal(size=(20, 4))
+    a = np.concatenate([b[:5], b[:5]])  # sources 5-9 equal 0-4, in a later chunk
+    got = match_descriptors(a, b, "union", chunk=3)
+    t2s = {int(t): int(s) for s, t in got[10:]}
+    assert [tuple(x) for x in got[:10]] == [(i, i % 5) for i in range(10)]
+    assert all(s < 5 for s in t2s.values())  # each target's nearest source: the first of a tie
+    assert not set(t2s) & set(range(5))  # targets 0-4 picked by their nearest source: no extra rows
+
+
+def test_match_descriptors_rejects_an_unknown_matching(rng):
+    with pytest.raises(ValueError, match="unknown matching 'ratio'"):
+        match_descriptors(rng.normal(size=(5, 3)), rng.normal(size=(5, 3)), "ratio")
 
 
 def test_count_inliers_equals_direct_residuals(rng):

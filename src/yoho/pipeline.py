@@ -25,7 +25,7 @@ from yoho.geometry import quaternion_to_matrix, rotation_error_deg
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
                       prepare_icp_cloud)
 from yoho.io import validate_points
-from yoho.matching import mutual_nearest_neighbours
+from yoho.matching import MATCHINGS, match_descriptors
 from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
 from yoho.pointops import auto_voxel_size, bounding_extent, from_local_origins, local_origin, voxel_downsample
@@ -49,6 +49,7 @@ class YohoConfig:
     overlap_voxels: float = 2.0  # hypothesis verification: source points within this of the target
     iters: int = 1000
     min_inliers: int = 10  # fewer inliers than this: low-confidence result
+    matching: str = "mutual"  # putative correspondences, one of yoho.matching.MATCHINGS
     patch_reference: PatchConfig = PatchConfig()  # the patch at the reference voxel (0.025 m)
 
     @property
@@ -284,17 +285,19 @@ class YohoMethod:
     """A YOHO estimator as a benchmark method (see :mod:`yoho.methods`)."""
 
     def __init__(self, variant: str = "yoho-o", iters: int = 1000, num_keypoints: int = 5000,
-                 weights: str | None = None, voxel_size: float = REFERENCE_VOXEL):
+                 weights: str | None = None, voxel_size: float = REFERENCE_VOXEL, matching: str = "mutual"):
+        if matching not in MATCHINGS:
+            raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
         self.name = variant
         self.weights = weights
         self.extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
-            voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
+            voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching))
         self.config_ = self.extractor.config
 
     def config(self) -> dict:
         c = self.config_
         return {"method": self.name, "voxel_size": c.voxel_size, "num_keypoints": c.num_keypoints,
-                "iters": c.iters, "inlier_threshold": c.inlier_threshold,
+                "iters": c.iters, "matching": c.matching, "inlier_threshold": c.inlier_threshold,
                 "overlap_distance": c.overlap_distance, "planarity_min": c.planarity_min, "patch": c.patch.__dict__,
                 "weights": self.weights or "shipped",
                 "weights_tag": self.extractor.networks.config.get("tag", ""),
@@ -303,7 +306,7 @@ class YohoMethod:
     def feature_config(self) -> dict:
         """What the features depend on (not the estimator): the cache key of the harness."""
         cfg = self.config()
-        for key in ("method", "iters", "inlier_threshold", "overlap_distance", "weights"):  # weights: by sha1
+        for key in ("method", "iters", "matching", "inlier_threshold", "overlap_distance", "weights"):  # weights: by sha1
             cfg.pop(key)
         cfg["arrays"] = FEATURE_ARRAYS  # what a cache entry holds
         return cfg
@@ -312,7 +315,7 @@ class YohoMethod:
         return self.extractor.extract(points, seed)
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
-        corr = mutual_nearest_neighbours(source["descriptors"], target["descriptors"])
+        corr = match_descriptors(source["descriptors"], target["descriptors"], self.config_.matching)
         verify = overlap_verifier(source, target, self.config_)
         res, info = estimate(self.extractor.networks, source, target, corr, self.name,
                              self.config_.inlier_threshold, self.config_.iters, seed, verify)
@@ -423,7 +426,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     src_f = extractor.extract(source, seed, "source")
     tgt_f = extractor.extract(target, seed + 1, "target")
     t1 = time.perf_counter()
-    corr = mutual_nearest_neighbours(src_f["descriptors"], tgt_f["descriptors"])
+    corr = match_descriptors(src_f["descriptors"], tgt_f["descriptors"], cfg.matching)
     t2 = time.perf_counter()
     verify = overlap_verifier(src_f, tgt_f, cfg)
     res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
