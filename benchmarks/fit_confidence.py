@@ -39,6 +39,7 @@ from yoho.errors import InputError
 from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import prepare_icp_cloud, refine_icp
 from yoho.io import check_writable
+from yoho.matching import MATCHINGS
 from yoho.methods import make_method
 
 VOXEL = 0.025
@@ -56,6 +57,12 @@ def _records(path: str) -> list[dict]:
         return [json.loads(line) for line in Path(path).read_text().splitlines()]
     res = json.loads(Path(path).read_text())
     return [{"method": res["method"], "benchmark": res["benchmark"], **r} for r in res["pairs"]]
+
+
+def _matching_of(path: str) -> str:
+    """The matching a ``benchmarks/folds.py`` records file was registered with (its header)."""
+    with gzip.open(path, "rt") as fh:
+        return json.loads(fh.readline()).get("matching", "mutual")
 
 
 def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
@@ -87,7 +94,7 @@ def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
 
 
 def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int]], n: int, seed: int,
-               method_name: str, cache_dir: str | None) -> list[dict]:
+               method_name: str, cache_dir: str | None, matching: str = "mutual") -> list[dict]:
     """``n`` non-overlapping same-scene pairs and ``n`` pairs with a fragment of another scene,
     registered with ``weights``; all labelled 0 and attributed to ``scene_name``. Fragments
     are drawn from those the pairs files used (``used``: scene -> ids), whose features the
@@ -100,7 +107,7 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
     others = [scenes[s] for s in sorted(used) if s != scene_name and s in scenes] or \
         [s for s in bench.scenes if s.name != scene_name]
     rng = np.random.default_rng(seed)
-    method = make_method(method_name, weights=weights)
+    method = make_method(method_name, weights=weights, matching=matching)
     cache = FeatureCache(Path(cache_dir) if cache_dir else None, method, {"rotation_seed": None, "seed": 0})
     ids = sorted(used[scene_name])
     poses = {k: bench.fragment_pose(scene, k) for k in ids}
@@ -158,7 +165,7 @@ def build_rows(args) -> list[dict]:
         for scene in sorted({r["scene"] for r in own} - negatives_for):  # once per scene
             negatives_for.add(scene)
             rows += _negatives(args.data, weights, scene, used, args.negatives, args.seed, args.method,
-                               args.cache_dir)
+                               args.cache_dir, args.matching)
     return rows
 
 
@@ -168,7 +175,7 @@ def _rows_key(args) -> dict:
 
     return {"pairs": [sha1(Path(p).read_bytes()).hexdigest()[:12] for p in args.pairs],
             "pair_weights": [sha1(Path(w).read_bytes()).hexdigest()[:12] for w in args.pair_weights],
-            "method": args.method, "negatives": args.negatives, "seed": args.seed, "features": list(FEATURES)}
+            "method": args.method, "matching": args.matching, "negatives": args.negatives, "seed": args.seed, "features": list(FEATURES)}
 
 
 def load_rows(path: str, args) -> list[dict] | None:
@@ -276,6 +283,9 @@ def main(argv=None) -> int:
                     help="the weights that scored each --pairs file (for the negatives)")
     ap.add_argument("--weights-for", required=True, help="the shipped weights this model goes with")
     ap.add_argument("--method", default="yoho-o")
+    ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
+                    help="the matching the pairs were registered with and the negatives are (the model "
+                         "goes to yoho.confidence.MODEL_PATHS[MATCHING])")
     ap.add_argument("--negatives", type=int, default=30, help="of each kind, per scene")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--target-precision", type=float, default=0.95,
@@ -294,6 +304,9 @@ def main(argv=None) -> int:
     missing = [f for f in [*args.pairs, *args.pair_weights, args.weights_for] if not Path(f).is_file()]
     if missing:
         ap.error(f"not found: {missing[0]}")
+    other = [f for f in args.pairs if f.endswith(".jsonl.gz") and _matching_of(f) != args.matching]
+    if other:
+        ap.error(f"{other[0]}: registered with {_matching_of(other[0])} matching, not --matching {args.matching}")
     try:  # the outputs and the data, before the work
         for flag, path in (("--out", args.out), ("--report", args.report), ("--plot", args.plot),
                            ("--rows", args.rows)):
@@ -324,7 +337,7 @@ def main(argv=None) -> int:
     base_p = held_out([FEATURES.index(f) for f in BASE_FEATURES])
     base_precision, base_recall = precision_recall(base_p[ok], y[ok])
     # and with the shipped model's features (what this fit would replace)
-    shipped = shipped_model()
+    shipped = shipped_model(args.matching)
     shipped_features = list(shipped.features) if shipped is not None else list(BASE_FEATURES)
     shipped_p = held_out([FEATURES.index(f) for f in shipped_features])
     shipped_sweep = {float(t): precision_recall(shipped_p[ok], y[ok], t) for t in (0.5, 0.6, 0.7, 0.8, 0.9)}
@@ -362,7 +375,7 @@ def main(argv=None) -> int:
     from hashlib import sha1
 
     model = fit(x, y, info={"weights_sha1": sha1(Path(args.weights_for).read_bytes()).hexdigest()[:12],
-                            "fitted_on_scenes": scenes, "n_pairs": len(rows),
+                            "matching": args.matching, "fitted_on_scenes": scenes, "n_pairs": len(rows),
                             "held_out_precision": precision, "held_out_recall": recall,
                             "command": " ".join(sys.argv)})
     model.threshold = threshold

@@ -5,6 +5,7 @@ import pytest
 
 from yoho.confidence import (CONDITIONING_FLOOR, FEATURES, ConfidenceModel, Evidence, assess, feature_vector, fit,
                              precision_recall, shipped_model)
+from yoho.matching import MATCHINGS
 from yoho.ransac import runner_up_inliers
 from yoho.geometry import make_transform
 
@@ -63,15 +64,25 @@ def test_fit_separates_and_reports_precision_recall(rng):
 def test_without_any_model_the_inlier_rule_decides(monkeypatch):
     import yoho.confidence
 
-    monkeypatch.setattr(yoho.confidence, "shipped_model", lambda: None)
+    monkeypatch.setattr(yoho.confidence, "shipped_model", lambda matching="mutual": None)
     assert assess(_evidence(num_inliers=12), 0.025, min_inliers=10).confidence == 1.0
     assert assess(_evidence(num_inliers=9), 0.025, min_inliers=10).confidence == 0.0
 
 
-def test_shipped_model_names_features_it_can_compute():
-    model = shipped_model()
+@pytest.mark.parametrize("matching", MATCHINGS)
+def test_shipped_model_names_features_it_can_compute(matching):
+    model = shipped_model(matching)
     assert model is not None and set(model.features) <= set(FEATURES)
     assert 0.0 <= float(model.predict(feature_vector(_evidence(), 0.025, model.features))) <= 1.0
+    assert model.info.get("matching", "mutual") == matching  # fitted on registrations of its own matching
+
+
+def test_each_matching_is_judged_by_its_own_model():
+    ev = _evidence()
+    for matching in MATCHINGS:
+        expected = float(shipped_model(matching).predict(feature_vector(ev, 0.025, shipped_model(matching).features)))
+        assert assess(ev, 0.025, matching=matching).confidence == pytest.approx(expected)
+    assert assess(ev, 0.025, matching="union").confidence != assess(ev, 0.025).confidence
 
 
 def test_runner_up_counts_only_hypotheses_far_from_the_result():
@@ -267,7 +278,8 @@ def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
     pairs, weights = tmp_path / "p.jsonl", tmp_path / "w.npz"
     pairs.write_text("{}\n")
     weights.write_bytes(b"w")
-    args = argparse.Namespace(pairs=[str(pairs)], pair_weights=[str(weights)], method="yoho-o", negatives=30, seed=0)
+    args = argparse.Namespace(pairs=[str(pairs)], pair_weights=[str(weights)], method="yoho-o", matching="mutual",
+                              negatives=30, seed=0)
     rows = [{"scene": "s", "kind": "3DMatch", "label": 1, "rre_deg": 1.0, "x": [0.0] * len(FEATURES)}]
     cache = tmp_path / "rows.json.gz"
     assert fc.load_rows(str(cache), args) is None
@@ -276,6 +288,10 @@ def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
     args.negatives = 10
     assert fc.load_rows(str(cache), args) is None
     args.negatives = 30
+    args.matching = "union"  # rows of union registrations are not those of mutual ones
+    assert fc.load_rows(str(cache), args) is None
+    args.matching = "mutual"
+    assert fc.load_rows(str(cache), args) == rows
     pairs.write_text("{}\n{}\n")
     assert fc.load_rows(str(cache), args) is None
 

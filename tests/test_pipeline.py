@@ -31,6 +31,23 @@ def test_registers_the_builtin_example(example, method):
     assert 0.5 <= res.confidence <= 1 and not res.degenerate and 0 < res.overlap_conditioning <= 1
 
 
+def test_union_matching_registers_with_more_correspondences_and_its_own_confidence(example):
+    from yoho.confidence import shipped_model
+
+    mutual = register(example.source, example.target, seed=0)
+    union = register(example.source, example.target, seed=0, matching="union")
+    rre, rte = transform_errors(union.T_target_source, example.T_target_source)
+    assert rre < 5.0 and rte < 0.1, (rre, rte)
+    assert union.num_correspondences > mutual.num_correspondences
+    assert union.confident and union.confidence != mutual.confidence
+    model = shipped_model("union")
+    assert model is not None and model.info["matching"] == "union" and model is not shipped_model("mutual")
+    with pytest.raises(InputError, match="unknown matching 'ratio'"):
+        register(example.source, example.target, matching="ratio")
+    with pytest.raises(InputError, match="its own correspondences"):
+        register(example.source, example.target, method="fpfh-ransac", matching="union")
+
+
 def test_same_seed_same_result(example):
     a = register(example.source, example.target, seed=3)
     b = register(example.source, example.target, seed=3)
@@ -88,6 +105,12 @@ def test_cli_register_json_and_errors(example, tmp_path, capsys):
     assert rre < 5.0 and rte < 0.1
     np.testing.assert_allclose(np.loadtxt(tmp_path / "T.txt"), T, rtol=1e-8)
     assert (tmp_path / "m.ply").exists()
+    with pytest.raises(SystemExit) as stop:
+        main(["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--matching", "ratio"])
+    assert stop.value.code == 2 and "invalid choice: 'ratio'" in capsys.readouterr().err
+    code = main(["benchmark", "--data", str(tmp_path), "--method", "fpfh-ransac", "--matching", "union"])
+    err = capsys.readouterr().err
+    assert code == 2 and "its own correspondences" in err and "Traceback" not in err
     code = main(["register", str(tmp_path / "missing.ply"), str(tmp_path / "t.ply")])
     err = capsys.readouterr().err
     assert code == 2 and "no such file" in err and "Traceback" not in err

@@ -32,6 +32,9 @@ FEATURES = ("log_inliers", "inlier_ratio", "icp_fitness", "icp_rmse_voxels", "ov
 GEOMETRIC_FIELDS = frozenset({"fine_fitness", "icp_shift", "free_space_conflict", "overlap_conditioning"})
 """The :class:`Evidence` fields :func:`alignment_evidence` measures."""
 DEFAULT_PATH = Path(__file__).parent / "weights" / "confidence.json"
+MODEL_PATHS = {"mutual": DEFAULT_PATH, "union": DEFAULT_PATH.with_name("confidence_union.json")}
+"""The shipped model of each matching (:data:`yoho.matching.MATCHINGS`): union matches give
+several times the inliers at a lower ratio, so each set has a model fitted on its own evidence."""
 CONDITIONING_FLOOR = 1e-4
 """The overlap conditioning's floor in its log feature (0 means fewer overlapping points than ICP needs)."""
 THRESHOLD = 0.5
@@ -230,11 +233,12 @@ def alignment_evidence(source: IcpCloud, target: IcpCloud, T_final: NDArray, T_c
 _LOADED: dict[str, ConfidenceModel | None] = {}
 
 
-def shipped_model() -> ConfidenceModel | None:
-    """The shipped model (loaded once), or None when the package has none."""
-    if "default" not in _LOADED:
-        _LOADED["default"] = ConfidenceModel.load(DEFAULT_PATH)
-    return _LOADED["default"]
+def shipped_model(matching: str = "mutual") -> ConfidenceModel | None:
+    """The shipped model for registrations on ``matching`` correspondences (loaded once), or
+    None when the package has none."""
+    if matching not in _LOADED:
+        _LOADED[matching] = ConfidenceModel.load(MODEL_PATHS[matching])
+    return _LOADED[matching]
 
 
 @dataclass
@@ -249,10 +253,11 @@ class Assessment:
 
 
 def assess(evidence: Evidence, voxel_size: float, model: ConfidenceModel | None = None,
-           min_inliers: int = 10) -> Assessment:
-    """The calibrated confidence of a registration (``model`` defaults to the shipped one; with
-    no model at all, the plain rule ``num_inliers >= min_inliers`` gives 0 or 1)."""
-    model = model or shipped_model()
+           min_inliers: int = 10, matching: str = "mutual") -> Assessment:
+    """The calibrated confidence of a registration (``model`` defaults to the shipped one of the
+    ``matching`` its correspondences came from; with no model at all, the plain rule
+    ``num_inliers >= min_inliers`` gives 0 or 1)."""
+    model = model or shipped_model(matching)
     e = evidence
     ratio = e.num_inliers / e.num_correspondences if e.num_correspondences else 0.0
     if model is None:

@@ -29,7 +29,7 @@ from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.io import validate_points
-from yoho.matching import mutual_nearest_neighbours
+from yoho.matching import match_descriptors
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
@@ -408,7 +408,7 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     their local origins) and assess it. ``sensed``: each cloud was taken from the origin of its
     frame (a scan, not a component's merged cloud), which the free-space evidence needs."""
     fa, fb = open_spilled(fa), open_spilled(fb)
-    corr = mutual_nearest_neighbours(fb["descriptors"], fa["descriptors"])
+    corr = match_descriptors(fb["descriptors"], fa["descriptors"], cfg.matching)
     nets = _networks(weights)
     verify = overlap_verifier(fb, fa, cfg)
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify)
@@ -417,7 +417,7 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     geometry = alignment_evidence(cb, ca, T, res.T_target_source if refine == "icp" else None,
                                   -origin_b if sensed else None, -origin_a if sensed else None)
     evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
-    verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers)
+    verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers, matching=cfg.matching)
     T = from_local_origins(T, origin_b, origin_a)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
                       verdict.confidence, verdict.confident, rmse, evidence.to_dict())

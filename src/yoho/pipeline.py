@@ -320,6 +320,7 @@ class YohoMethod:
         res, info = estimate(self.extractor.networks, source, target, corr, self.name,
                              self.config_.inlier_threshold, self.config_.iters, seed, verify)
         info["evidence"] = ransac_evidence(self.extractor.networks, source, target, corr, res, verify)
+        info["matching"] = self.config_.matching  # which confidence model judges it
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
 
@@ -376,8 +377,8 @@ class RegistrationResult:
 
 def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
              voxel_size: float | str = REFERENCE_VOXEL, iters: int | None = None, seed: int = 0,
-             num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp"
-             ) -> RegistrationResult:
+             num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp",
+             matching: str = "mutual") -> RegistrationResult:
     """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
 
     Args:
@@ -394,6 +395,10 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         seed: makes keypoint sampling and RANSAC reproducible.
         refine: "icp" (default): robust coarse-to-fine point-to-plane ICP (:mod:`yoho.icp`)
             on the voxelised clouds, from the RANSAC estimate; "none": the RANSAC estimate.
+        matching: the putative correspondences of the yoho methods (:data:`yoho.matching.MATCHINGS`):
+            "mutual" (default) or "union", every keypoint's nearest neighbour both ways, which
+            registers more pairs at about twice the estimation time; each has its own calibrated
+            confidence.
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
     """
@@ -402,6 +407,10 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     peer = method not in METHODS
     factory = method_factory(method) if peer else None  # an unknown name fails here
     check_refine(refine)
+    if matching not in MATCHINGS:
+        raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
+    if peer and matching != "mutual":
+        raise InputError(f"{method} makes its own correspondences; matching applies to the yoho methods")
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
         raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
     iters_or_own = {} if iters is None else {"iters": iters}
@@ -420,7 +429,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         res.T_target_source = from_local_origins(res.T_target_source, o_src, o_tgt)
         return res
     extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
-        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters))
+        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching))
     cfg = extractor.config
     t0 = time.perf_counter()
     src_f = extractor.extract(source, seed, "source")
@@ -445,7 +454,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     geometry = alignment_evidence(src_icp, tgt_icp, T, res.T_target_source if refine == "icp" else None,
                                   -o_src, -o_tgt)  # the sensors at the files' origins
     verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra, **geometry), cfg.voxel_size,
-                     min_inliers=cfg.min_inliers)
+                     min_inliers=cfg.min_inliers, matching=cfg.matching)
     conditioning = geometry["overlap_conditioning"]
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message

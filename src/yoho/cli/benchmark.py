@@ -6,14 +6,15 @@ import json
 import sys
 from pathlib import Path
 
-from yoho.cli.options import (add_method_options, add_parallel_options, add_refine_option, positive_float,
-                               positive_int)
+from yoho.cli.options import (add_matching_option, add_method_options, add_parallel_options, add_refine_option,
+                               positive_float, positive_int)
 from yoho.errors import InputError
 
 
 def _cmd_benchmark(args) -> int:
     from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
     from yoho.methods import make_method
+    from yoho.pipeline import METHODS
 
     if args.out:  # before any work: a long run must not end in a failed write
         from yoho.io import check_writable
@@ -23,8 +24,10 @@ def _cmd_benchmark(args) -> int:
         except OSError as exc:
             raise InputError(f"--out {args.out}: cannot create its folder ({exc})") from None
         check_writable(args.out, "--out")
+    if args.matching != "mutual" and args.method not in METHODS:
+        raise InputError(f"--matching: {args.method} makes its own correspondences; it applies to the yoho methods")
     method = make_method(args.method, iters=args.iters, num_keypoints=args.keypoints,
-                         weights=args.weights, voxel_size=args.voxel_size)
+                         weights=args.weights, voxel_size=args.voxel_size, matching=args.matching)
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE
     results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
                             rotated=args.rotated, seed=args.seed, cache_dir=cache,
@@ -55,6 +58,7 @@ def add_parser(sub) -> None:
                    help="the method's voxel size in metres (default: its own, 0.025 for yoho methods, "
                         "0.05 for fpfh-ransac and kiss-matcher)")
     p.add_argument("--keypoints", type=positive_int, default=5000, help="keypoints per fragment (yoho methods)")
+    add_matching_option(p)
     p.add_argument("--max-pairs", type=positive_int, default=None, help="first K pairs of each scene only")
     p.add_argument("--scenes", nargs="*", default=None, help="only these scene names")
     p.add_argument("--rotated", action="store_true", help="rotate every fragment randomly (seeded)")

@@ -91,6 +91,17 @@ def add_method_options(p) -> None:
     p.add_argument("--weights", default=None, help="weights .npz (default: the shipped ones)")
 
 
+def add_matching_option(p) -> None:
+    """The one ``--matching`` option of register and benchmark (merge keeps mutual: its joins
+    were measured with it)."""
+    from yoho.matching import MATCHINGS
+
+    p.add_argument("--matching", default="mutual", choices=MATCHINGS,
+                   help="putative correspondences of the yoho methods: mutual = keypoints that are each "
+                        "other's nearest descriptor (default); union = every keypoint's nearest neighbour "
+                        "both ways: more pairs registered, about twice the matching and RANSAC time")
+
+
 def add_picture_options(p) -> None:
     p.add_argument("--plot", default=None, help="write a PNG of the result (needs matplotlib, the plot extra)")
     p.add_argument("--show", action="store_true", help="open Open3D's interactive viewer (baselines extra)")

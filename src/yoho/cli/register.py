@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from yoho.cli.options import (add_method_options, add_picture_options, add_refine_option,
+from yoho.cli.options import (add_matching_option, add_method_options, add_picture_options, add_refine_option,
                                add_voxel_option, check_outputs, load_clouds, positive_int, show)
 
 
@@ -48,7 +48,7 @@ def _cmd_register(args) -> int:
     (source, target), voxel_size = load_clouds([args.source, args.target], args.voxel_size)
     res = register(source, target, method=args.method, voxel_size=voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
-                   weights=args.weights, refine=args.refine)
+                   weights=args.weights, refine=args.refine, matching=args.matching)
     _print_result(res, args.json)
     if res.message:
         print(f"warning: {res.message}", file=sys.stderr)
@@ -104,6 +104,7 @@ def add_parser(sub) -> None:
     add_method_options(p)
     add_voxel_option(p)
     p.add_argument("--keypoints", type=positive_int, default=5000)
+    add_matching_option(p)
     add_refine_option(p, "icp")
     p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
