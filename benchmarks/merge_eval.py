@@ -88,12 +88,15 @@ def load_kept_pairs(path: Path) -> list[PairRecord]:
 
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
-                join: bool = True):
+                join: bool = True, matching: str = "mutual"):
     """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
     registrations kept under ``pairs_dir`` (the component joins, ``join``, are made again from
     them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
-    registered here)."""
+    registered here). ``matching``: the registrations' correspondences; other than mutual, they
+    are kept in a sub-folder of ``pairs_dir`` named by it."""
     ids = ids if ids is not None else scene.fragment_ids()
+    if pairs_dir is not None and matching != "mutual":
+        pairs_dir = Path(pairs_dir) / matching
     ids = ids[:first] if first else ids
     clouds = [bench.load_fragment(scene, k) for k in ids]
     cached = kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine) if pairs_dir else None
@@ -103,11 +106,12 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
             with runner(workers) as run:
-                res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL), "yoho-o", weights, refine,
-                                      seed, solver, run=run)
+                res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL, matching=matching), "yoho-o",
+                                      weights, refine, seed, solver, run=run)
         registered = False
     else:
-        res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join)
+        res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join,
+                          matching=matching)
         registered = True
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)

@@ -47,6 +47,7 @@ from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
 from yoho.icp import prepare_icp_cloud
 from yoho.io import check_writable
+from yoho.matching import MATCHINGS
 from yoho.pipeline import REFERENCE_VOXEL
 from yoho.metrics import counts_for_registration_recall, information_is_scorable, is_registration_success
 
@@ -193,18 +194,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_merge_options(ap)
     ap.add_argument("--solver", default="irls")
+    ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
+                    help="the pairwise registrations' correspondences (the merge ships with mutual)")
     ap.add_argument("--pair-icp", action="store_true",
                     help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
     args = ap.parse_args(argv)
     benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
-    out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "scenes": {}}
+    out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching, "scenes": {}}
     t_all = time.perf_counter()
     for name in names:
         per_bench, ids = scene_parts(benches, name)
         weights = scene_weights(name, args.weights, args.data)
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
-            Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids)
+            Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching)
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)

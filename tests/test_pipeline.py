@@ -46,6 +46,10 @@ def test_union_matching_registers_with_more_correspondences_and_its_own_confiden
         register(example.source, example.target, matching="ratio")
     with pytest.raises(InputError, match="its own correspondences"):
         register(example.source, example.target, method="fpfh-ransac", matching="union")
+    from yoho.multiway import merge_scans
+
+    with pytest.raises(InputError, match="unknown matching 'ratio'"):
+        merge_scans([example.source, example.target], matching="ratio")
 
 
 def test_same_seed_same_result(example):

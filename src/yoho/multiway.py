@@ -29,7 +29,7 @@ from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.io import validate_points
-from yoho.matching import match_descriptors
+from yoho.matching import MATCHINGS, match_descriptors
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
@@ -214,7 +214,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 iters: int | None = None, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls", free_space: bool = True,
                 top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
-                workers: int = 1, scheduler: str | None = None) -> MergeResult:
+                workers: int = 1, scheduler: str | None = None, matching: str = "mutual") -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -235,6 +235,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         progress: show progress bars (features, pairs).
         workers, scheduler: run feature extraction and the pairwise registrations on local
             processes or on a Dask cluster (:mod:`yoho.parallel`); the result is the same.
+        matching: the pairwise registrations' correspondences (:data:`yoho.matching.MATCHINGS`),
+            each judged by its own confidence model. The merge's rules were measured with
+            "mutual" (the default, the only one the command line offers); "union" is for
+            benchmarks.
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -242,9 +246,12 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     check_merge_method(method)
     check_refine(refine)
     check_solver(solver)
+    if matching not in MATCHINGS:
+        raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
     clouds = [validate_points(c, f"scan {k}") for k, c in enumerate(clouds)]  # every scan, before any work
     voxel_size = resolve_voxel_size(voxel_size, clouds)
-    cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers)
+    cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers,
+                     matching=matching)
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
     bar = functools.partial(tqdm, disable=not progress)
     with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill, runner(workers, scheduler) as run:
