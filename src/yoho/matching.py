@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from yoho.errors import InputError
+
 
 def nearest_neighbours(queries: NDArray, database: NDArray, chunk: int = 2048
                        ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -33,6 +35,13 @@ MATCHINGS = ("mutual", "union")
 """The match sets :func:`match_descriptors` builds: "mutual" keeps a source keypoint and its
 nearest target when each is the other's nearest; "union" keeps every keypoint's nearest
 neighbour both ways (each source's nearest target, and each target's nearest source)."""
+
+
+def check_matching(matching: str) -> str:
+    """``matching`` itself, or an InputError naming the choices."""
+    if matching not in MATCHINGS:
+        raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
+    return matching
 
 
 def _nearest_both_ways(src: NDArray, tgt: NDArray, chunk: int
@@ -77,8 +86,7 @@ def match_descriptors(source_descriptors: NDArray, target_descriptors: NDArray,
         (K, 2) int64 array of [source index, target index]; mutual pairs sorted by source index,
         union ones as the N source rows followed by the extra target rows (by target index).
     """
-    if matching not in MATCHINGS:
-        raise ValueError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
+    check_matching(matching)
     if len(source_descriptors) == 0 or len(target_descriptors) == 0:
         return np.zeros((0, 2), dtype=np.int64)
     src = np.asarray(source_descriptors, dtype=np.float32)

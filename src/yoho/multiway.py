@@ -29,7 +29,7 @@ from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
 from yoho.io import validate_points
-from yoho.matching import MATCHINGS, match_descriptors
+from yoho.matching import check_matching, match_descriptors
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
@@ -246,8 +246,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     check_merge_method(method)
     check_refine(refine)
     check_solver(solver)
-    if matching not in MATCHINGS:
-        raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
+    check_matching(matching)
     clouds = [validate_points(c, f"scan {k}") for k, c in enumerate(clouds)]  # every scan, before any work
     voxel_size = resolve_voxel_size(voxel_size, clouds)
     cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers,

@@ -25,7 +25,7 @@ from yoho.geometry import quaternion_to_matrix, rotation_error_deg
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
                       prepare_icp_cloud)
 from yoho.io import validate_points
-from yoho.matching import MATCHINGS, match_descriptors
+from yoho.matching import check_matching, match_descriptors
 from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
 from yoho.pointops import auto_voxel_size, bounding_extent, from_local_origins, local_origin, voxel_downsample
@@ -286,8 +286,7 @@ class YohoMethod:
 
     def __init__(self, variant: str = "yoho-o", iters: int = 1000, num_keypoints: int = 5000,
                  weights: str | None = None, voxel_size: float = REFERENCE_VOXEL, matching: str = "mutual"):
-        if matching not in MATCHINGS:
-            raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
+        check_matching(matching)
         self.name = variant
         self.weights = weights
         self.extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
@@ -336,7 +335,7 @@ class RegistrationResult:
     Attributes:
         T_target_source: (4, 4) maps source points into the target frame.
         num_inliers: correspondences within the inlier threshold of the RANSAC estimate.
-        num_correspondences: putative (mutual nearest neighbour) correspondences.
+        num_correspondences: putative correspondences (nearest descriptors, of ``matching``).
         inlier_ratio: num_inliers / num_correspondences.
         confidence: estimated probability in [0, 1] that T is correct (:mod:`yoho.confidence`).
         confident: confidence >= 0.5; when False, ``message`` says why.
@@ -407,8 +406,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     peer = method not in METHODS
     factory = method_factory(method) if peer else None  # an unknown name fails here
     check_refine(refine)
-    if matching not in MATCHINGS:
-        raise InputError(f"unknown matching {matching!r}; choose from {', '.join(MATCHINGS)}")
+    check_matching(matching)
     if peer and matching != "mutual":
         raise InputError(f"{method} makes its own correspondences; matching applies to the yoho methods")
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
