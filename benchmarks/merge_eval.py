@@ -69,20 +69,21 @@ def kept_pairs_path(pairs_dir: Path, scene: str, ids: list[int], weights: str | 
     return Path(pairs_dir) / f"{scene}.{_pairs_key(scene, ids, weights, seed, refine)}.json"
 
 
-def reassess(pairs: list[PairRecord], model=None) -> None:
+def reassess(pairs: list[PairRecord], model=None, matching: str = "mutual") -> None:
     """Set each registration's confidence from the evidence it kept, by ``model`` (default: the
-    confidence model installed now)."""
+    confidence model installed now for registrations of ``matching``)."""
     for p in pairs:
         if p.evidence:
-            verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL, model)
+            verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL, model, matching=matching)
             p.confidence, p.confident = verdict.confidence, verdict.confident
 
 
-def load_kept_pairs(path: Path) -> list[PairRecord]:
+def load_kept_pairs(path: Path, matching: str = "mutual") -> list[PairRecord]:
     """The kept registrations at ``path`` of the first two rounds (the component joins are made
-    again, from today's components), with today's confidence (:func:`reassess`)."""
+    again, from today's components), with today's confidence for their ``matching``
+    (:func:`reassess`)."""
     pairs = [p for p in (PairRecord.from_dict(d) for d in json.loads(Path(path).read_text())["pairs"]) if p.round < 2]
-    reassess(pairs)
+    reassess(pairs, matching=matching)
     return pairs
 
 
@@ -102,7 +103,7 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     cached = kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine) if pairs_dir else None
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
-        pairs = load_kept_pairs(cached)
+        pairs = load_kept_pairs(cached, matching)
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
             with runner(workers) as run:

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
         scene = per_bench[BENCHMARKS[0]]
         res, ids, _, seconds, _ = merge_scene(bench, scene, 0, scene_weights(name, args.weights, args.data), args.seed,
                                               "irls", Path(args.pairs_dir) if args.pairs_dir else None,
-                                              args.workers, ids=ids)
+                                              args.workers, ids=ids, matching=args.matching)
         truth = [bench.fragment_pose(scene, k) for k in ids]
         joins = judge_joins(res, truth)
         wrong = wrong_placements(res, truth)

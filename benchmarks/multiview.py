@@ -141,6 +141,9 @@ def add_merge_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--pairs-dir", default=None, help="keep and reuse the pairwise registrations here")
+    ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
+                    help="the pairwise registrations' correspondences (the merge ships with mutual; others "
+                         "are kept under PAIRS_DIR/MATCHING)")
     ap.add_argument("--out", required=True)
 
 
@@ -194,8 +197,6 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_merge_options(ap)
     ap.add_argument("--solver", default="irls")
-    ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
-                    help="the pairwise registrations' correspondences (the merge ships with mutual)")
     ap.add_argument("--pair-icp", action="store_true",
                     help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
     args = ap.parse_args(argv)
