@@ -125,3 +125,21 @@ def test_a_rescan_is_merged_by_the_fold_model_that_held_out_its_source_scene(tmp
     assert multiview.scene_weights("kitchen.rescan0", None, str(tmp_path)) == str(folds / "kitchen.npz")
     assert multiview.scene_weights("procedural-room-000", None, str(tmp_path)) is None  # the shipped weights
     assert multiview.scene_weights("kitchen.rescan0", "mine.npz", str(tmp_path)) == "mine.npz"
+
+
+def test_kept_registrations_are_rejudged_by_the_confidence_of_their_matching(tmp_path):
+    """A cached union registration gets the union model's confidence back, not the mutual one's."""
+    import merge_eval
+    from yoho.confidence import Evidence, assess
+    from yoho.multiway import PairRecord
+
+    ev = Evidence(num_inliers=300, num_correspondences=6000, icp_fitness=0.6, icp_rmse=0.01, overlap=0.5,
+                  inlier_spread=0.5, runner_up=40, rotation_agreement=0.75)
+    record = PairRecord(0, 1, np.eye(4), 300, 0.05, 0.6, 0.0, False, 0.01, ev.to_dict())
+    path = tmp_path / "kept.json"
+    path.write_text(json.dumps({"pairs": [record.to_dict()]}))
+    union = merge_eval.load_kept_pairs(path, "union")[0]
+    mutual = merge_eval.load_kept_pairs(path)[0]
+    assert union.confidence == pytest.approx(assess(ev, 0.025, matching="union").confidence)
+    assert mutual.confidence == pytest.approx(assess(ev, 0.025).confidence)
+    assert union.confidence != mutual.confidence
