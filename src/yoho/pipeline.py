@@ -38,6 +38,15 @@ METHODS = ("yoho-o", "yoho-c", "yoho-ransac")
 MIN_KEYPOINTS = 20
 
 
+def check_matching_for(method: str, matching: str) -> str:
+    """``matching`` itself, or an InputError: not one of :data:`yoho.matching.MATCHINGS`, or
+    other than mutual for a peer method, which makes its own correspondences."""
+    check_matching(matching)
+    if method not in METHODS and matching != "mutual":
+        raise InputError(f"{method} makes its own correspondences; --matching applies to the yoho methods")
+    return matching
+
+
 @dataclass(frozen=True)
 class YohoConfig:
     """Settings of the YOHO pipeline (lengths in the data's units, metres by default)."""
@@ -396,7 +405,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
             on the voxelised clouds, from the RANSAC estimate; "none": the RANSAC estimate.
         matching: the putative correspondences of the yoho methods (:data:`yoho.matching.MATCHINGS`):
             "mutual" (default) or "union", every keypoint's nearest neighbour both ways, which
-            registers more pairs at about twice the estimation time; each has its own calibrated
+            registers more pairs at 1.35-2 times the estimation time; each has its own calibrated
             confidence.
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
@@ -406,9 +415,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     peer = method not in METHODS
     factory = method_factory(method) if peer else None  # an unknown name fails here
     check_refine(refine)
-    check_matching(matching)
-    if peer and matching != "mutual":
-        raise InputError(f"{method} makes its own correspondences; matching applies to the yoho methods")
+    check_matching_for(method, matching)
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
         raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
     iters_or_own = {} if iters is None else {"iters": iters}

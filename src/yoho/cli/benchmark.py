@@ -14,7 +14,7 @@ from yoho.errors import InputError
 def _cmd_benchmark(args) -> int:
     from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
     from yoho.methods import make_method
-    from yoho.pipeline import METHODS
+    from yoho.pipeline import check_matching_for
 
     if args.out:  # before any work: a long run must not end in a failed write
         from yoho.io import check_writable
@@ -24,8 +24,7 @@ def _cmd_benchmark(args) -> int:
         except OSError as exc:
             raise InputError(f"--out {args.out}: cannot create its folder ({exc})") from None
         check_writable(args.out, "--out")
-    if args.matching != "mutual" and args.method not in METHODS:
-        raise InputError(f"--matching: {args.method} makes its own correspondences; it applies to the yoho methods")
+    check_matching_for(args.method, args.matching)
     method = make_method(args.method, iters=args.iters, num_keypoints=args.keypoints,
                          weights=args.weights, voxel_size=args.voxel_size, matching=args.matching)
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE

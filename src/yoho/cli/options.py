@@ -99,7 +99,7 @@ def add_matching_option(p) -> None:
     p.add_argument("--matching", default="mutual", choices=MATCHINGS,
                    help="putative correspondences of the yoho methods: mutual = keypoints that are each "
                         "other's nearest descriptor (default); union = every keypoint's nearest neighbour "
-                        "both ways: more pairs registered, about twice the matching and RANSAC time")
+                        "both ways: more pairs registered, 1.35-2 times the matching and RANSAC time")
 
 
 def add_picture_options(p) -> None:
