@@ -272,7 +272,8 @@ def test_make_scenes_and_train_refuse_bad_folders_in_one_line(tmp_path, capsys):
 def test_train_passes_the_schedule_and_the_generated_pair_cap_to_the_trainer(tmp_path, monkeypatch, capsys):
     """``--decay-every`` and ``--generated-pairs-per-scene`` reach ``TrainConfig`` (a recipe of
     benchmarks/recipes.json is a yoho train command), their defaults leave TrainConfig's (the
-    more-pairs recipe's), and a rate that never halves is refused by argparse."""
+    more-pairs recipe's), one decay a stage reaches each stage, and a rate that never halves, or
+    two decays for three stages, are refused."""
     pytest.importorskip("torch")
     import yoho.train.trainer as trainer
     from yoho.cli import main
@@ -285,14 +286,22 @@ def test_train_passes_the_schedule_and_the_generated_pair_cap_to_the_trainer(tmp
     assert main(base + ["--generated", str(tmp_path / "scenes"), "--generated-pairs-per-scene", "24",
                         "--decay-every", "1.0", "--epochs", "2", "2", "2"]) == 0
     assert main(base + ["--lr", "5e-4", "5e-4", "2e-3", "--descriptor-loss", "triplet"]) == 0
-    default, long, triplet = seen
+    assert main(base + ["--decay-every", "1.0", "2.0", "1.0", "--epochs", "2", "8", "2"]) == 0
+    default, long, triplet, per_stage = seen
     assert (default.decay_every, default.generated_pairs_per_scene) == (trainer.TrainConfig.decay_every, 0)
     assert (default.lr, default.descriptor_loss) == (trainer.TrainConfig.lr, "paper")
     assert (long.decay_every, long.generated_pairs_per_scene, long.epochs) == (1.0, 24, (2, 2, 2))
     assert (triplet.lr, triplet.descriptor_loss) == ((5e-4, 5e-4, 2e-3), "triplet")
+    assert (per_stage.decay_every, per_stage.epochs) == ((1.0, 2.0, 1.0), (2, 8, 2))
+    assert [trainer.stage_decay(per_stage.decay_every, s) for s in range(3)] == [1.0, 2.0, 1.0]
+    assert [trainer.stage_decay(long.decay_every, s) for s in range(3)] == [1.0, 1.0, 1.0]
     with pytest.raises(SystemExit):
         main(base + ["--decay-every", "0"])
     assert "must be a positive number" in capsys.readouterr().err
+    assert main(base + ["--decay-every", "1.0", "2.0"]) == 2
+    assert "--decay-every takes one value or three" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="decay_every"):
+        trainer.TrainConfig(data_root="", out="", decay_every=[1.0, -2.0, 1.0])
 
 
 def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):

@@ -41,7 +41,11 @@ def _cmd_train(args) -> int:
     if args.patches_per_pair:
         cfg.patches_per_pair = args.patches_per_pair
     if args.decay_every:
-        cfg.decay_every = args.decay_every
+        if len(args.decay_every) not in (1, 3):
+            raise InputError(f"--decay-every takes one value or three (backbone, embedder, regressor), "
+                             f"got {len(args.decay_every)}")
+        # one value stays a number, so that a recipe of one value keeps its hash
+        cfg.decay_every = args.decay_every[0] if len(args.decay_every) == 1 else tuple(args.decay_every)
     if args.lr:
         cfg.lr = tuple(args.lr)
     if args.generated_pairs_per_scene:
@@ -106,9 +110,9 @@ def add_parser(sub) -> None:
                    help="epochs per stage (default: 1 1 1; the shipped recipe trains 2 2 2)")
     p.add_argument("--patches-per-pair", type=positive_int, default=None,
                    help="patch pairs drawn from each fragment pair (default: 384, the shipped recipe's)")
-    p.add_argument("--decay-every", type=positive_float, default=None, metavar="EPOCHS",
-                   help="the learning rate halves this often, in epochs of its stage (default: 0.5; the "
-                        "shipped recipe halves it every 1.0)")
+    p.add_argument("--decay-every", type=positive_float, nargs="+", default=None, metavar="EPOCHS",
+                   help="the learning rate halves this often, in epochs of its stage: one value, or three "
+                        "(backbone, embedder, regressor) (default: 0.5; the shipped recipe halves it every 1.0)")
     p.add_argument("--generated", default=None,
                    help="a yoho make-scenes folder whose scenes join the training pairs")
     p.add_argument("--generated-pairs-per-scene", type=positive_int, default=None, metavar="N",

@@ -77,8 +77,9 @@ class TrainConfig:
     epochs: tuple[int, int, int] = (1, 1, 1)
     batch_size: int = 128
     lr: tuple[float, float, float] = (2e-3, 2e-3, 2e-3)
-    # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs; here 3x larger epochs)
-    decay_every: float = 0.5
+    # epochs; the rate halves this often (paper: x0.5 every 1.8-3 epochs; here 3x larger epochs):
+    # one value for every stage, or three (backbone, embedder, regressor)
+    decay_every: float | tuple[float, float, float] = 0.5
     seed: int = 0
     quick: bool = False
     use_rgbd: bool = True
@@ -97,9 +98,20 @@ class TrainConfig:
         if unknown or not self.generated_kinds:
             raise ValueError(f"generated_kinds must be some of {', '.join(GENERATED_KINDS)}, got "
                              f"{', '.join(self.generated_kinds) or 'none'}")
+        stage_decay(self.decay_every, 0)  # a bad schedule fails here, before the work
         if not self.max_icp_shift >= 0:
             raise ValueError(f"max_icp_shift must be >= 0 metres, got {self.max_icp_shift}")
         check_arch(self.arch)
+
+
+def stage_decay(decay_every, stage: int) -> float:
+    """The epochs between halvings of the rate in ``stage`` (0 backbone, 1 embedder, 2
+    regressor) from ``TrainConfig.decay_every``: one number for every stage, or one a stage.
+    ValueError for a count other than 1 or 3, or a value that is not > 0."""
+    values = list(decay_every) if isinstance(decay_every, (list, tuple)) else [decay_every]
+    if len(values) not in (1, 3) or not all(isinstance(v, (int, float)) and v > 0 for v in values):
+        raise ValueError(f"decay_every must be one number of epochs > 0, or three (one a stage), got {decay_every!r}")
+    return float(values[0] if len(values) == 1 else values[stage])
 
 
 # What an ``arch`` override may set: counts (>= 1, or >= 0 where 0 switches a part off) and
@@ -545,7 +557,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
             other.requires_grad_(other is module)
         opt = torch.optim.Adam(module.parameters(), lr=cfg.lr[stage])
         sched = torch.optim.lr_scheduler.StepLR(
-            opt, step_size=max(1, int(cfg.decay_every * steps_per_epoch)), gamma=0.5)
+            opt, step_size=max(1, int(stage_decay(cfg.decay_every, stage) * steps_per_epoch)), gamma=0.5)
         first_epoch = 0
         if saved is not None and stage == done[0] and done[1] > 0:  # resumed inside this stage
             opt.load_state_dict(saved["optimizer"])
