@@ -304,13 +304,49 @@ def test_train_passes_the_schedule_and_the_generated_pair_cap_to_the_trainer(tmp
         trainer.TrainConfig(data_root="", out="", decay_every=[1.0, -2.0, 1.0])
 
 
+def test_a_stage_under_way_may_be_cut_short_on_resuming(tmp_path):
+    """A training of 2 embedder epochs stopped after its first, resumed as a training of 1 (the
+    output moved), writes the weights of a 1-epoch training run through: the epochs before the
+    stop are the same in both. Changing a finished stage's epochs, or any other setting, is
+    refused."""
+    pytest.importorskip("torch")
+    import shutil
+
+    from yoho.train.trainer import TrainConfig, continuation_change, resume_path, train
+
+    data = tmp_path / "data"
+    make_tiny_benchmark(data)
+
+    def config(name, epochs, **kw):
+        return TrainConfig(data_root=str(data), out=str(tmp_path / name), epochs=epochs, patches_per_pair=8,
+                           val_patches_per_pair=8, batch_size=4, use_rgbd=False, use_bunny=False, **kw)
+
+    short = train(config("short.npz", (1, 1, 1)), lambda m: None)
+    for _ in range(2):  # backbone epoch 1, embedder epoch 1 of 2
+        train(config("long.npz", (1, 2, 1)), lambda m: None, resume=True, time_limit_s=0.0)
+    shutil.copy(resume_path(tmp_path / "long.npz"), resume_path(tmp_path / "cut.npz"))
+    said = []
+    cut = train(config("cut.npz", (1, 1, 1)), said.append, resume=True)
+    assert any("epochs a stage [1, 2, 1] -> [1, 1, 1]" in m for m in said)
+    assert [h["loss"] for h in cut["history"]] == [h["loss"] for h in short["history"]]
+    with np.load(tmp_path / "short.npz") as a, np.load(tmp_path / "cut.npz") as b:
+        assert all(np.array_equal(a[k], b[k]) for k in a.files if k != "config")
+    base = {"epochs": [1, 2, 1], "lr": [1e-3, 1e-3, 1e-3], "out": "a.npz"}
+    assert continuation_change(base, {**base, "out": "b.npz"}, (1, 1)) == ""
+    assert continuation_change(base, {**base, "epochs": [1, 4, 3]}, (1, 1))
+    assert continuation_change(base, {**base, "epochs": [2, 2, 1]}, (1, 1)) is None  # a finished stage
+    assert continuation_change(base, {**base, "epochs": [1, 1, 1]}, (1, 2)) is None  # fewer than were run
+    assert continuation_change(base, {**base, "lr": [1e-3, 5e-4, 1e-3]}, (1, 1)) is None
+
+
 def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
     """A training stopped after every epoch (a time limit of 0 s: inside the first stage, then
     at a stage's end) and resumed from its state writes the same weights as one that ran
-    through; a missing init checkpoint, an unwritable output and no training pairs fail
+    through; the weights of a state exported part-way hold the stages trained so far; a missing init checkpoint, an unwritable output and no training pairs fail
     before any work."""
     pytest.importorskip("torch")
-    from yoho.train.trainer import TrainConfig, resume_path, train
+    from yoho.nn import YohoNetworks
+    from yoho.train.trainer import TrainConfig, export_state, resume_path, train
 
     data = tmp_path / "data"
     make_tiny_benchmark(data)
@@ -326,10 +362,20 @@ def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
     for epochs_done in (2, 3):
         part = train(config("parts.npz"), lambda m: None, resume=True, time_limit_s=0.0)
         assert part["stopped"] and len(part["history"]) == epochs_done
+    # the weights of the state after the embedder's epoch: its stages as the finished run has
+    # them, the regressor untrained
+    meta = export_state(resume_path(tmp_path / "parts.npz"), tmp_path / "after_embedder.npz")
+    assert meta["stopped_after"] == {"stage": "embedder", "epoch": 1} and len(meta["history"]) == 3
     rest = train(config("parts.npz"), lambda m: None, resume=True)
     assert [h["loss"] for h in rest["history"]] == [h["loss"] for h in whole["history"]]
     with np.load(tmp_path / "whole.npz") as a, np.load(tmp_path / "parts.npz") as b:
         assert all(np.array_equal(a[k], b[k]) for k in a.files if k != "config")
+    with np.load(tmp_path / "whole.npz") as a, np.load(tmp_path / "after_embedder.npz") as b:
+        assert set(a.files) == set(b.files)
+        trained = [k for k in a.files if k.startswith(("backbone.", "embedder."))]
+        assert trained and all(np.array_equal(a[k], b[k]) for k in trained)
+        assert not all(np.array_equal(a[k], b[k]) for k in a.files if k.startswith("regressor"))
+    assert YohoNetworks.load(tmp_path / "after_embedder.npz").config["stopped_after"]["stage"] == "embedder"
     assert not resume_path(tmp_path / "parts.npz").exists()
     with pytest.raises(SystemExit, match="init checkpoint"):
         train(config("x.npz", init=str(tmp_path / "missing.pt")), lambda m: None)

@@ -483,6 +483,50 @@ def check_init(cfg: TrainConfig) -> None:
         raise SystemExit(f"yoho train: init checkpoint {cfg.init} not found (a .pt written beside a trained .npz)")
 
 
+def continuation_change(saved: dict, config: dict, done) -> str | None:
+    """Whether a training of ``config`` may continue from a state saved by a training of
+    ``saved`` (both as :func:`train` records them) after ``done`` = (stage, epochs of it): ""
+    for the same training, a sentence naming the change when only the epochs of the stage under
+    way or of later stages differ (a stage stopped early or run longer: the epochs before
+    ``done`` are the same in both), None otherwise. The output path may differ (a state moved
+    beside other weights)."""
+    stage, epochs_done = done
+    rest = [k for k in set(saved) | set(config) if k not in ("out", "epochs")]
+    if any(saved.get(k) != config.get(k) for k in rest):
+        return None
+    old, new = list(saved["epochs"]), list(config["epochs"])
+    if old[:stage] != new[:stage] or (stage < len(new) and new[stage] < epochs_done):
+        return None
+    return "" if old == new else f"epochs a stage {old} -> {new} (after stage {stage + 1} epoch {epochs_done})"
+
+
+def model_arch(cfg: TrainConfig) -> dict:
+    """The network's shape (:class:`yoho.train.models.YohoModel`'s ``arch``) that ``cfg`` trains."""
+    patch = PatchConfig(**cfg.patch)
+    return {**DEFAULT_ARCH, **cfg.arch, "bin_features": patch.bin_features, "patch": asdict(patch)}
+
+
+def export_state(state: str | Path, out: str | Path) -> dict:
+    """Write the numpy weights (as :class:`yoho.nn.YohoNetworks` reads them) of a training
+    stopped part-way, from its state after an epoch (:func:`resume_path`; a copy of it taken
+    after epoch k gives the model of epoch k). The stages not trained yet keep their initial
+    weights: stopped inside the embedder stage, the descriptors and YOHO-C are those of that
+    schedule, YOHO-O's regressor is untrained. Returns the metadata written into the weights:
+    the training's configuration, its history so far and ``stopped_after``, the
+    ``{"stage", "epoch"}`` (1-based) of the last epoch trained."""
+    saved = torch.load(state, map_location="cpu", weights_only=False)
+    cfg = TrainConfig(**saved["train_config"])
+    model = YohoModel(model_arch(cfg))
+    model.load_state_dict(saved["model"])
+    model.eval()
+    last = saved["history"][-1]
+    meta = {"tag": f"yoho-pn-seed{cfg.seed}-stopped-{last['stage']}-{last['epoch']}",
+            "train_config": saved["train_config"], "history": saved["history"],
+            "stopped_after": {"stage": last["stage"], "epoch": last["epoch"]}}
+    export_weights(model, out, meta)
+    return meta
+
+
 def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float | None = None) -> dict:
     """Run all three stages and export numpy weights to ``cfg.out`` and the model's checkpoint
     beside it (:func:`checkpoint_path`); returns the log.
@@ -509,9 +553,12 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
     saved = None
     if resume and resume_path(cfg.out).exists():
         saved = torch.load(resume_path(cfg.out), map_location="cpu", weights_only=False)
-        if saved["train_config"] != config:
+        changed = continuation_change(saved["train_config"], config, saved["done"])
+        if changed is None:
             raise SystemExit(f"yoho train: {resume_path(cfg.out)} belongs to another training configuration; "
                              "remove it to start again")
+        if changed:
+            log(f"resumed with {changed}")
     elif resume:
         log(f"no saved state at {resume_path(cfg.out)}: starting from the beginning")
     train_pairs, val_pairs = _collect_pairs(cfg, log)
@@ -528,8 +575,7 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
     seen_data = _tensors(sample_patch_pairs(seen, val_per_pair, ycfg, seen_rng, cfg.keypoint_jitter))
     log(f"patch pairs: {len(train_data['g'])} train, {len(val_data['g'])} validation, "
         f"{len(seen_data['g'])} fresh of training pairs ({time.time() - t_start:.0f} s)")
-    arch = {**DEFAULT_ARCH, **cfg.arch, "bin_features": patch.bin_features, "patch": asdict(patch)}
-    model = YohoModel(arch)
+    model = YohoModel(model_arch(cfg))
     if cfg.init:
         load_init(model, cfg.init)
         log(f"started from {cfg.init}")
