@@ -130,7 +130,8 @@ def add_parser(sub) -> None:
     p.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
                    help="stop after the first epoch that ends past this many minutes; --resume continues")
     p.add_argument("--resume", action="store_true",
-                   help="continue a stopped training from the state beside --out (OUT.resume.pt)")
+                   help="continue a stopped training from the state beside --out (OUT.resume.pt); the "
+                        "epochs of the stage under way, and of later ones, may differ from the stopped run's")
     p.add_argument("--lr", type=positive_float, nargs=3, default=None, metavar=("BACKBONE", "EMBEDDER", "REGRESSOR"),
                    help="Adam's starting rate of each stage (default 2e-3 2e-3 2e-3)")
     p.add_argument("--descriptor-loss", choices=DESCRIPTOR_LOSSES, default="paper",

@@ -533,7 +533,9 @@ def train(cfg: TrainConfig, log=print, resume: bool = False, time_limit_s: float
 
     After every epoch the state (model, optimiser, schedule, history) goes to
     :func:`resume_path`; with ``resume`` a training continues from there, with the same result
-    as an uninterrupted one (the patch pairs are drawn again from the same seeds). With
+    as an uninterrupted one (the patch pairs are drawn again from the same seeds); the epochs of
+    the stage under way and of later stages may differ from the stopped run's
+    (:func:`continuation_change`). With
     ``time_limit_s`` it stops after the first epoch that ends past that many seconds and
     returns ``{"stopped": True, ...}``: one part of a long (pre-)training.
     """
