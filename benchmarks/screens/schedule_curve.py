@@ -8,9 +8,11 @@ FMR, IR, RR and the median count of correct mutual matches, beside the held-out 
 training logged at that epoch.
 
     python benchmarks/screens/schedule_curve.py --data ../shared/data/3dmatch_test_predator \\
-        --scene 7-scenes-redkitchen --states /tmp/snap/state_1_4.pt /tmp/snap/state_1_8.pt \\
+        --scene 7-scenes-redkitchen --states STATE_AFTER_2 STATE_AFTER_6 \\
         --weights benchmarks/weights/folds/0502bb83c7e6/7-scenes-redkitchen.npz --workers 2 \\
         --out benchmarks/screens/results/schedule_curve_kitchen.json
+
+(STATE_AFTER_K: a copy of the training's SCENE.resume.pt taken as its epoch K ended.)
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: com
 from common import write_report  # noqa: E402
 from screens.compare import correct_matches_median  # noqa: E402
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark
+from yoho.errors import InputError
+from yoho.io import check_writable
 from yoho.methods import make_method
 from yoho.nn import YohoNetworks
 
@@ -58,6 +62,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not args.states and not args.weights:
         ap.error("give --states or --weights")
+    missing = [f for f in [*args.states, *args.weights] if not Path(f).is_file()]
+    if missing:
+        ap.error(f"not found: {', '.join(missing)}")
+    try:  # before any work: the scoring takes minutes a model
+        check_writable(args.out, "--out", make_parent=True)
+    except InputError as exc:
+        ap.error(str(exc))
     from yoho.train.trainer import export_state
 
     rows = []
