@@ -8,8 +8,10 @@ gt.info <= 0.2 m, pairs with j - i > 1). A pair with an unplaced scan, or with i
 components, fails. Reported per scene and as the mean over scenes: RR of both benchmarks, the
 pairs lost to an unplaced or split scan, the fraction of scans placed (in the scene, and in
 any component), the scans placed wrong (more than 15 degrees or 0.5 m from their recorded
-pose relative to their component's first scan), the rotation and translation error ECDF of
-the RR pairs, time and peak memory,
+pose relative to their component's first scan), the strongest refused join between every two
+groups left apart, each judged right or wrong by the recorded poses (``joins_refused``: what
+the merge's rules cost and saved), the rotation and translation error ECDF of the RR pairs, time
+and peak memory,
 and the same for the first round of registrations alone (the merge before scans left outside
 get more candidates: ``first_round``) and for all pairwise registrations without the component
 joins (``before_joins``: :func:`yoho.multiway.join_components`);
@@ -127,6 +129,21 @@ def wrong_placements(result, truth: list) -> list[tuple[int, float, float]] | No
     return wrong
 
 
+def refusal_row(r: dict, ids: list[int], truth: dict) -> dict:
+    """A refused join of the merge (``MergeResult.refused``) by fragment ids, with its reason and
+    evidence, and how far its proposed placement lies from the recorded poses: ``wrong`` as
+    :func:`merge_eval.is_wrong` judges a placement (None without a recorded pose). Refusals
+    that would have been right are what stricter rules cost; wrong ones are what they saved."""
+    a, b = ids[r["root_a"]], ids[r["root_b"]]
+    row = {"group_a": [ids[k] for k in r["cluster_a"]], "group_b": [ids[k] for k in r["cluster_b"]],
+           "reason": r["reason"], "strongest": r["strongest"], "evidence": r["held"], "against": r["against"],
+           "free_space_conflict": r["conflict"]}
+    if truth.get(a) is None or truth.get(b) is None:
+        return {**row, "wrong": None}
+    rre, rte = transform_errors(np.array(r["T_root_a_root_b"]), invert_transform(truth[a]) @ truth[b])
+    return {**row, "RRE_deg": float(rre), "RTE_m": float(rte), "wrong": is_wrong(rre, rte)}
+
+
 def placed_wrong(result, truth: list) -> int | None:
     """How many placed scans :func:`wrong_placements` finds (None without a recorded pose)."""
     wrong = wrong_placements(result, truth)
@@ -238,6 +255,7 @@ def main(argv=None) -> int:
                             dict(zip(("RRE_deg", "RTE_m"), transform_errors(  # fragments' recorded poses
                                 p.T_a_b, invert_transform(truth[ids[p.a]]) @ truth[ids[p.b]]))))} for p in joins]
         row["n_pairs_registered"] = len(res.pairs) - len(joins)
+        row["joins_refused"] = [refusal_row(r, ids, truth) for r in res.refused]
         for b, scene in per_bench.items():
             one = type(benches[b])(benches[b].root, b, [scene])
             row[b] = score_pairs(res, ids, one, icp_cloud if args.pair_icp else None)
@@ -245,7 +263,9 @@ def main(argv=None) -> int:
             row["before_joins"][b] = {k: v for k, v in score_pairs(before, ids, one).items() if k != "pairs"}
         out["scenes"][name] = row
         print(f"{name[:40]:40s} {len(ids):3d} fragments, {row['placed_in_scene']:.2f} placed in the scene "
-              f"({row['components']} components, {row['placed_wrong']} placed wrong): "
+              f"({row['components']} components, {row['placed_wrong']} placed wrong; refused joins: "
+              f"{sum(r['wrong'] is False for r in row['joins_refused'])} right, "
+              f"{sum(r['wrong'] is True for r in row['joins_refused'])} wrong): "
               f"RR 3DMatch {row['3DMatch']['RR']:.3f} (lost "
               f"{row['3DMatch']['lost_unplaced']} + {row['3DMatch']['lost_split']} of {row['3DMatch']['n_rr_pairs']}), "
               f"3DLoMatch {row.get('3DLoMatch', {}).get('RR', float('nan')):.3f}; {seconds:.0f} s; first round alone "

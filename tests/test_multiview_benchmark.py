@@ -143,3 +143,22 @@ def test_kept_registrations_are_rejudged_by_the_confidence_of_their_matching(tmp
     assert union.confidence == pytest.approx(assess(ev, 0.025, matching="union").confidence)
     assert mutual.confidence == pytest.approx(assess(ev, 0.025).confidence)
     assert union.confidence != mutual.confidence
+
+
+def test_a_refused_join_is_judged_by_the_recorded_poses():
+    """``refusal_row`` maps a refused join to fragment ids and says whether its proposed
+    placement (root_b in root_a's frame) would have put the group wrong."""
+    from yoho.geometry import make_transform
+    from scipy.spatial.transform import Rotation
+
+    truth = {10: np.eye(4), 20: make_transform(np.eye(3), [1.0, 0.0, 0.0]), 30: None}
+    ids = [10, 20, 30]
+    base = {"cluster_a": [0], "cluster_b": [1], "reason": "r", "strongest": 0.9, "held": 2.2, "against": 1.7,
+            "conflict": None, "root_a": 0, "root_b": 1}
+    right = multiview.refusal_row({**base, "T_root_a_root_b": truth[20].tolist()}, ids, truth)
+    assert right["wrong"] is False and right["group_a"] == [10] and right["group_b"] == [20]
+    turned = make_transform(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [1.0, 0.0, 0.0])
+    assert multiview.refusal_row({**base, "T_root_a_root_b": turned.tolist()}, ids, truth)["wrong"] is True
+    unknown = multiview.refusal_row({**base, "root_b": 2, "cluster_b": [2], "T_root_a_root_b": np.eye(4).tolist()},
+                                    ids, truth)
+    assert unknown["wrong"] is None and unknown["group_b"] == [30]

@@ -247,6 +247,33 @@ def test_merge_places_the_largest_component_and_lists_the_rest(rng):
         assert rre < 1.0 and rte < 0.03
 
 
+def test_a_group_left_apart_says_which_join_was_refused_and_why(rng):
+    """Two groups of three scans, each registered rightly within (0.97), and between them one
+    right registration (0.90) and one turned (0.85): the second group stays a further
+    component, and both the reason of its scans and poses.json's ``joins_refused`` say that one
+    registration stood against another."""
+    from yoho.cli.merge import poses_document
+    from yoho.geometry import make_transform, random_rotations
+    from yoho.multiway import PairRecord, place_scans
+
+    poses, clouds = _room_scans(n=6, step=0.3)
+    within = {(0, 1), (0, 2), (1, 2), (3, 4), (3, 5), (4, 5)}
+    records = [PairRecord(r.a, r.b, r.T_a_b, r.num_inliers, r.inlier_ratio, r.icp_fitness,
+                          0.90 if (r.a, r.b) == (2, 3) else 0.97, True, r.icp_rmse)
+               for r in _true_records(poses, 6, rng) if (r.a, r.b) in within | {(2, 3)}]
+    records.append(PairRecord(0, 5, make_transform(random_rotations(1, rng)[0], rng.uniform(-1, 1, 3)), 60, 0.1, 0.5,
+                              0.85, True, 0.01))
+    res = place_scans(clouds, records, 0.025, free_space=False)
+    assert res.component == [0, 0, 0, 1, 1, 1]
+    why = res.not_in_scene()
+    assert set(why) == {3, 4, 5} and all("stands against another" in why[k] for k in (3, 4, 5))
+    doc = poses_document(res, [f"s{k}.ply" for k in range(6)])
+    [refused] = doc["joins_refused"]
+    assert sorted([refused["group_a"], refused["group_b"]]) == [["s0.ply", "s1.ply", "s2.ply"],
+                                                                ["s3.ply", "s4.ply", "s5.ply"]]
+    assert refused["agreeing"] == [["s2.ply", "s3.ply", 0.9]] and "stands against another" in refused["reason"]
+
+
 def test_join_components_registers_a_group_and_a_scan_onto_the_scene(rng):
     """Five scans: two groups, and a scan, whose registrations with each other found next to
     nothing. The first solve leaves two components and an unplaced scan; registering the

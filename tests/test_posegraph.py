@@ -369,3 +369,25 @@ def test_a_scan_held_by_one_registration_against_another_is_left_out():
     res = solve_multiview(6, edges + [one, other], threshold=0.3)
     assert res.component[:5] == [0] * 5 and res.component[5] is None
     assert "contradict each other" in res.reasons[5]
+
+
+def test_a_refused_join_is_reported_with_its_reason():
+    """Two groups of scans, each consistent, joined by one right registration (0.90) and one
+    that places the second group turned (0.85): one registration against another is no check,
+    so they stay apart, and the result says why, with the strongest refused join between them."""
+    rng = np.random.default_rng(3)
+    truth, edges = scene_graph(n=10, steps=(1, 2), seed=3)
+    inside = [e for e in edges if (e.a < 5) == (e.b < 5)]  # no registration between the halves
+    right = Edge(2, 7, invert_transform(truth[2]) @ truth[7], 0.90)
+    turned = Edge(3, 8, make_transform(random_rotations(1, rng)[0], rng.uniform(-2, 2, 3)), 0.85)
+    res = solve_multiview(10, inside + [right, turned], threshold=0.3)
+    assert set(res.component[:5]) != set(res.component[5:])
+    assert len(res.refused) == 1
+    r = res.refused[0]
+    assert {tuple(r["cluster_a"]), tuple(r["cluster_b"])} == {(0, 1, 2, 3, 4), (5, 6, 7, 8, 9)}
+    assert r["strongest"] == 0.9 and r["edge"] == len(inside)  # the right one, by index into the input
+    assert "stands against another" in r["reason"] and r["against"] > 0
+    # with a second right registration the groups join, and nothing is left refused
+    second = Edge(4, 9, invert_transform(truth[4]) @ truth[9], 0.88)
+    res = solve_multiview(10, inside + [right, turned, second], threshold=0.3)
+    assert res.component == [0] * 10 and res.refused == []

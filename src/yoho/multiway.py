@@ -123,6 +123,9 @@ class MergeResult:
             first) that the solved placement of their two scans grossly contradicts
             (:func:`yoho.posegraph.gross_contradictions`): each is wrong, or one of its scans is
             placed wrong. The solve undid what a loop verified; these it could not decide.
+        refused: for every two groups of scans the solve left apart, the strongest join between
+            them it refused, as ``joins`` records with the ``reason``
+            (:func:`yoho.posegraph.grow_clusters`).
     """
 
     T_world_scan: list[NDArray[np.float64] | None]
@@ -140,6 +143,7 @@ class MergeResult:
     joins: list[dict] = field(default_factory=list)
     undone: list[dict] = field(default_factory=list)
     contradicted: list[int] = field(default_factory=list)
+    refused: list[dict] = field(default_factory=list)
 
     @property
     def connected(self) -> list[bool]:
@@ -147,14 +151,27 @@ class MergeResult:
         return [c == 0 for c in self.component]
 
     def not_in_scene(self) -> dict[int, str]:
-        """Every scan outside the scene -> why: its reason, or the further component it is in."""
+        """Every scan outside the scene -> why: its reason, or the further component it is in
+        and why the strongest join of it to the scene was refused (:attr:`refused`)."""
         out = dict(self.unplaced)
         for k, c in enumerate(self.component):
             if c is not None and c > 0:
-                out[k] = (f"placed in further component {c} (with scan {self.anchors[c]} as its frame): no "
-                          "agreeing registration joins it to the scene, or the joins proposed put surface into "
-                          "space a sensor saw through")
+                refusal = self.refusal_between(c, 0)
+                why = (f"the strongest join of it to the scene was refused: {refusal['reason']}" if refusal else
+                       "no confident registration proposes a join of it to the scene")
+                out[k] = f"placed in further component {c} (with scan {self.anchors[c]} as its frame): {why}"
         return dict(sorted(out.items()))
+
+    def refusal_between(self, c: int, d: int) -> dict | None:
+        """The strongest refused join (:attr:`refused`) between a group of scans now in
+        component ``c`` and one now in component ``d`` (by its strongest agreeing confidence,
+        then its evidence), or None."""
+        def side(scans: list[int]) -> set:
+            return {self.component[k] for k in scans} - {None}
+
+        found = [r for r in self.refused if (c in side(r["cluster_a"]) and d in side(r["cluster_b"]))
+                 or (d in side(r["cluster_a"]) and c in side(r["cluster_b"]))]
+        return max(found, key=lambda r: (r["strongest"], r["held"]), default=None)
 
 
 def similarity(descriptors: list[NDArray]) -> NDArray[np.float64]:
@@ -485,4 +502,5 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
                        graph.weak, graph.uncertainty, unplaced, merged, pairs, used, rejected,
                        [reindex_join(j, usable) for j in graph.joins],  # edge indices into ``pairs``
                        [reindex_join(j, usable) for j in graph.undone],
-                       [usable[k] for k in gross_contradictions(edges, graph, AGREE_VOXELS * voxel_size)])
+                       [usable[k] for k in gross_contradictions(edges, graph, AGREE_VOXELS * voxel_size)],
+                       [reindex_join(j, usable) for j in graph.refused])

@@ -161,6 +161,8 @@ class PoseGraphResult:
             (:func:`join_record`; edge indices into the input edge list).
         undone: the joins undone because a verified registration contradicted them
             (:func:`solve_multiview`), each with the registration (scan, scan, weight).
+        refused: for every two clusters the growth left apart, the strongest join between them
+            it refused (:func:`grow_clusters`), as a join record with its ``reason``.
     """
 
     T_component_scan: list[NDArray[np.float64] | None]
@@ -176,6 +178,7 @@ class PoseGraphResult:
     reasons: dict[int, str] = field(default_factory=dict)
     joins: list[dict] = field(default_factory=list)
     undone: list[dict] = field(default_factory=list)
+    refused: list[dict] = field(default_factory=list)
 
     @property
     def T_world_scan(self) -> list[NDArray[np.float64] | None]:
@@ -397,7 +400,8 @@ def _two_hop_paths(A: list[int], B: list[int], confident: dict[int, list[int]], 
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT, conflict: Conflict | None = None,
                   max_conflict: float = MAX_JOIN_CONFLICT, refine_joins: bool = True,
-                  joins: list[dict] | None = None) -> list[dict[int, NDArray]]:
+                  joins: list[dict] | None = None, refused: list[dict] | None = None
+                  ) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
     checked against every edge between the two clusters.
 
@@ -422,7 +426,10 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     cross edges that a straightened cluster would accept.
 
     With ``joins`` (a list), every join made is appended to it as its evidence
-    (:func:`join_record`).
+    (:func:`join_record`). With ``refused`` (a list), the strongest refused join (by its
+    strongest agreeing weight, then its evidence) between every two clusters that end apart is
+    appended to it, as the same record with a ``reason``: what a user of a split scene needs
+    to know to mend it.
 
     Returns:
         The clusters of two or more nodes: node -> (4, 4) pose in the frame of the cluster's
@@ -433,6 +440,7 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     pose = [np.eye(4) for _ in range(n)]
     weights = np.array([e.weight for e in edges])
     confident: dict[int, list[int]] = {i: [] for i in range(n)}  # node -> its edges of a loop path
+    tried: list[dict] = []  # refused joins (with ``refused``)
     for f, g in enumerate(edges):
         if g.a != g.b and g.weight >= PATH_EDGE_WEIGHT:
             confident[g.a].append(f)
@@ -475,13 +483,27 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         # all share it, so there each counts (and one against another is no check, below)
         held = independent_evidence(counted, weights_ext, None if alone else scans_of)
         strongest = float(weights[direct].max()) if direct else 0.0
-        if not (strongest >= single_edge_weight and held > against):
+
+        def refuse(reason: str, fraction: float | None = None) -> None:
+            if refused is not None:
+                tried.append({**join_record(k, members[A], members[B], direct, edges, held, strongest, against,
+                                            fraction, T_AB), "reason": reason})
+
+        if strongest < single_edge_weight:
+            refuse(f"no agreeing registration is confident enough (best {strongest:.2f} < {single_edge_weight})")
+            continue
+        if held <= against:
+            refuse(f"another placement is better supported (evidence {against:.2f} against {held:.2f}, in log-odds)")
             continue
         if against > 0 and len(counted) < 2:  # one registration against another is no check
+            refuse(f"one registration (confidence {strongest:.2f}) stands against another that places the group "
+                   f"elsewhere (evidence {against:.2f}), and no second registration decides")
             continue
         agree = direct
         fraction = join_conflict(conflict, members[A], members[B], pose, T_AB) if conflict is not None else None
         if fraction is not None and fraction > max_conflict:
+            refuse(f"it puts {100 * fraction:.1f} % of the points into space a sensor saw through "
+                   f"(at most {100 * max_conflict:.0f} %)", fraction)
             continue
         if joins is not None:
             joins.append(join_record(k, members[A], members[B], agree, edges, held, strongest, against, fraction,
@@ -496,6 +518,14 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
                 refined = irls({m: pose[m] for m in members[A]}, A, edges, inside, threshold, length_scale)
                 for m, T in refined.items():
                     pose[m] = T
+    if refused is not None:  # the strongest refusal between every two clusters left apart
+        strongest_between: dict[tuple[int, int], dict] = {}
+        for r in tried:
+            key = tuple(sorted((cluster[r["root_a"]], cluster[r["root_b"]])))
+            if key[0] != key[1] and (key not in strongest_between or (r["strongest"], r["held"]) > (
+                    strongest_between[key]["strongest"], strongest_between[key]["held"])):
+                strongest_between[key] = r
+        refused.extend(strongest_between[key] for key in sorted(strongest_between))
     out = []
     for root in sorted(members):
         if len(members[root]) < 2:
@@ -656,7 +686,8 @@ def _with_edge_indices(res: PoseGraphResult, active: list[int], n_edges: int) ->
     rejected = [k for k in range(n_edges) if k not in kept]
     joins = [reindex_join(j, m) for j in res.joins]
     return PoseGraphResult(res.T_component_scan, res.component, res.anchors, res.support, res.weak, res.uncertainty,
-                           inlier, rejected, residuals, support, res.reasons, joins)
+                           inlier, rejected, residuals, support, res.reasons, joins,
+                           refused=[reindex_join(j, m) for j in res.refused])
 
 
 def gross_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: float,
@@ -714,8 +745,9 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
     poses: list[NDArray | None] = [None] * n
     cluster = [-1] * n
     joins: list[dict] = []
+    refused: list[dict] = []
     for c, start in enumerate(grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict,
-                                            refine_joins=refine_joins, joins=joins)):
+                                            refine_joins=refine_joins, joins=joins, refused=refused)):
         root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
@@ -809,4 +841,4 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
     kept_set = set(kept)
     rejected = [k for k in range(len(edges)) if k not in kept_set]
     return PoseGraphResult(out, component, anchors, support, [w and c is not None for w, c in zip(weak, component)],
-                           uncertainty, kept, rejected, final, count, reasons, joins)
+                           uncertainty, kept, rejected, final, count, reasons, joins, refused=refused)

@@ -16,7 +16,8 @@ def poses_document(merged, names: list[str]) -> dict:
     """The poses.json of a merge: the scene's poses with each scan's component, support,
     weak flag and rough uncertainty, the further components, the reason for every scan left
     out, every join of the pose graph with its evidence (:func:`join_entry`), the joins undone
-    because a verified registration contradicted them, the scans where the scene rests on
+    because a verified registration contradicted them, the strongest refused join between every
+    two groups of scans left apart, with the reason, the scans where the scene rests on
     a join held by a single registration (:func:`single_registration_joins`), and the confident
     registrations the merged poses grossly contradict (:func:`contradiction_entry`)."""
     scans = {}
@@ -45,6 +46,8 @@ def poses_document(merged, names: list[str]) -> dict:
             "joins_undone": [{**join_entry(merged, j, names),
                               "contradicted_by": [names[j["contradicted_by"][0]], names[j["contradicted_by"][1]],
                                                   j["contradicted_by"][2]]} for j in merged.undone],
+            "joins_refused": [{**{key: v for key, v in join_entry(merged, j, names).items() if key != "in_scene"},
+                               "reason": j["reason"]} for j in merged.refused],
             "single_registration_joins": [names[k] for k in single_registration_joins(merged)],
             "contradicted_registrations": [contradiction_entry(merged, k, names) for k in merged.contradicted]}
 
