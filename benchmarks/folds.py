@@ -45,7 +45,7 @@ import numpy as np
 
 from common import write_report
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark
-from yoho.datasets import load_benchmark
+from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
 from yoho.matching import MATCHINGS
 from yoho.io import make_folder
@@ -57,7 +57,6 @@ RECIPES = ROOT / "recipes.json"
 SHIPPED = "generated-rough-long"  # the recipe in RECIPES that made src/yoho/weights/yoho_pn.npz (TRAINING.md)
 WEIGHTS_DIR = ROOT / "weights" / "folds"
 RECORDS_DIR = ROOT / "results" / "folds"
-BENCHMARKS = ("3DMatch", "3DLoMatch")
 RUN_FIELDS = ("data_root", "out", "val_scene")  # what a fold run sets, not the recipe
 FIGURES = ("RR", "RR_icp", "FMR", "IR")  # the paired figures, per pair
 

@@ -26,12 +26,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: com
 from common import write_report  # noqa: E402
 from screens.compare import correct_matches_median  # noqa: E402
 from yoho.benchmark import DEFAULT_CACHE, run_benchmark
+from yoho.datasets import BENCHMARKS
 from yoho.errors import InputError
 from yoho.io import check_writable
 from yoho.methods import make_method
 from yoho.nn import YohoNetworks
-
-BENCHMARKS = ("3DMatch", "3DLoMatch")
 
 
 def score(weights: Path, args) -> dict:
