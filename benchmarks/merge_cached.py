@@ -4,8 +4,10 @@ A quick screen of a change to the solve or the confidence, in seconds a scene: i
 registrations that ``benchmarks/multiview.py --pairs-dir DIR`` kept (the component joins are not
 registered again, so the figures are those of ``multiview.py``'s "without the component joins"),
 and scores the scene as that script does, with whether ``yoho merge`` would warn of the scene
-(registrations its poses contradict, or a join held by one registration). Scenes without kept
-registrations are skipped.
+(registrations its poses contradict, or a join held by one registration), and per component
+whether its registrations close a loop (``component_detail``; the scans placed wrong in the
+scene, in further components on a loop and on none: ``placed_by_component``). Scenes without
+kept registrations are skipped.
 
     python benchmarks/merge_cached.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
         --data ../shared/data/3dmatch_test_predator --pairs-dir /tmp/mv/gen_pairs \\
@@ -102,6 +104,21 @@ def solved_conflict(scene: dict, res) -> dict:
     return out
 
 
+def component_rows(res, wrong_scans: set[int]) -> list[dict]:
+    """Per component of ``res`` (the scene first): its scans, how many are placed wrong (of
+    ``wrong_scans``), the distinct scan pairs of its agreeing registrations, and whether those
+    close a loop (as many pairs as scans or more: a connected graph with a cycle). A component
+    held by no loop rests on single registrations, each unchecked."""
+    rows = []
+    for c in range(len(res.anchors)):
+        scans = [n for n, k in enumerate(res.component) if k == c]
+        pairs = {tuple(sorted((res.pairs[e].a, res.pairs[e].b))) for e in res.edges_used
+                 if res.component[res.pairs[e].a] == c and res.component[res.pairs[e].b] == c}
+        rows.append({"scans": len(scans), "placed_wrong": len(wrong_scans & set(scans)), "scan_pairs": len(pairs),
+                     "loop": len(pairs) >= len(scans)})
+    return rows
+
+
 def labelled(scene: dict, features: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Feature rows (N, F) and labels (N,) (1: within ``CORRECT`` of the recorded poses) of the
     scene's registrations that have an estimate."""
@@ -148,7 +165,8 @@ def main(argv=None) -> int:
                "confident_08": len(confident), "confident_08_gross_wrong": len(gross),
                # what `yoho merge` warns of: registrations the poses contradict, joins on one registration
                "contradicted_registrations": len(res.contradicted),
-               "single_registration_joins": len(single_registration_joins(res))}
+               "single_registration_joins": len(single_registration_joins(res)),
+               "component_detail": component_rows(res, {n for n, _, _ in wrong})}
         row["warned"] = bool(row["contradicted_registrations"] or row["single_registration_joins"])
         if args.solved_conflict:
             row["solved_conflict"] = solved_conflict(s, res)
@@ -168,6 +186,14 @@ def main(argv=None) -> int:
     out["n_fragments"] = int(sum(r["n_fragments"] for r in rows))
     print(f"{len(rows)} scenes: {out['placed_in_scene']} of {out['n_fragments']} scans in their scene, "
           f"{out['placed_wrong']} placed wrong")
+    where = {"scene": [0, 0], "further, on a loop": [0, 0], "further, on no loop": [0, 0]}  # [placed, wrong]
+    for r in rows:
+        for c, d in enumerate(r["component_detail"]):
+            key = "scene" if c == 0 else "further, on a loop" if d["loop"] else "further, on no loop"
+            where[key][0] += d["scans"]
+            where[key][1] += d["placed_wrong"]
+    out["placed_by_component"] = {k: {"placed": v[0], "placed_wrong": v[1]} for k, v in where.items()}
+    print("placed / placed wrong: " + "; ".join(f"{k} {v[0]} / {v[1]}" for k, v in where.items()))
     broken = [r["warned"] for r in rows if r["placed_wrong"]]
     fine = [r["warned"] for r in rows if not r["placed_wrong"]]
     out["warned"] = {"scenes_with_a_scan_placed_wrong": [int(sum(broken)), len(broken)],

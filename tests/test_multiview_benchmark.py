@@ -162,3 +162,18 @@ def test_a_refused_join_is_judged_by_the_recorded_poses():
     unknown = multiview.refusal_row({**base, "root_b": 2, "cluster_b": [2], "T_root_a_root_b": np.eye(4).tolist()},
                                     ids, truth)
     assert unknown["wrong"] is None and unknown["group_b"] == [30]
+
+
+def test_merge_cached_tells_a_component_held_by_a_loop_from_one_that_is_not():
+    """component_rows: per component, its scans, those placed wrong, its distinct registered
+    pairs (a pair registered twice counts once) and whether they close a loop."""
+    import merge_cached
+    from yoho.multiway import PairRecord
+
+    pairs = [PairRecord(a, b, np.eye(4), 10, 0.1, 0.5, 0.9, True) for a, b in
+             [(0, 1), (1, 2), (0, 2), (3, 4), (3, 4), (5, 6)]]
+    res = SimpleNamespace(anchors=[0, 3], component=[0, 0, 0, 1, 1, None, None], pairs=pairs,
+                          edges_used=[0, 1, 2, 3, 4, 5])
+    rows = merge_cached.component_rows(res, wrong_scans={4, 6})
+    assert rows == [{"scans": 3, "placed_wrong": 0, "scan_pairs": 3, "loop": True},
+                    {"scans": 2, "placed_wrong": 1, "scan_pairs": 1, "loop": False}]
