@@ -5,8 +5,9 @@ registrations that ``benchmarks/multiview.py --pairs-dir DIR`` kept (the compone
 registered again, so the figures are those of ``multiview.py``'s "without the component joins"),
 and scores the scene as that script does, with whether ``yoho merge`` would warn of the scene
 (registrations its poses contradict, or a join held by one registration), and per component
-whether its registrations close a loop (``component_detail``; the scans placed wrong in the
-scene, in further components on a loop and on none: ``placed_by_component``). Scenes without
+whether its registrations close a loop, and its confident ones (``component_detail``; the scans
+placed wrong in the scene, in further components on a confident loop, a doubtful one and none:
+``placed_by_component``). Scenes without
 kept registrations are skipped.
 
     python benchmarks/merge_cached.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
@@ -44,6 +45,7 @@ from yoho.confidence import Evidence, feature_vector, fit, shipped_model
 from yoho.geometry import invert_transform, transform_errors
 from yoho.multiway import MIN_EDGE_INLIERS, free_space_test, place_scans
 from yoho.pipeline import REFERENCE_VOXEL
+from yoho.posegraph import SINGLE_EDGE_WEIGHT, has_loop
 
 
 def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[str], scenes: list[str] | None,
@@ -104,18 +106,20 @@ def solved_conflict(scene: dict, res) -> dict:
     return out
 
 
-def component_rows(res, wrong_scans: set[int]) -> list[dict]:
+def component_rows(res, wrong_scans: set[int], confident: float = SINGLE_EDGE_WEIGHT) -> list[dict]:
     """Per component of ``res`` (the scene first): its scans, how many are placed wrong (of
-    ``wrong_scans``), the distinct scan pairs of its agreeing registrations, and whether those
-    close a loop (as many pairs as scans or more: a connected graph with a cycle). A component
-    held by no loop rests on single registrations, each unchecked."""
+    ``wrong_scans``), the distinct scan pairs of its agreeing registrations, whether those close
+    a loop, and whether those of confidence ``confident`` or more do (``confident_loop``). A
+    component held by no loop rests on single registrations, each unchecked."""
     rows = []
     for c in range(len(res.anchors)):
         scans = [n for n, k in enumerate(res.component) if k == c]
-        pairs = {tuple(sorted((res.pairs[e].a, res.pairs[e].b))) for e in res.edges_used
-                 if res.component[res.pairs[e].a] == c and res.component[res.pairs[e].b] == c}
+        used = [res.pairs[e] for e in res.edges_used if res.component[res.pairs[e].a] == c
+                and res.component[res.pairs[e].b] == c]
+        pairs = {tuple(sorted((p.a, p.b))) for p in used}
+        sure = {tuple(sorted((p.a, p.b))) for p in used if p.confidence >= confident}
         rows.append({"scans": len(scans), "placed_wrong": len(wrong_scans & set(scans)), "scan_pairs": len(pairs),
-                     "loop": len(pairs) >= len(scans)})
+                     "loop": has_loop(pairs), "confident_loop": has_loop(sure)})
     return rows
 
 
@@ -186,10 +190,12 @@ def main(argv=None) -> int:
     out["n_fragments"] = int(sum(r["n_fragments"] for r in rows))
     print(f"{len(rows)} scenes: {out['placed_in_scene']} of {out['n_fragments']} scans in their scene, "
           f"{out['placed_wrong']} placed wrong")
-    where = {"scene": [0, 0], "further, on a loop": [0, 0], "further, on no loop": [0, 0]}  # [placed, wrong]
+    where = {"scene": [0, 0], "further, on a confident loop": [0, 0], "further, on a doubtful loop": [0, 0],
+             "further, on no loop": [0, 0]}  # [placed, wrong]
     for r in rows:
         for c, d in enumerate(r["component_detail"]):
-            key = "scene" if c == 0 else "further, on a loop" if d["loop"] else "further, on no loop"
+            key = ("scene" if c == 0 else "further, on a confident loop" if d["confident_loop"]
+                   else "further, on a doubtful loop" if d["loop"] else "further, on no loop")
             where[key][0] += d["scans"]
             where[key][1] += d["placed_wrong"]
     out["placed_by_component"] = {k: {"placed": v[0], "placed_wrong": v[1]} for k, v in where.items()}

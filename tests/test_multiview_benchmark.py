@@ -166,7 +166,8 @@ def test_a_refused_join_is_judged_by_the_recorded_poses():
 
 def test_merge_cached_tells_a_component_held_by_a_loop_from_one_that_is_not():
     """component_rows: per component, its scans, those placed wrong, its distinct registered
-    pairs (a pair registered twice counts once) and whether they close a loop."""
+    pairs (a pair registered twice counts once), whether they close a loop, and whether the
+    confident ones do."""
     import merge_cached
     from yoho.multiway import PairRecord
 
@@ -175,5 +176,7 @@ def test_merge_cached_tells_a_component_held_by_a_loop_from_one_that_is_not():
     res = SimpleNamespace(anchors=[0, 3], component=[0, 0, 0, 1, 1, None, None], pairs=pairs,
                           edges_used=[0, 1, 2, 3, 4, 5])
     rows = merge_cached.component_rows(res, wrong_scans={4, 6})
-    assert rows == [{"scans": 3, "placed_wrong": 0, "scan_pairs": 3, "loop": True},
-                    {"scans": 2, "placed_wrong": 1, "scan_pairs": 1, "loop": False}]
+    assert rows == [{"scans": 3, "placed_wrong": 0, "scan_pairs": 3, "loop": True, "confident_loop": True},
+                    {"scans": 2, "placed_wrong": 1, "scan_pairs": 1, "loop": False, "confident_loop": False}]
+    pairs[2].confidence = 0.7  # the loop 0-1-2 closes only through a doubtful registration
+    assert merge_cached.component_rows(res, set())[0]["confident_loop"] is False

@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from yoho.geometry import invert_transform, make_transform, random_rotations, transform_errors
-from yoho.posegraph import Edge, SOLVERS, grow_clusters, solve_multiview, triangle_support
+from yoho.posegraph import Edge, SOLVERS, grow_clusters, has_loop, solve_multiview, triangle_support
 
 AVAILABLE = ["irls"]
 try:
@@ -391,3 +391,10 @@ def test_a_refused_join_is_reported_with_its_reason():
     second = Edge(4, 9, invert_transform(truth[4]) @ truth[9], 0.88)
     res = solve_multiview(10, inside + [right, turned, second], threshold=0.3)
     assert res.component == [0] * 10 and res.refused == []
+
+
+def test_has_loop_counts_each_pair_once():
+    assert not has_loop([]) and not has_loop([(0, 1), (1, 0), (0, 1)])  # one pair, given three times
+    assert not has_loop([(0, 1), (1, 2), (2, 3), (5, 6)])  # a chain and a pair
+    assert has_loop([(0, 1), (1, 2), (5, 6), (2, 0)])
+    assert has_loop([(4, 5), (5, 6), (6, 7), (7, 4), (0, 1)])

@@ -257,6 +257,25 @@ def _components(n: int, pairs: list[tuple[int, int]]) -> NDArray[np.int64]:
     return connected_components(csr_matrix(adj), directed=False)[1]
 
 
+def has_loop(pairs) -> bool:
+    """Whether the graph whose edges are the node ``pairs`` (an iterable of (a, b); a pair
+    given twice, either way round, is one edge) has a cycle: some connected part of it with as
+    many distinct pairs as nodes or more."""
+    parent: dict[int, int] = {}
+
+    def root(i: int) -> int:
+        while parent.setdefault(i, i) != i:
+            i = parent[i]
+        return i
+
+    for a, b in sorted({(min(a, b), max(a, b)) for a, b in pairs if a != b}):
+        ra, rb = root(a), root(b)
+        if ra == rb:
+            return True
+        parent[ra] = rb
+    return False
+
+
 def _agrees(T: NDArray, U: NDArray, threshold: float, length_scale: float) -> bool:
     """Whether two (4, 4) placements of one scan lie within ``threshold`` of each other."""
     return sum(_error(invert_transform(T) @ U, length_scale)) <= threshold
