@@ -7,11 +7,10 @@ and scores the scene as that script does, with whether ``yoho merge`` would warn
 (registrations its poses contradict, or a join held by one registration), and per component
 whether its registrations close a loop, and its confident ones (``component_detail``; the scans
 placed wrong in the scene, in further components on a confident loop, a doubtful one and none:
-``placed_by_component``). Scenes without
-kept registrations are skipped.
+``placed_by_component``). Scenes without kept registrations are skipped.
 
     python benchmarks/merge_cached.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
-        --data ../shared/data/3dmatch_test_predator --pairs-dir /tmp/mv/gen_pairs \\
+        --data ../shared/data/3dmatch_test_predator --pairs-dir ~/.cache/yoho/mv_generated \\
         --pairs-dir /tmp/mv/pairs --out benchmarks/results/merge/cached.json
 
 ``--refit-leave-scene-out`` refits the confidence (``yoho.confidence.fit``, the shipped model's
