@@ -259,21 +259,12 @@ def _components(n: int, pairs: list[tuple[int, int]]) -> NDArray[np.int64]:
 
 def has_loop(pairs) -> bool:
     """Whether the graph whose edges are the node ``pairs`` (an iterable of (a, b); a pair
-    given twice, either way round, is one edge) has a cycle: some connected part of it with as
-    many distinct pairs as nodes or more."""
-    parent: dict[int, int] = {}
-
-    def root(i: int) -> int:
-        while parent.setdefault(i, i) != i:
-            i = parent[i]
-        return i
-
-    for a, b in sorted({(min(a, b), max(a, b)) for a, b in pairs if a != b}):
-        ra, rb = root(a), root(b)
-        if ra == rb:
-            return True
-        parent[ra] = rb
-    return False
+    given twice, either way round, is one edge) has a cycle: more distinct pairs than a forest
+    on its nodes has (nodes minus connected parts)."""
+    distinct = {(min(a, b), max(a, b)) for a, b in pairs if a != b}
+    index = {k: i for i, k in enumerate(sorted({k for pair in distinct for k in pair}))}
+    parts = len(set(_components(len(index), [(index[a], index[b]) for a, b in distinct]))) if index else 0
+    return len(distinct) > len(index) - parts
 
 
 def _agrees(T: NDArray, U: NDArray, threshold: float, length_scale: float) -> bool:
