@@ -26,6 +26,9 @@ solved relative placement is right or wrong (``merge_eval.WRONG`` against the re
 among those that see ``CONFLICT_MIN_SEEN`` points, how many of each put more than each of
 ``CONFLICT_FRACTIONS`` of those points (and ``CONFLICT_MIN_POINTS`` points) into free space, and,
 per scan placed wrong, how many partners it conflicts with (over ``CONFLICT_PARTNER_FRACTION``).
+Each pair over ``CONFLICT_PARTNER_FRACTION`` is then refined by ICP (``yoho.icp.refine_icp``) from
+its solved relative placement and tested again (``after_icp``): a right placement a few degrees
+off should lose its conflict, a turned one keep it.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from multiview import BENCHMARKS, chosen_scenes, scene_parts, scene_weights, sco
 from yoho.cli.merge import single_registration_joins
 from yoho.confidence import Evidence, feature_vector, fit, shipped_model
 from yoho.geometry import invert_transform, transform_errors
+from yoho.icp import prepare_icp_cloud, refine_icp
 from yoho.multiway import MIN_EDGE_INLIERS, free_space_test, place_scans
 from yoho.pipeline import REFERENCE_VOXEL
 from yoho.posegraph import SINGLE_EDGE_WEIGHT, has_loop
@@ -79,9 +83,18 @@ CONFLICT_PARTNER_FRACTION = 0.03  # a scan placed wrong conflicts with a partner
 
 def solved_conflict(scene: dict, res) -> dict:
     """The free-space test of every two scans of a component of ``res`` under their solved
-    poses, split by whether their solved relative placement is right (the module docstring)."""
+    poses, split by whether their solved relative placement is right, before and after an ICP
+    of the conflicting ones (the module docstring)."""
     test = free_space_test(scene["clouds"], REFERENCE_VOXEL)
-    found: dict[bool, list[tuple[float, int]]] = {False: [], True: []}  # (fraction, points in free space)
+    icp_clouds: dict[int, object] = {}
+
+    def icp_cloud(k: int):
+        if k not in icp_clouds:
+            icp_clouds[k] = prepare_icp_cloud(scene["clouds"][k], REFERENCE_VOXEL)
+        return icp_clouds[k]
+
+    # (fraction, points in free space, fraction after ICP or -1 when not conflicting)
+    found: dict[bool, list[tuple[float, int, float]]] = {False: [], True: []}
     partners = [0] * len(scene["clouds"])
     comp, pose, truth = res.component, res.T_component_scan, scene["truth"]
     for i in range(len(comp)):
@@ -92,15 +105,21 @@ def solved_conflict(scene: dict, res) -> dict:
             seen, bad = test(i, j, T_i_j)
             if seen < CONFLICT_MIN_SEEN:
                 continue
-            found[is_wrong(*transform_errors(T_i_j, invert_transform(truth[i]) @ truth[j]))].append((bad / seen, bad))
+            after = -1.0
             if bad / seen > CONFLICT_PARTNER_FRACTION and bad >= CONFLICT_MIN_POINTS:
                 partners[i] += 1
                 partners[j] += 1
+                T = refine_icp(icp_cloud(j), icp_cloud(i), T_i_j).T_target_source
+                seen2, bad2 = test(i, j, T)
+                after = bad2 / max(1, seen2) if bad2 >= CONFLICT_MIN_POINTS else 0.0
+            found[is_wrong(*transform_errors(T_i_j, invert_transform(truth[i]) @ truth[j]))].append(
+                (bad / seen, bad, after))
     out = {}
     for wrong, name in ((False, "right_pairs"), (True, "wrong_pairs")):
-        f, bad = np.array(found[wrong]).reshape(-1, 2).T
+        f, bad, after = np.array(found[wrong]).reshape(-1, 3).T
         out[name] = {"n": len(f), **{f"over_{t}": int(np.sum((f > t) & (bad >= CONFLICT_MIN_POINTS)))
-                                     for t in CONFLICT_FRACTIONS}}
+                                     for t in CONFLICT_FRACTIONS},
+                     **{f"after_icp_over_{t}": int(np.sum(after > t)) for t in CONFLICT_FRACTIONS}}
     out["wrong_scans_conflicting_partners"] = [partners[n] for n, _, _ in wrong_placements(res, truth)]
     return out
 
@@ -208,9 +227,10 @@ def main(argv=None) -> int:
     if args.solved_conflict:
         for name in ("right_pairs", "wrong_pairs"):
             out[name] = {k: int(sum(r["solved_conflict"][name][k] for r in rows))
-                         for k in ["n"] + [f"over_{t}" for t in CONFLICT_FRACTIONS]}
+                         for k in ["n"] + [f"{w}over_{t}" for w in ("", "after_icp_") for t in CONFLICT_FRACTIONS]}
             print(f"{name.replace('_', ' ')} of scans under the solved poses: {out[name]['n']}; over a free-space "
-                  "fraction of " + ", ".join(f"{t}: {out[name][f'over_{t}']}" for t in CONFLICT_FRACTIONS))
+                  "fraction of " + ", ".join(f"{t}: {out[name][f'over_{t}']}" for t in CONFLICT_FRACTIONS)
+                  + "; after ICP " + ", ".join(f"{t}: {out[name][f'after_icp_over_{t}']}" for t in CONFLICT_FRACTIONS))
         lonely = sum(p == 0 for r in rows for p in r["solved_conflict"]["wrong_scans_conflicting_partners"])
         out["placed_wrong_without_conflicting_partner"] = int(lonely)
         print(f"scans placed wrong that conflict with no other scan: {lonely} of {out['placed_wrong']}")
