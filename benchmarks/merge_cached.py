@@ -11,7 +11,7 @@ placed wrong in the scene, in further components on a confident loop, a doubtful
 
     python benchmarks/merge_cached.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
         --data ../shared/data/3dmatch_test_predator --pairs-dir ~/.cache/yoho/mv_generated \\
-        --pairs-dir /tmp/mv/pairs --out benchmarks/results/merge/cached.json
+        --pairs-dir ~/.cache/yoho/mv_dev --out benchmarks/results/merge/cached.json
 
 ``--refit-leave-scene-out`` refits the confidence (``yoho.confidence.fit``, the shipped model's
 features) for each scene on the kept registrations of every other scene, labelled by the
@@ -26,9 +26,10 @@ solved relative placement is right or wrong (``merge_eval.WRONG`` against the re
 among those that see ``CONFLICT_MIN_SEEN`` points, how many of each put more than each of
 ``CONFLICT_FRACTIONS`` of those points (and ``CONFLICT_MIN_POINTS`` points) into free space, and,
 per scan placed wrong, how many partners it conflicts with (over ``CONFLICT_PARTNER_FRACTION``).
-Each pair over ``CONFLICT_PARTNER_FRACTION`` is then refined by ICP (``yoho.icp.refine_icp``) from
-its solved relative placement and tested again (``after_icp``): a right placement a few degrees
-off should lose its conflict, a turned one keep it.
+Each pair over ``CONFLICT_PARTNER_FRACTION`` (and ``CONFLICT_MIN_POINTS``) is then refined by ICP
+(``yoho.icp.refine_icp``) from its solved relative placement and tested again: ``after_icp_over_T``
+counts those pairs still over each fraction T. A right placement a few degrees off should lose
+its conflict, a turned one keep it.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from multiview import BENCHMARKS, chosen_scenes, scene_parts, scene_weights, sco
 from yoho.cli.merge import single_registration_joins
 from yoho.confidence import Evidence, feature_vector, fit, shipped_model
 from yoho.geometry import invert_transform, transform_errors
-from yoho.icp import prepare_icp_cloud, refine_icp
+from yoho.icp import IcpCloud, prepare_icp_cloud, refine_icp
 from yoho.multiway import MIN_EDGE_INLIERS, free_space_test, place_scans
 from yoho.pipeline import REFERENCE_VOXEL
 from yoho.posegraph import SINGLE_EDGE_WEIGHT, has_loop
@@ -86,9 +87,9 @@ def solved_conflict(scene: dict, res) -> dict:
     poses, split by whether their solved relative placement is right, before and after an ICP
     of the conflicting ones (the module docstring)."""
     test = free_space_test(scene["clouds"], REFERENCE_VOXEL)
-    icp_clouds: dict[int, object] = {}
+    icp_clouds: dict[int, IcpCloud] = {}
 
-    def icp_cloud(k: int):
+    def icp_cloud(k: int) -> IcpCloud:
         if k not in icp_clouds:
             icp_clouds[k] = prepare_icp_cloud(scene["clouds"][k], REFERENCE_VOXEL)
         return icp_clouds[k]
