@@ -1,0 +1,153 @@
+"""Issue 41's screen of the symmetric alternative: does a turned placement fit as well?
+
+For every confident registration the merge kept (``benchmarks/multiview.py --pairs-dir``, the
+registrations ``benchmarks/merge_cached.py`` solves), scan b is turned about each principal axis
+of its overlap with scan a (through the overlap's centre) by 90, 180 and 270 degrees, each
+turned placement refined by ICP (``yoho.icp.refine_icp``), and its fit (the fraction of scan b
+within ``FIT_VOXELS`` of scan a, ``yoho.icp.alignment_fitness``) compared with the kept one's. An
+alternative counts only where ICP leaves it more than ``DISTINCT_DEG`` from the kept placement.
+A registration whose best distinct alternative fits nearly as well is ambiguous: a symmetric
+room fits turned. The screen reports, for right and wrong registrations (``merge_eval.WRONG``
+against the recorded poses) of the generated rooms and of the real scenes, the distribution of
+that ratio (best alternative's fit over the kept one's) and how many of each lie over each of
+``RATIOS``: a rule on it is worth building only if it flags wrong registrations and leaves the
+real scenes' right ones.
+
+    python benchmarks/screens/symmetric_alternative.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
+        --data ../shared/data/3dmatch_test_predator --pairs-dir ~/.cache/yoho/mv_generated \\
+        --pairs-dir ~/.cache/yoho/mv_dev --workers 2 \\
+        --out benchmarks/screens/results/symmetric_alternative_2026-12-24.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
+from common import write_report  # noqa: E402
+from merge_cached import kept_scenes  # noqa: E402
+from merge_eval import is_wrong  # noqa: E402
+from yoho.geometry import make_transform, transform_errors  # noqa: E402
+from yoho.icp import LEVELS, IcpCloud, alignment_fitness, prepare_icp_cloud, refine_icp  # noqa: E402
+from yoho.multiway import MIN_EDGE_INLIERS  # noqa: E402
+from yoho.pipeline import REFERENCE_VOXEL  # noqa: E402
+
+CONFIDENT = 0.67
+"""The shipped confidence model's threshold: the registrations ``yoho merge`` leans on."""
+
+ANGLES_DEG = (90.0, 180.0, 270.0)
+DISTINCT_DEG = 10.0
+FIT_VOXELS = 1.0
+RATIOS = (0.8, 0.9, 0.95, 1.0)
+MIN_OVERLAP_POINTS = 30  # fine-level points of scan b near scan a, for its principal axes
+
+
+def turned(T_a_b: NDArray, source: IcpCloud, target: IcpCloud) -> list[NDArray]:
+    """The placements of scan b (``source``) turned about each principal axis of its overlap
+    with scan a (``target``) under ``T_a_b``, through the overlap's centre, by ``ANGLES_DEG``:
+    (4, 4) each, in a's frame; none when fewer than ``MIN_OVERLAP_POINTS`` overlap."""
+    level = len(LEVELS) - 1
+    moved = source.points[level] @ T_a_b[:3, :3].T + T_a_b[:3, 3]
+    dist, _ = target.trees[level].query(moved, distance_upper_bound=2.0 * source.voxel_size)
+    near = moved[np.isfinite(dist)]
+    if len(near) < MIN_OVERLAP_POINTS:
+        return []
+    centre = near.mean(axis=0)
+    _, axes = np.linalg.eigh(np.cov((near - centre).T))
+    out = []
+    for axis in axes.T:
+        for angle in ANGLES_DEG:
+            R = Rotation.from_rotvec(np.radians(angle) * axis).as_matrix()
+            out.append(make_transform(R, centre - R @ centre) @ T_a_b)
+    return out
+
+
+_CLOUDS: list[IcpCloud] = []
+"""The scene's scans prepared for ICP, set before a scene's pool forks (its workers inherit them)."""
+
+
+def screen_pair(job: tuple[int, int, NDArray]) -> dict:
+    """One registration (scan a, scan b, T_a_b): the kept placement's fit and its best distinct
+    alternative's."""
+    i, j, T_a_b = job
+    a, b = _CLOUDS[i], _CLOUDS[j]
+    kept, _ = alignment_fitness(b, a, T_a_b, FIT_VOXELS)
+    best, best_deg = 0.0, None
+    for start in turned(T_a_b, b, a):
+        T = refine_icp(b, a, start).T_target_source
+        deg, _ = transform_errors(T, T_a_b)
+        if deg <= DISTINCT_DEG:
+            continue
+        fit, _ = alignment_fitness(b, a, T, FIT_VOXELS)
+        if fit > best:
+            best, best_deg = fit, deg
+    return {"kept_fit": kept, "alternative_fit": best, "alternative_deg": best_deg,
+            "ratio": best / kept if kept > 0 else float("nan")}
+
+
+def summary(rows: list[dict]) -> dict:
+    """Of registrations' rows: how many have a ratio, its 10th, 50th and 90th percentiles, and
+    how many lie over each of ``RATIOS``."""
+    r = np.array([x["ratio"] for x in rows], float)
+    r = r[np.isfinite(r)]
+    if not len(r):
+        return {"n": 0}
+    return {"n": int(len(r)), "ratio_p10_p50_p90": np.percentile(r, [10, 50, 90]).round(3).tolist(),
+            **{f"over_{t}": int(np.sum(r > t)) for t in RATIOS}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
+    ap.add_argument("--pairs-dir", action="append", required=True,
+                    help="the registrations kept for the --data of the same place")
+    ap.add_argument("--scenes", nargs="*", default=None)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    if len(args.data) != len(args.pairs_dir):
+        ap.error("give one --pairs-dir for each --data")
+    t0 = time.perf_counter()
+    scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
+    out: dict = {"data": args.data, "confident": CONFIDENT, "angles_deg": ANGLES_DEG, "distinct_deg": DISTINCT_DEG,
+                 "fit_voxels": FIT_VOXELS, "scenes": {}}
+    groups: dict[str, list[dict]] = {}
+    for s in scenes:
+        keep = [k for k, p in enumerate(s["pairs"]) if p.confidence >= CONFIDENT
+                and p.num_inliers >= MIN_EDGE_INLIERS]
+        _CLOUDS[:] = [prepare_icp_cloud(c, REFERENCE_VOXEL) for c in s["clouds"]]
+        jobs = [(s["pairs"][k].a, s["pairs"][k].b, s["pairs"][k].T_a_b) for k in keep]
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=get_context("fork")) as pool:
+            results = list(pool.map(screen_pair, jobs, chunksize=4))
+        rows = []
+        for k, r in zip(keep, results):
+            rre, rte = s["errors"][k]
+            rows.append({"a": s["ids"][s["pairs"][k].a], "b": s["ids"][s["pairs"][k].b],
+                         "wrong": is_wrong(rre, rte), "RRE_deg": rre, "RTE_m": rte,
+                         "confidence": s["pairs"][k].confidence, **r})
+        kind = "generated" if s["name"].startswith("procedural") else "real"
+        for label in ("right", "wrong"):
+            groups.setdefault(f"{kind} {label}", []).extend(x for x in rows if x["wrong"] == (label == "wrong"))
+        out["scenes"][s["name"]] = {"right": summary([x for x in rows if not x["wrong"]]),
+                                    "wrong": summary([x for x in rows if x["wrong"]]), "pairs": rows}
+        print(f"{s['name'][:40]:40s} right {out['scenes'][s['name']]['right']}  "
+              f"wrong {out['scenes'][s['name']]['wrong']}", flush=True)
+    out["groups"] = {g: summary(v) for g, v in sorted(groups.items())}
+    for g, v in out["groups"].items():
+        print(f"{g:16s} {v}")
+    out["wall_s"] = time.perf_counter() - t0
+    write_report(args.out, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
