@@ -30,11 +30,17 @@ Each pair over ``CONFLICT_PARTNER_FRACTION`` (and ``CONFLICT_MIN_POINTS``) is th
 (``yoho.icp.refine_icp``) from its solved relative placement and tested again: ``after_icp_over_T``
 counts those pairs still over each fraction T. A right placement a few degrees off should lose
 its conflict, a turned one keep it.
+
+``--ambiguous REPORT`` solves each scene as if its ambiguous registrations vouched for nothing:
+those whose turned alternative (``screens/symmetric_alternative.py``'s report) fits over
+``--ambiguous-ratio`` of their own fit have their confidence capped at ``AMBIGUOUS_CONFIDENCE``:
+the screen of a rule that a join must rest on a registration a turned placement does not fit.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -151,6 +157,22 @@ def labelled(scene: dict, features: tuple[str, ...]) -> tuple[np.ndarray, np.nda
     return np.array(x), np.array(y)
 
 
+AMBIGUOUS_CONFIDENCE = 0.5
+"""``--ambiguous``: a flagged registration's confidence is capped here, where its log-odds count
+nothing (``yoho.posegraph.log_odds``) and it vouches for no join."""
+
+
+def ambiguous_pairs(ap: argparse.ArgumentParser, path: str, ratio: float) -> dict[str, set[tuple[int, int]]]:
+    """Per scene, the (fragment a, fragment b) registrations whose turned alternative fits over
+    ``ratio`` of their own fit, in ``screens/symmetric_alternative.py``'s report at ``path``."""
+    try:
+        report = json.loads(Path(path).read_text())
+        return {name: {(r["a"], r["b"]) for r in scene["pairs"] if r["ratio"] is not None and r["ratio"] > ratio}
+                for name, scene in report["scenes"].items()}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        ap.error(f"--ambiguous {path}: not a symmetric_alternative.py report ({exc})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
@@ -161,16 +183,24 @@ def main(argv=None) -> int:
                     help="solve each scene with a confidence refitted on the other scenes' registrations")
     ap.add_argument("--solved-conflict", action="store_true",
                     help="also test the free space of every two scans of a component under the solved poses")
+    ap.add_argument("--ambiguous", default=None, metavar="SCREEN_JSON",
+                    help="screens/symmetric_alternative.py's report: a registration whose turned alternative "
+                         "fits over --ambiguous-ratio of its own fit vouches for nothing (its confidence is "
+                         f"capped at {AMBIGUOUS_CONFIDENCE})")
+    ap.add_argument("--ambiguous-ratio", type=float, default=0.9)
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):
         ap.error("give one --pairs-dir for each --data")
+    ambiguous = ambiguous_pairs(ap, args.ambiguous, args.ambiguous_ratio) if args.ambiguous else {}
     scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
     if not scenes:
         ap.error("no scene has kept registrations under --pairs-dir")
     shipped = shipped_model()
     data = {s["name"]: labelled(s, shipped.features) for s in scenes} if args.refit_leave_scene_out else {}
     out: dict = {"data": args.data, "confidence": "refit, leave scene out" if data else "shipped", "scenes": {}}
+    if args.ambiguous:
+        out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio}
     for s in scenes:
         model = shipped
         if data:
@@ -178,6 +208,11 @@ def main(argv=None) -> int:
             model = fit(np.concatenate([data[n][0] for n in others]), np.concatenate([data[n][1] for n in others]),
                         features=shipped.features, info={"fitted_on_scenes": others})
         reassess(s["pairs"], model)
+        flagged = ambiguous.get(s["name"], set())
+        for p in s["pairs"]:
+            if (s["ids"][p.a], s["ids"][p.b]) in flagged:
+                p.confidence = min(p.confidence, AMBIGUOUS_CONFIDENCE)
+                p.confident = False
         res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL)
         wrong = wrong_placements(res, s["truth"])
         confident = [k for k, p in enumerate(s["pairs"]) if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS]
@@ -190,6 +225,8 @@ def main(argv=None) -> int:
                "contradicted_registrations": len(res.contradicted),
                "single_registration_joins": len(single_registration_joins(res)),
                "component_detail": component_rows(res, {n for n, _, _ in wrong})}
+        if args.ambiguous:
+            row["ambiguous_capped"] = len(flagged)
         row["warned"] = bool(row["contradicted_registrations"] or row["single_registration_joins"])
         if args.solved_conflict:
             row["solved_conflict"] = solved_conflict(s, res)
