@@ -482,7 +482,10 @@ def render(report: dict) -> str:
         lines.append(f"| {fold} | {v(g and g['held_out'])} | {v(g and g['training_pairs'])} |")
     if report.get("paired"):
         p = report["paired"]
-        lines.append(f"\npaired against {p['baseline']} ({p['baseline_hash']}), points, 95 % interval over pairs:")
+        against = p.get("baseline_matching", "mutual")
+        lines.append(f"\npaired against {p['baseline']} ({p['baseline_hash']})"
+                     + ("" if against == "mutual" else f" with {against} matching")
+                     + ", points, 95 % interval over pairs:")
         lines.append("| pairs of | RR none | RR icp | FMR | IR |")
         lines.append("|---|---|---|---|---|")
         for scope, diff in p["diffs"].items():
@@ -557,8 +560,10 @@ def main(argv=None) -> int:
                          "recipe by their tag, scenes:TAG)")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2])
     ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
-                    help="the recipe's putative correspondences (the baseline keeps mutual): with the "
-                         "baseline's own recipe, the same fold models compared by their matching alone")
+                    help="the recipe's putative correspondences: with the baseline's own recipe (and "
+                         "--baseline-matching), the same fold models compared by their matching alone")
+    ap.add_argument("--baseline-matching", choices=MATCHINGS, default="mutual",
+                    help="the baseline's putative correspondences (default mutual, the shipped matching)")
     ap.add_argument("--stored-only", action="store_true",
                     help="train and register nothing: report the stored fold models and records only")
     ap.add_argument("--workers", type=int, default=1)
@@ -606,7 +611,9 @@ def main(argv=None) -> int:
         if unknown:
             ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
         scenes = [s for s in scenes if s in args.folds]
-    tail = ("" if args.matching == "mutual" else f".{args.matching}") + (".screen" if args.screen else "")
+    tail = (("" if args.matching == "mutual" else f".{args.matching}")
+            + ("" if args.baseline_matching == "mutual" else f".against-{args.baseline_matching}")
+            + (".screen" if args.screen else ""))
     out = Path(args.out) if args.out else args.records_dir / f"{name}{tail}.json"
     try:
         for folder, what in ((args.records_dir, "--records-dir"), (args.weights_dir, "--weights-dir"),
@@ -629,11 +636,12 @@ def main(argv=None) -> int:
     if args.baseline != "none":
         base_set = recipes[args.baseline]["set"]
         same_models = resolve_recipe(base_set) == report["recipe"]
-        if same_models and args.matching == "mutual":
+        if same_models and args.matching == args.baseline_matching:
             report["paired"] = None
         else:
             try:
-                base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log)
+                base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log,
+                                                       args.baseline_matching)
             except InputError as exc:
                 ap.error(str(exc))
             except FoldStopped as exc:
@@ -645,6 +653,7 @@ def main(argv=None) -> int:
             for b in BENCHMARKS:  # each scene weighing the same, as the held-out benchmark's mean
                 diffs[f"{b}, mean of scenes"] = paired(base_pairs, pairs, (b,), args.bootstrap, 0, per_scene=True)
             report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
+                                "baseline_matching": args.baseline_matching,
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
             # Two recipes: widen by the spread of two trainings. One recipe, two matchings: both
             # sides use the very same fold models, so no training spread lies between them.

@@ -290,6 +290,11 @@ def test_folds_trains_scores_and_then_reuses(tmp_path, capsys, monkeypatch):
     assert "training_spread" not in union["paired"]  # the same models: no spread between trainings
     assert "union matching" in capsys.readouterr().out
     assert len(list((tmp_path / "r").glob("*/*.seed0.union.jsonl.gz"))) == 2
+    # both sides union: the same models and matching, nothing to pair; the baseline's union
+    # records are read as stored
+    assert folds.main([*union_argv, "--baseline-matching", "union"]) == 0
+    same = json.loads((tmp_path / "out.json").read_text())
+    assert same["paired"] is None and same["time"]["evaluate_s"] == 0.0
 
 
 def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
