@@ -187,7 +187,9 @@ def main(argv=None) -> int:
                     help="screens/symmetric_alternative.py's report: a registration whose turned alternative "
                          "fits over --ambiguous-ratio of its own fit vouches for nothing (its confidence is "
                          f"capped at {AMBIGUOUS_CONFIDENCE})")
-    ap.add_argument("--ambiguous-ratio", type=float, default=0.9)
+    ap.add_argument("--ambiguous-ratio", type=float, default=0.9,
+                    help="with --ambiguous: the turned alternative's fit over the kept one's above which a "
+                         "registration is ambiguous (default 0.9); the confident counts reported are after the cap")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):

@@ -118,6 +118,8 @@ def main(argv=None) -> int:
         ap.error("give one --pairs-dir for each --data")
     t0 = time.perf_counter()
     scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
+    if not scenes:
+        ap.error("no scene has kept registrations under --pairs-dir")
     out: dict = {"data": args.data, "confident": CONFIDENT, "angles_deg": ANGLES_DEG, "distinct_deg": DISTINCT_DEG,
                  "fit_voxels": FIT_VOXELS, "scenes": {}}
     groups: dict[str, list[dict]] = {}
