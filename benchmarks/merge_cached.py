@@ -61,8 +61,8 @@ from yoho.posegraph import SINGLE_EDGE_WEIGHT, has_loop
 def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[str], scenes: list[str] | None,
                 out: str) -> list[dict]:
     """Every scene of each ``data`` root (``scenes``: only these) with registrations kept in
-    the matching ``pairs_dirs`` entry: its benchmarks, fragments, clouds, recorded poses and
-    registrations (first two rounds, as multiview.py keeps them)."""
+    the matching ``pairs_dirs`` entry: its ``data`` root, benchmarks, fragments, clouds, recorded
+    poses and registrations (first two rounds, as multiview.py keeps them)."""
     found = []
     for root, pairs_dir in zip(data, pairs_dirs):
         benches, names = chosen_scenes(ap, argparse.Namespace(data=root, scenes=None, out=out))
@@ -75,7 +75,8 @@ def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[s
                 continue
             pairs = load_kept_pairs(path)
             truth = [benches["3DMatch"].fragment_pose(scene, k) for k in ids]
-            found.append({"name": name, "benches": benches, "per_bench": per_bench, "ids": ids, "pairs": pairs,
+            found.append({"name": name, "root": root, "benches": benches, "per_bench": per_bench, "ids": ids,
+                          "pairs": pairs,
                           "truth": truth, "clouds": [benches["3DMatch"].load_fragment(scene, k) for k in ids],
                           "errors": [transform_errors(p.T_a_b, invert_transform(truth[p.a]) @ truth[p.b])
                                      for p in pairs]})  # each registration's (degrees, metres) off the truth

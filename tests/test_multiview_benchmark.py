@@ -202,8 +202,8 @@ def test_the_symmetric_alternative_screen_turns_scan_b_about_its_overlap():
     centre = near.mean(axis=0)
     angles = sorted(round(transform_errors(Ti, T)[0]) for Ti in turned)
     assert angles == [90] * 6 + [180] * 3  # 270 degrees is 90 the other way
+    moved = (invert_transform(T) @ np.append(centre, 1.0))[:3]  # the centre in b's frame
     for Ti in turned:
-        moved = (invert_transform(T) @ np.append(centre, 1.0))[:3]  # the centre in b's frame
         assert np.allclose(Ti[:3, :3] @ moved + Ti[:3, 3], centre, atol=0.05)
     assert sa.turned(T, b, prepare_icp_cloud(box + 50.0, 0.05)) == []  # no overlap: nothing to turn
 

@@ -8,9 +8,9 @@ within ``FIT_VOXELS`` of scan a, ``yoho.icp.alignment_fitness``) compared with t
 alternative counts only where ICP leaves it more than ``DISTINCT_DEG`` from the kept placement.
 A registration whose best distinct alternative fits nearly as well is ambiguous: a symmetric
 room fits turned. The screen reports, for right and wrong registrations (``merge_eval.WRONG``
-against the recorded poses) of the generated rooms and of the real scenes, the distribution of
-that ratio (best alternative's fit over the kept one's) and how many of each lie over each of
-``RATIOS``: a rule on it is worth building only if it flags wrong registrations and leaves the
+against the recorded poses) of each ``--data`` root (the generated rooms, the real scenes), the
+distribution of that ratio (best alternative's fit over the kept one's) and how many of each lie
+over each of ``RATIOS``: a rule on it is worth building only if it flags wrong registrations and leaves the
 real scenes' right ones.
 
     python benchmarks/screens/symmetric_alternative.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
@@ -136,16 +136,16 @@ def main(argv=None) -> int:
             rows.append({"a": s["ids"][s["pairs"][k].a], "b": s["ids"][s["pairs"][k].b],
                          "wrong": is_wrong(rre, rte), "RRE_deg": rre, "RTE_m": rte,
                          "confidence": s["pairs"][k].confidence, **r})
-        kind = "generated" if s["name"].startswith("procedural") else "real"
-        for label in ("right", "wrong"):
-            groups.setdefault(f"{kind} {label}", []).extend(x for x in rows if x["wrong"] == (label == "wrong"))
+        for label in ("right", "wrong"):  # grouped by --data root: generated scenes, real ones
+            groups.setdefault(f"{Path(s['root']).name} {label}", []).extend(
+                x for x in rows if x["wrong"] == (label == "wrong"))
         out["scenes"][s["name"]] = {"right": summary([x for x in rows if not x["wrong"]]),
                                     "wrong": summary([x for x in rows if x["wrong"]]), "pairs": rows}
         print(f"{s['name'][:40]:40s} right {out['scenes'][s['name']]['right']}  "
               f"wrong {out['scenes'][s['name']]['wrong']}", flush=True)
     out["groups"] = {g: summary(v) for g, v in sorted(groups.items())}
     for g, v in out["groups"].items():
-        print(f"{g:16s} {v}")
+        print(f"{g:30s} {v}")
     out["wall_s"] = time.perf_counter() - t0
     write_report(args.out, out)
     return 0
