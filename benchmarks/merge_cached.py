@@ -31,10 +31,13 @@ Each pair over ``CONFLICT_PARTNER_FRACTION`` (and ``CONFLICT_MIN_POINTS``) is th
 counts those pairs still over each fraction T. A right placement a few degrees off should lose
 its conflict, a turned one keep it.
 
-``--ambiguous REPORT`` solves each scene as if its ambiguous registrations vouched for nothing:
-those whose turned alternative (``screens/symmetric_alternative.py``'s report) fits over
-``--ambiguous-ratio`` of their own fit have their confidence capped at ``AMBIGUOUS_CONFIDENCE``:
-the screen of a rule that a join must rest on a registration a turned placement does not fit.
+``--ambiguous REPORT`` solves each scene with its registrations' turned fits from
+``screens/symmetric_alternative.py``'s report: those whose turned alternative fits over
+``--ambiguous-ratio`` of their own fit are ambiguous. With ``--ambiguous-rule join`` (the
+default) an ambiguous registration vouches for no join (``yoho.multiway.PairRecord.turned_fit``;
+its weight still counts as evidence): the screen of the rule that a join must rest on a
+confident registration that a turned placement does not fit. With ``cap`` its confidence is
+capped at ``AMBIGUOUS_CONFIDENCE`` (rejected on 2026-12-24).
 """
 
 from __future__ import annotations
@@ -163,12 +166,13 @@ AMBIGUOUS_CONFIDENCE = 0.5
 nothing (``yoho.posegraph.log_odds``) and it vouches for no join."""
 
 
-def ambiguous_pairs(ap: argparse.ArgumentParser, path: str, ratio: float) -> dict[str, set[tuple[int, int]]]:
-    """Per scene, the (fragment a, fragment b) registrations whose turned alternative fits over
-    ``ratio`` of their own fit, in ``screens/symmetric_alternative.py``'s report at ``path``."""
+def turned_fits(ap: argparse.ArgumentParser, path: str) -> dict[str, dict[tuple[int, int], float]]:
+    """Per scene, (fragment a, fragment b) -> the registration's turned alternative's fit over
+    its own (``screens/symmetric_alternative.py``'s report at ``path``; measured ones only)."""
     try:
         report = json.loads(Path(path).read_text())
-        return {name: {(r["a"], r["b"]) for r in scene["pairs"] if r["ratio"] is not None and r["ratio"] > ratio}
+        return {name: {(r["a"], r["b"]): float(r["ratio"]) for r in scene["pairs"]
+                       if r["ratio"] is not None and np.isfinite(r["ratio"])}
                 for name, scene in report["scenes"].items()}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         ap.error(f"--ambiguous {path}: not a symmetric_alternative.py report ({exc})")
@@ -185,17 +189,20 @@ def main(argv=None) -> int:
     ap.add_argument("--solved-conflict", action="store_true",
                     help="also test the free space of every two scans of a component under the solved poses")
     ap.add_argument("--ambiguous", default=None, metavar="SCREEN_JSON",
-                    help="screens/symmetric_alternative.py's report: a registration whose turned alternative "
-                         "fits over --ambiguous-ratio of its own fit vouches for nothing (its confidence is "
-                         f"capped at {AMBIGUOUS_CONFIDENCE})")
+                    help="screens/symmetric_alternative.py's report: the registrations' turned fits "
+                         "(see --ambiguous-rule)")
     ap.add_argument("--ambiguous-ratio", type=float, default=0.9,
                     help="with --ambiguous: the turned alternative's fit over the kept one's above which a "
-                         "registration is ambiguous (default 0.9); the confident counts reported are after the cap")
+                         "registration is ambiguous (default 0.9); with the cap rule the confident counts "
+                         "reported are after the cap")
+    ap.add_argument("--ambiguous-rule", choices=("join", "cap"), default="join",
+                    help="with --ambiguous: 'join' (an ambiguous registration vouches for no join; its weight "
+                         "still counts) or 'cap' (its confidence is capped; rejected 2026-12-24)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):
         ap.error("give one --pairs-dir for each --data")
-    ambiguous = ambiguous_pairs(ap, args.ambiguous, args.ambiguous_ratio) if args.ambiguous else {}
+    fits = turned_fits(ap, args.ambiguous) if args.ambiguous else {}
     scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
     if not scenes:
         ap.error("no scene has kept registrations under --pairs-dir")
@@ -203,7 +210,7 @@ def main(argv=None) -> int:
     data = {s["name"]: labelled(s, shipped.features) for s in scenes} if args.refit_leave_scene_out else {}
     out: dict = {"data": args.data, "confidence": "refit, leave scene out" if data else "shipped", "scenes": {}}
     if args.ambiguous:
-        out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio}
+        out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio, "rule": args.ambiguous_rule}
     for s in scenes:
         model = shipped
         if data:
@@ -211,12 +218,18 @@ def main(argv=None) -> int:
             model = fit(np.concatenate([data[n][0] for n in others]), np.concatenate([data[n][1] for n in others]),
                         features=shipped.features, info={"fitted_on_scenes": others})
         reassess(s["pairs"], model)
-        flagged = ambiguous.get(s["name"], set())
+        ratio = fits.get(s["name"], {})
+        flagged = 0
         for p in s["pairs"]:
-            if (s["ids"][p.a], s["ids"][p.b]) in flagged:
+            r = ratio.get((s["ids"][p.a], s["ids"][p.b]))
+            is_flagged = r is not None and r > args.ambiguous_ratio
+            flagged += is_flagged
+            if args.ambiguous_rule == "join":
+                p.turned_fit = r
+            elif is_flagged:
                 p.confidence = min(p.confidence, AMBIGUOUS_CONFIDENCE)
                 p.confident = False
-        res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL)
+        res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL, ambiguous_turned_fit=args.ambiguous_ratio)
         wrong = wrong_placements(res, s["truth"])
         confident = [k for k, p in enumerate(s["pairs"]) if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS]
         gross = [k for k in confident if is_wrong(*s["errors"][k])]
@@ -229,7 +242,7 @@ def main(argv=None) -> int:
                "single_registration_joins": len(single_registration_joins(res)),
                "component_detail": component_rows(res, {n for n, _, _ in wrong})}
         if args.ambiguous:
-            row["ambiguous_capped"] = len(flagged)
+            row["ambiguous"] = flagged
         row["warned"] = bool(row["contradicted_registrations"] or row["single_registration_joins"])
         if args.solved_conflict:
             row["solved_conflict"] = solved_conflict(s, res)

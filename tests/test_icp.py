@@ -86,3 +86,50 @@ def test_conditioning_flags_planar_and_sliding_overlaps(pair, rng):
         assert overlap_conditioning(c, c, np.eye(4)) < DEGENERATE_CONDITIONING
     far = prepare_icp_cloud(plane + 100.0, 0.025)
     assert overlap_conditioning(far, prepare_icp_cloud(plane, 0.025), np.eye(4)) == 0.0
+
+
+def test_turned_placements_turn_the_source_about_its_overlap():
+    """The source is turned about each principal axis of its overlap with the target, through
+    the overlap's centre: 9 placements, each the given one turned by 90, 180 or 270 degrees,
+    each leaving the overlap's centre where it was (the screen of issue 41 and the turned fit)."""
+    from yoho.geometry import invert_transform
+    from yoho.icp import turned_placements
+
+    rng = np.random.default_rng(0)
+    box = rng.uniform([-1.0, -0.6, -0.3], [1.0, 0.6, 0.3], size=(4000, 3))  # an anisotropic slab
+    a = prepare_icp_cloud(box, 0.05)
+    T = make_transform(np.eye(3), np.array([0.02, 0.0, 0.0]))
+    b = prepare_icp_cloud(box - T[:3, 3], 0.05)  # b's points, placed by T, land on a's
+    turned = turned_placements(b, a, T)
+    assert len(turned) == 9
+    near = b.points[-1] @ T[:3, :3].T + T[:3, 3]
+    centre = near.mean(axis=0)
+    angles = sorted(round(transform_errors(Ti, T)[0]) for Ti in turned)
+    assert angles == [90] * 6 + [180] * 3  # 270 degrees is 90 the other way
+    moved = (invert_transform(T) @ np.append(centre, 1.0))[:3]  # the centre in b's frame
+    for Ti in turned:
+        assert np.allclose(Ti[:3, :3] @ moved + Ti[:3, 3], centre, atol=0.05)
+    assert turned_placements(b, prepare_icp_cloud(box + 50.0, 0.05), T) == []  # no overlap: nothing to turn
+
+
+def _open_box(rng, size, n):
+    """(n, 3) points on the floor and four walls of a box of ``size`` (m), centred on the floor."""
+    u = rng.uniform(size=(n, 3)) * size
+    face = rng.integers(0, 5, n)
+    for f, (axis, at) in enumerate(((2, 0.0), (0, 0.0), (0, 1.0), (1, 0.0), (1, 1.0))):
+        u[face == f, axis] = at * size[axis]
+    return u - [size[0] / 2, size[1] / 2, 0.0]
+
+
+def test_turned_fit_tells_a_symmetric_room_from_a_furnished_one(pair, rng):
+    """An empty box fits itself as well turned 180 degrees (two samplings of its surfaces: the
+    ratio near 1); the furnished room's scans fit turned far worse than in place; a source that
+    overlaps nothing has no turned fit."""
+    from yoho.icp import turned_fit
+
+    ex, src, tgt = pair
+    assert turned_fit(src, tgt, ex.T_target_source) < 0.8
+    size = np.array([4.0, 3.0, 2.5])
+    a, b = (prepare_icp_cloud(_open_box(rng, size, 150_000), 0.025) for _ in range(2))
+    assert turned_fit(a, b, np.eye(4)) > 0.95
+    assert turned_fit(prepare_icp_cloud(ex.source + 100.0, 0.025), tgt, ex.T_target_source) is None

@@ -182,35 +182,9 @@ def test_merge_cached_tells_a_component_held_by_a_loop_from_one_that_is_not():
     assert merge_cached.component_rows(res, set())[0]["confident_loop"] is False
 
 
-def test_the_symmetric_alternative_screen_turns_scan_b_about_its_overlap():
-    """screens/symmetric_alternative.py turns scan b about each principal axis of its overlap
-    with scan a, through the overlap's centre: 9 placements, each the kept one turned by 90,
-    180 or 270 degrees, each leaving the overlap's centre where it was."""
-    sys.path.insert(0, str(ROOT / "benchmarks" / "screens"))
-    import symmetric_alternative as sa
-    from yoho.geometry import transform_errors
-    from yoho.icp import prepare_icp_cloud
-
-    rng = np.random.default_rng(0)
-    box = rng.uniform([-1.0, -0.6, -0.3], [1.0, 0.6, 0.3], size=(4000, 3))  # an anisotropic slab
-    a = prepare_icp_cloud(box, 0.05)
-    T = make_transform(np.eye(3), np.array([0.02, 0.0, 0.0]))
-    b = prepare_icp_cloud(box - T[:3, 3], 0.05)  # b's points, placed by T, land on a's
-    turned = sa.turned(T, b, a)
-    assert len(turned) == 9
-    near = b.points[-1] @ T[:3, :3].T + T[:3, 3]
-    centre = near.mean(axis=0)
-    angles = sorted(round(transform_errors(Ti, T)[0]) for Ti in turned)
-    assert angles == [90] * 6 + [180] * 3  # 270 degrees is 90 the other way
-    moved = (invert_transform(T) @ np.append(centre, 1.0))[:3]  # the centre in b's frame
-    for Ti in turned:
-        assert np.allclose(Ti[:3, :3] @ moved + Ti[:3, 3], centre, atol=0.05)
-    assert sa.turned(T, b, prepare_icp_cloud(box + 50.0, 0.05)) == []  # no overlap: nothing to turn
-
-
-def test_merge_cached_reads_the_ambiguous_registrations_of_a_screen_report(tmp_path):
-    """merge_cached.py --ambiguous: the registrations over the ratio, by fragment pair and
-    scene; a file that is no such report is a one-line error."""
+def test_merge_cached_reads_the_turned_fits_of_a_screen_report(tmp_path):
+    """merge_cached.py --ambiguous: each measured registration's turned fit, by fragment pair
+    and scene; a file that is no such report is a one-line error."""
     import argparse
 
     import merge_cached
@@ -220,8 +194,7 @@ def test_merge_cached_reads_the_ambiguous_registrations_of_a_screen_report(tmp_p
     path = tmp_path / "screen.json"
     path.write_text(json.dumps(report))
     ap = argparse.ArgumentParser()
-    assert merge_cached.ambiguous_pairs(ap, str(path), 0.9) == {"room": {(0, 1)}}
-    assert merge_cached.ambiguous_pairs(ap, str(path), 0.4) == {"room": {(0, 1), (0, 2)}}
+    assert merge_cached.turned_fits(ap, str(path)) == {"room": {(0, 1): 0.95, (0, 2): 0.5}}
     path.write_text("[]")
     with pytest.raises(SystemExit):
-        merge_cached.ambiguous_pairs(ap, str(path), 0.9)
+        merge_cached.turned_fits(ap, str(path))

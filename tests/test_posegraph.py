@@ -393,6 +393,24 @@ def test_a_refused_join_is_reported_with_its_reason():
     assert res.component == [0] * 10 and res.refused == []
 
 
+def test_a_join_vouched_for_only_by_ambiguous_registrations_is_refused():
+    """Two groups joined by two right registrations: when both fit about as well turned
+    (``Edge.ambiguous``: a symmetric room) nothing vouches for the join and the groups stay
+    apart, with the reason; when one of them does not, it vouches and they join."""
+    truth, edges = scene_graph(n=10, steps=(1, 2), seed=3)
+    inside = [e for e in edges if (e.a < 5) == (e.b < 5)]
+
+    def between(first_ambiguous):
+        return [Edge(2, 7, invert_transform(truth[2]) @ truth[7], 0.90, first_ambiguous),
+                Edge(4, 9, invert_transform(truth[4]) @ truth[9], 0.88, True)]
+
+    res = solve_multiview(10, inside + between(True), threshold=0.3)
+    assert set(res.component[:5]) != set(res.component[5:])
+    assert len(res.refused) == 1 and "fits about as well turned" in res.refused[0]["reason"]
+    res = solve_multiview(10, inside + between(False), threshold=0.3)
+    assert res.component == [0] * 10 and res.refused == []
+
+
 def test_has_loop_counts_each_pair_once():
     assert not has_loop([]) and not has_loop([(0, 1), (1, 0), (0, 1)])  # one pair, given three times
     assert not has_loop([(0, 1), (1, 2), (2, 3), (5, 6)])  # a chain and a pair

@@ -2,10 +2,12 @@
 
 For every confident registration the merge kept (``benchmarks/multiview.py --pairs-dir``, the
 registrations ``benchmarks/merge_cached.py`` solves), scan b is turned about each principal axis
-of its overlap with scan a (through the overlap's centre) by 90, 180 and 270 degrees, each
-turned placement refined by ICP (``yoho.icp.refine_icp``), and its fit (the fraction of scan b
-within ``FIT_VOXELS`` of scan a, ``yoho.icp.alignment_fitness``) compared with the kept one's. An
-alternative counts only where ICP leaves it more than ``DISTINCT_DEG`` from the kept placement.
+of its overlap with scan a (through the overlap's centre) by 90, 180 and 270 degrees
+(``yoho.icp.turned_placements``), each turned placement refined by ICP (``yoho.icp.refine_icp``),
+and its fit (the fraction of scan b within ``FIT_VOXELS`` of scan a,
+``yoho.icp.alignment_fitness``) compared with the kept one's. An alternative counts only where
+ICP leaves it more than ``yoho.icp.TURNED_DISTINCT_DEG`` from the kept placement (the ratio is
+``yoho.icp.turned_fit``'s, 0 where too little overlaps to turn).
 A registration whose best distinct alternative fits nearly as well is ambiguous: a symmetric
 room fits turned. The screen reports, for right and wrong registrations (``merge_eval.WRONG``
 against the recorded poses) of each ``--data`` root (the generated rooms, the real scenes), the
@@ -30,45 +32,22 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
 from common import write_report  # noqa: E402
 from merge_cached import kept_scenes  # noqa: E402
 from merge_eval import is_wrong  # noqa: E402
-from yoho.geometry import make_transform, transform_errors  # noqa: E402
-from yoho.icp import LEVELS, IcpCloud, alignment_fitness, prepare_icp_cloud, refine_icp  # noqa: E402
+from yoho.geometry import transform_errors  # noqa: E402
+from yoho.icp import (TURNED_ANGLES_DEG, TURNED_DISTINCT_DEG, IcpCloud, alignment_fitness,  # noqa: E402
+                      prepare_icp_cloud, refine_icp, turned_placements)
 from yoho.multiway import MIN_EDGE_INLIERS  # noqa: E402
 from yoho.pipeline import REFERENCE_VOXEL  # noqa: E402
 
 CONFIDENT = 0.67
 """The shipped confidence model's threshold: the registrations ``yoho merge`` leans on."""
 
-ANGLES_DEG = (90.0, 180.0, 270.0)
-DISTINCT_DEG = 10.0
 FIT_VOXELS = 1.0
 RATIOS = (0.8, 0.9, 0.95, 1.0)
-MIN_OVERLAP_POINTS = 30  # fine-level points of scan b near scan a, for its principal axes
-
-
-def turned(T_a_b: NDArray, source: IcpCloud, target: IcpCloud) -> list[NDArray]:
-    """The placements of scan b (``source``) turned about each principal axis of its overlap
-    with scan a (``target``) under ``T_a_b``, through the overlap's centre, by ``ANGLES_DEG``:
-    (4, 4) each, in a's frame; none when fewer than ``MIN_OVERLAP_POINTS`` overlap."""
-    level = len(LEVELS) - 1
-    moved = source.points[level] @ T_a_b[:3, :3].T + T_a_b[:3, 3]
-    dist, _ = target.trees[level].query(moved, distance_upper_bound=2.0 * source.voxel_size)
-    near = moved[np.isfinite(dist)]
-    if len(near) < MIN_OVERLAP_POINTS:
-        return []
-    centre = near.mean(axis=0)
-    _, axes = np.linalg.eigh(np.cov((near - centre).T))
-    out = []
-    for axis in axes.T:
-        for angle in ANGLES_DEG:
-            R = Rotation.from_rotvec(np.radians(angle) * axis).as_matrix()
-            out.append(make_transform(R, centre - R @ centre) @ T_a_b)
-    return out
 
 
 _CLOUDS: list[IcpCloud] = []
@@ -82,10 +61,10 @@ def screen_pair(job: tuple[int, int, NDArray]) -> dict:
     a, b = _CLOUDS[i], _CLOUDS[j]
     kept, _ = alignment_fitness(b, a, T_a_b, FIT_VOXELS)
     best, best_deg = 0.0, None
-    for start in turned(T_a_b, b, a):
+    for start in turned_placements(b, a, T_a_b):
         T = refine_icp(b, a, start).T_target_source
         deg, _ = transform_errors(T, T_a_b)
-        if deg <= DISTINCT_DEG:
+        if deg <= TURNED_DISTINCT_DEG:
             continue
         fit, _ = alignment_fitness(b, a, T, FIT_VOXELS)
         if fit > best:
@@ -120,7 +99,8 @@ def main(argv=None) -> int:
     scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
     if not scenes:
         ap.error("no scene has kept registrations under --pairs-dir")
-    out: dict = {"data": args.data, "confident": CONFIDENT, "angles_deg": ANGLES_DEG, "distinct_deg": DISTINCT_DEG,
+    out: dict = {"data": args.data, "confident": CONFIDENT, "angles_deg": TURNED_ANGLES_DEG,
+                 "distinct_deg": TURNED_DISTINCT_DEG,
                  "fit_voxels": FIT_VOXELS, "scenes": {}}
     groups: dict[str, list[dict]] = {}
     for s in scenes:

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from yoho.errors import InputError
-from yoho.geometry import make_transform, quaternion_to_matrix
+from yoho.geometry import make_transform, quaternion_to_matrix, transform_errors
 from yoho.pointops import capped_subset, estimate_normals, voxel_downsample
 
 REFINE_CHOICES = ("none", "icp")
@@ -161,6 +162,52 @@ def alignment_fitness(source: IcpCloud, target: IcpCloud, T: NDArray,
         return 0.0, float("nan")
     r = np.einsum("ij,ij->i", target.normals[level][idx[ok]], moved[ok] - target.points[level][idx[ok]])
     return float(ok.mean()), float(np.sqrt(np.mean(r * r)))
+
+
+TURNED_ANGLES_DEG = (90.0, 180.0, 270.0)
+TURNED_DISTINCT_DEG = 10.0  # a turned placement ICP brings back within this of T is no alternative
+TURNED_MIN_OVERLAP = 30  # fine-level source points near the target, for the overlap's principal axes
+
+
+def turned_placements(source: IcpCloud, target: IcpCloud, T: NDArray) -> list[NDArray[np.float64]]:
+    """``T`` (4, 4, target <- source) turned by ``TURNED_ANGLES_DEG`` about each principal axis
+    of the source's overlap with the target under ``T``, through the overlap's centre (the
+    fine-level source points within 2 voxels of the target): 9 placements, none when fewer than
+    ``TURNED_MIN_OVERLAP`` points overlap."""
+    level = len(LEVELS) - 1
+    moved = source.points[level] @ T[:3, :3].T + T[:3, 3]
+    dist, _ = target.trees[level].query(moved, distance_upper_bound=2.0 * source.voxel_size)
+    near = moved[np.isfinite(dist)]
+    if len(near) < TURNED_MIN_OVERLAP:
+        return []
+    centre = near.mean(axis=0)
+    _, axes = np.linalg.eigh(np.cov((near - centre).T))
+    out = []
+    for axis in axes.T:
+        for angle in TURNED_ANGLES_DEG:
+            R = Rotation.from_rotvec(np.radians(angle) * axis).as_matrix()
+            out.append(make_transform(R, centre - R @ centre) @ T)
+    return out
+
+
+def turned_fit(source: IcpCloud, target: IcpCloud, T: NDArray, distance_voxels: float = 1.0) -> float | None:
+    """How well the source fits turned: the best fitness (:func:`alignment_fitness` within
+    ``distance_voxels``) of its :func:`turned_placements`, each refined by :func:`refine_icp`,
+    over the fitness of ``T`` itself. Placements that ICP brings back within
+    ``TURNED_DISTINCT_DEG`` of ``T`` do not count (0.0 when none is distinct). Near 1 or above:
+    a turned placement fits as well (a symmetric room), so the fit of ``T`` is no evidence that
+    it is the right one. None when too little overlaps to turn or ``T`` fits nothing. Costs
+    nine ICPs (about 0.3-0.6 s at the 3DMatch voxel)."""
+    fit, _ = alignment_fitness(source, target, T, distance_voxels)
+    starts = turned_placements(source, target, T)
+    if not starts or fit <= 0:
+        return None
+    best = 0.0
+    for start in starts:
+        U = refine_icp(source, target, start).T_target_source
+        if transform_errors(U, T)[0] > TURNED_DISTINCT_DEG:
+            best = max(best, alignment_fitness(source, target, U, distance_voxels)[0])
+    return best / fit
 
 
 DEGENERATE_CONDITIONING = 0.01

@@ -48,6 +48,9 @@ FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the
 JOIN_MIN_SCANS = 2  # a further component of at least this many scans is joined to the scene as a whole
 JOIN_NEIGHBOURS = 3  # scans of the scene (and of a component) merged into one cloud for a join
 JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count per scan, up to this
+AMBIGUOUS_TURNED_FIT = 0.9
+"""A registration whose best turned placement (``PairRecord.turned_fit``) fits over this
+fraction of its own fit is ambiguous and vouches for no join (``yoho.posegraph.Edge``)."""
 JOIN_MIN_CONFIDENCE = 0.5
 """A join (:func:`join_components`) enters the graph when at least this confident (more likely
 right than wrong). A doubtful join adds little for a placement, and its mistakes are not
@@ -83,18 +86,19 @@ class PairRecord:
     evidence: dict = field(default_factory=dict)  # yoho.confidence.Evidence as a dict
     round: int = 0  # 0: a first candidate; 1: registered for a scan the first solve left out;
     # 2: a further component or an unplaced scan registered onto scans of the scene (join_components)
+    turned_fit: float | None = None  # the best turned placement's fit over this one's; None: not measured
 
     def to_dict(self) -> dict:
         return {"a": self.a, "b": self.b, "T_a_b": self.T_a_b.tolist(), "num_inliers": self.num_inliers,
                 "inlier_ratio": self.inlier_ratio, "icp_fitness": self.icp_fitness, "icp_rmse": self.icp_rmse,
                 "confidence": self.confidence, "confident": self.confident, "evidence": self.evidence,
-                "round": self.round}
+                "round": self.round, "turned_fit": self.turned_fit}
 
     @classmethod
     def from_dict(cls, d: dict) -> "PairRecord":
         return cls(d["a"], d["b"], np.array(d["T_a_b"], dtype=np.float64), d["num_inliers"], d["inlier_ratio"],
                    d["icp_fitness"], d["confidence"], d["confident"], d.get("icp_rmse"), d.get("evidence", {}),
-                   d.get("round", 0))
+                   d.get("round", 0), d.get("turned_fit"))
 
 
 @dataclass
@@ -469,7 +473,8 @@ def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:
 
 
 def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,
-                solver: str = "irls", free_space: bool = True) -> MergeResult:
+                solver: str = "irls", free_space: bool = True,
+                ambiguous_turned_fit: float = AMBIGUOUS_TURNED_FIT) -> MergeResult:
     """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
 
     Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge (a join of
@@ -477,12 +482,14 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     lengths of the solve scale with ``voxel_size`` (``AGREE_VOXELS``, ``LENGTH_SCALE_VOXELS``).
     With ``free_space`` (each scan's sensor at its frame's origin), no join of the solve may put
     one scan's surface into the space another scan's sensor saw through
-    (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`)."""
+    (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`). A registration whose
+    ``turned_fit`` is over ``ambiguous_turned_fit`` vouches for no join."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
               and (p.round < 2 or p.confidence >= JOIN_MIN_CONFIDENCE)]
-    edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, max(pairs[k].confidence, MIN_EDGE_WEIGHT))
+    edges = [Edge(pairs[k].a, pairs[k].b, pairs[k].T_a_b, max(pairs[k].confidence, MIN_EDGE_WEIGHT),
+                  pairs[k].turned_fit is not None and pairs[k].turned_fit > ambiguous_turned_fit)
              for k in usable]
     test = free_space_test(clouds, voxel_size) if free_space else None
     graph: PoseGraphResult = solve_multiview(n, edges, AGREE_VOXELS * voxel_size,

@@ -139,6 +139,7 @@ class Edge:
     b: int
     T_a_b: NDArray[np.float64]
     weight: float = 1.0
+    ambiguous: bool = False  # a turned placement fits about as well: it vouches for no join (grow_clusters)
 
 
 @dataclass
@@ -493,6 +494,9 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         # all share it, so there each counts (and one against another is no check, below)
         held = independent_evidence(counted, weights_ext, None if alone else scans_of)
         strongest = float(weights[direct].max()) if direct else 0.0
+        # a registration that fits about as well turned (a symmetric room) vouches for no join
+        vouching = [f for f in direct if not edges[f].ambiguous]
+        strongest_plain = float(weights[vouching].max()) if vouching else 0.0
 
         def refuse(reason: str, fraction: float | None = None) -> None:
             if refused is not None:
@@ -501,6 +505,10 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
 
         if strongest < single_edge_weight:
             refuse(f"no agreeing registration is confident enough (best {strongest:.2f} < {single_edge_weight})")
+            continue
+        if strongest_plain < single_edge_weight:
+            refuse(f"every confident registration that agrees with it fits about as well turned (best "
+                   f"unambiguous confidence {strongest_plain:.2f} < {single_edge_weight})")
             continue
         if held <= against:
             refuse(f"another placement is better supported (evidence {against:.2f} against {held:.2f}, in log-odds)")
