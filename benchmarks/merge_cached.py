@@ -31,13 +31,12 @@ Each pair over ``CONFLICT_PARTNER_FRACTION`` (and ``CONFLICT_MIN_POINTS``) is th
 counts those pairs still over each fraction T. A right placement a few degrees off should lose
 its conflict, a turned one keep it.
 
-``--ambiguous REPORT`` solves each scene with its registrations' turned fits from
-``screens/symmetric_alternative.py``'s report: those whose turned alternative fits over
-``--ambiguous-ratio`` of their own fit are ambiguous. With ``--ambiguous-rule join`` (the
-default) an ambiguous registration vouches for no join (``yoho.multiway.PairRecord.turned_fit``;
-its weight still counts as evidence): the screen of the rule that a join must rest on a
-confident registration that a turned placement does not fit. With ``cap`` its confidence is
-capped at ``AMBIGUOUS_CONFIDENCE`` (rejected on 2026-12-24).
+Each registration's turned fit (``yoho.multiway.PairRecord.turned_fit``: how well it fits
+turned, as kept; ``--ambiguous REPORT``: from ``screens/symmetric_alternative.py``'s report
+instead) over ``--ambiguous-ratio`` makes it ambiguous. With ``--ambiguous-rule join`` (the
+default, the merge's rule) an ambiguous registration vouches for no join (its weight still
+counts as evidence); with ``cap`` its confidence is capped at ``AMBIGUOUS_CONFIDENCE`` instead
+(rejected on 2026-12-24); ``off`` ignores the turned fits (the merge before the rule).
 """
 
 from __future__ import annotations
@@ -56,7 +55,7 @@ from yoho.cli.merge import single_registration_joins
 from yoho.confidence import Evidence, feature_vector, fit, shipped_model
 from yoho.geometry import invert_transform, transform_errors
 from yoho.icp import IcpCloud, prepare_icp_cloud, refine_icp
-from yoho.multiway import MIN_EDGE_INLIERS, free_space_test, place_scans
+from yoho.multiway import AMBIGUOUS_TURNED_FIT, MIN_EDGE_INLIERS, free_space_test, place_scans
 from yoho.pipeline import REFERENCE_VOXEL
 from yoho.posegraph import SINGLE_EDGE_WEIGHT, has_loop
 
@@ -189,15 +188,15 @@ def main(argv=None) -> int:
     ap.add_argument("--solved-conflict", action="store_true",
                     help="also test the free space of every two scans of a component under the solved poses")
     ap.add_argument("--ambiguous", default=None, metavar="SCREEN_JSON",
-                    help="screens/symmetric_alternative.py's report: the registrations' turned fits "
-                         "(see --ambiguous-rule)")
-    ap.add_argument("--ambiguous-ratio", type=float, default=0.9,
-                    help="with --ambiguous: the turned alternative's fit over the kept one's above which a "
-                         "registration is ambiguous (default 0.9); with the cap rule the confident counts "
-                         "reported are after the cap")
-    ap.add_argument("--ambiguous-rule", choices=("join", "cap"), default="join",
-                    help="with --ambiguous: 'join' (an ambiguous registration vouches for no join; its weight "
-                         "still counts) or 'cap' (its confidence is capped; rejected 2026-12-24)")
+                    help="screens/symmetric_alternative.py's report: the registrations' turned fits, instead "
+                         "of those kept with them")
+    ap.add_argument("--ambiguous-ratio", type=float, default=AMBIGUOUS_TURNED_FIT,
+                    help="the turned fit over which a registration is ambiguous (default: the merge's, "
+                         f"{AMBIGUOUS_TURNED_FIT}); with the cap rule the confident counts reported are after the cap")
+    ap.add_argument("--ambiguous-rule", choices=("join", "cap", "off"), default="join",
+                    help="'join' (the merge's rule): an ambiguous registration vouches for no join, its weight "
+                         "still counts; 'cap': its confidence is capped instead (rejected 2026-12-24); "
+                         "'off': turned fits ignored (the merge before the rule)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):
@@ -209,8 +208,7 @@ def main(argv=None) -> int:
     shipped = shipped_model()
     data = {s["name"]: labelled(s, shipped.features) for s in scenes} if args.refit_leave_scene_out else {}
     out: dict = {"data": args.data, "confidence": "refit, leave scene out" if data else "shipped", "scenes": {}}
-    if args.ambiguous:
-        out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio, "rule": args.ambiguous_rule}
+    out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio, "rule": args.ambiguous_rule}
     for s in scenes:
         model = shipped
         if data:
@@ -221,14 +219,17 @@ def main(argv=None) -> int:
         ratio = fits.get(s["name"], {})
         flagged = 0
         for p in s["pairs"]:
-            r = ratio.get((s["ids"][p.a], s["ids"][p.b]))
-            is_flagged = r is not None and r > args.ambiguous_ratio
+            if args.ambiguous:  # the screen's turned fit instead of the kept one
+                p.turned_fit = ratio.get((s["ids"][p.a], s["ids"][p.b]))
+            if args.ambiguous_rule == "off":
+                p.turned_fit = None
+            is_flagged = p.turned_fit is not None and p.turned_fit > args.ambiguous_ratio
             flagged += is_flagged
-            if args.ambiguous_rule == "join":
-                p.turned_fit = r
-            elif is_flagged:
-                p.confidence = min(p.confidence, AMBIGUOUS_CONFIDENCE)
-                p.confident = False
+            if args.ambiguous_rule == "cap":
+                p.turned_fit = None
+                if is_flagged:
+                    p.confidence = min(p.confidence, AMBIGUOUS_CONFIDENCE)
+                    p.confident = False
         res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL, ambiguous_turned_fit=args.ambiguous_ratio)
         wrong = wrong_placements(res, s["truth"])
         confident = [k for k, p in enumerate(s["pairs"]) if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS]
@@ -241,8 +242,7 @@ def main(argv=None) -> int:
                "contradicted_registrations": len(res.contradicted),
                "single_registration_joins": len(single_registration_joins(res)),
                "component_detail": component_rows(res, {n for n, _, _ in wrong})}
-        if args.ambiguous:
-            row["ambiguous"] = flagged
+        row["ambiguous"] = flagged
         row["warned"] = bool(row["contradicted_registrations"] or row["single_registration_joins"])
         if args.solved_conflict:
             row["solved_conflict"] = solved_conflict(s, res)

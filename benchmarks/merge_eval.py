@@ -17,7 +17,8 @@ along a chain of scans the truth drifts away from any consistent solution.
 ``--pairs-dir`` keeps each scene's pairwise registrations (the costly part) as JSON, so that a
 change of the pose-graph solve can be measured again in seconds; an entry is reused only for
 the same fragments, weights (sha1), method, seed and refinement, and its confidences are
-recomputed from the evidence it kept with the confidence model installed now.
+recomputed from the evidence it kept with the confidence model installed now (and the turned
+fit of a confident one kept without it is measured: ``fill_turned_fits``).
 """
 
 from __future__ import annotations
@@ -36,11 +37,13 @@ from yoho.confidence import Evidence, assess
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
+from yoho.icp import prepare_icp_cloud, turned_fit
 from yoho.io import check_writable
 from yoho.multiway import PairRecord, join_components, merge_scans, place_scans
 from yoho.nn import DEFAULT_WEIGHTS
 from yoho.parallel import runner
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig
+from yoho.pointops import local_origin
 
 CORRECT = (5.0, 0.2)  # degrees, metres
 WRONG = (15.0, 0.5)
@@ -87,6 +90,24 @@ def load_kept_pairs(path: Path, matching: str = "mutual") -> list[PairRecord]:
     return pairs
 
 
+def fill_turned_fits(clouds: list, pairs: list[PairRecord]) -> int:
+    """Measure the turned fit (``yoho.icp.turned_fit``) of every confident registration kept
+    without one (kept before the merge measured it), as ``merge_scans`` does (the scans moved
+    to their local origins): how many."""
+    todo = [p for p in pairs if p.confident and p.turned_fit is None and p.num_inliers > 0]
+    icp: dict[int, tuple] = {}  # scan -> (its local origin, the scan there prepared for ICP)
+    for p in todo:
+        for k in (p.a, p.b):
+            if k not in icp:
+                o = local_origin(clouds[k], REFERENCE_VOXEL)
+                icp[k] = o, prepare_icp_cloud(clouds[k] - o, REFERENCE_VOXEL)
+        (o_a, a), (o_b, b) = icp[p.a], icp[p.b]
+        T_local = p.T_a_b.copy()
+        T_local[:3, 3] += T_local[:3, :3] @ o_b - o_a  # the inverse of from_local_origins
+        p.turned_fit = turned_fit(b, a, T_local)
+    return len(todo)
+
+
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
                 join: bool = True, matching: str = "mutual"):
@@ -104,6 +125,7 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
         pairs = load_kept_pairs(cached, matching)
+        fill_turned_fits(clouds, pairs)
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
             with runner(workers) as run:

@@ -198,3 +198,25 @@ def test_merge_cached_reads_the_turned_fits_of_a_screen_report(tmp_path):
     path.write_text("[]")
     with pytest.raises(SystemExit):
         merge_cached.turned_fits(ap, str(path))
+
+
+def test_kept_registrations_get_the_turned_fit_the_merge_measures():
+    """merge_eval.fill_turned_fits measures a confident registration kept without a turned fit
+    as the merge does (about the scans' local origins, here far from their frames'), and leaves
+    a doubtful one, and one already measured, as they are."""
+    import merge_eval
+    from yoho.icp import prepare_icp_cloud, turned_fit
+    from yoho.multiway import PairRecord
+    from yoho.synthetic import example_pair
+
+    ex = example_pair(seed=0)
+    shift = np.array([400.0, -250.0, 10.0])  # both scans far from their frames' origins
+    clouds = [ex.target + shift, ex.source + shift]
+    T = make_transform(np.eye(3), shift) @ ex.T_target_source @ make_transform(np.eye(3), -shift)
+    pairs = [PairRecord(0, 1, T, 50, 0.3, 0.8, 0.9, True), PairRecord(0, 1, T, 50, 0.3, 0.8, 0.3, False),
+             PairRecord(0, 1, T, 50, 0.3, 0.8, 0.9, True, turned_fit=0.123)]
+    assert merge_eval.fill_turned_fits(clouds, pairs) == 1
+    direct = turned_fit(prepare_icp_cloud(ex.source, 0.025), prepare_icp_cloud(ex.target, 0.025),
+                        ex.T_target_source)
+    assert pairs[0].turned_fit == pytest.approx(direct, abs=0.02) and pairs[0].turned_fit < 0.8
+    assert pairs[1].turned_fit is None and pairs[2].turned_fit == 0.123
