@@ -17,8 +17,9 @@ along a chain of scans the truth drifts away from any consistent solution.
 ``--pairs-dir`` keeps each scene's pairwise registrations (the costly part) as JSON, so that a
 change of the pose-graph solve can be measured again in seconds; an entry is reused only for
 the same fragments, weights (sha1), method, seed and refinement, and its confidences are
-recomputed from the evidence it kept with the confidence model installed now (and the turned
-fit of a confident one kept without it is measured: ``fill_turned_fits``).
+recomputed from the evidence it kept with the confidence model installed now (with
+``turned_fit``, the turned fit of a confident one kept without it is measured:
+``fill_turned_fits``).
 """
 
 from __future__ import annotations
@@ -110,11 +111,13 @@ def fill_turned_fits(clouds: list, pairs: list[PairRecord]) -> int:
 
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
-                join: bool = True, matching: str = "mutual"):
+                join: bool = True, matching: str = "mutual", turned_fit: bool = False):
     """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
     registrations kept under ``pairs_dir`` (the component joins, ``join``, are made again from
     them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
-    registered here). ``matching``: the registrations' correspondences; other than mutual, they
+    registered here). ``turned_fit``: measure the confident registrations' turned fits (those
+    kept without one too: :func:`fill_turned_fits`) and refuse the joins only ambiguous ones
+    vouch for (``yoho.multiway.merge_scans``). ``matching``: the registrations' correspondences; other than mutual, they
     are kept in a sub-folder of ``pairs_dir`` named by it."""
     ids = ids if ids is not None else scene.fragment_ids()
     if pairs_dir is not None and matching != "mutual":
@@ -125,16 +128,17 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
         pairs = load_kept_pairs(cached, matching)
-        fill_turned_fits(clouds, pairs)
+        if turned_fit:
+            fill_turned_fits(clouds, pairs)
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
             with runner(workers) as run:
                 res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL, matching=matching), "yoho-o",
-                                      weights, refine, seed, solver, run=run)
+                                      weights, refine, seed, solver, run=run, turned_fit=turned_fit)
         registered = False
     else:
         res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join,
-                          matching=matching)
+                          matching=matching, turned_fit=turned_fit)
         registered = True
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)

@@ -216,16 +216,21 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", default="irls")
     ap.add_argument("--pair-icp", action="store_true",
                     help="also re-register every placed pair by ICP from its merged pose (RR_icp)")
+    ap.add_argument("--turned-fit", action="store_true",
+                    help="issue 41's join rule under measurement: a join only registrations that fit about as "
+                         "well turned vouch for is refused (yoho.multiway.merge_scans turned_fit)")
     args = ap.parse_args(argv)
     benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
-    out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching, "scenes": {}}
+    out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching,
+                 "turned_fit": args.turned_fit, "scenes": {}}
     t_all = time.perf_counter()
     for name in names:
         per_bench, ids = scene_parts(benches, name)
         weights = scene_weights(name, args.weights, args.data)
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
-            Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching)
+            Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching,
+            turned_fit=args.turned_fit)
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)

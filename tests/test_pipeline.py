@@ -148,9 +148,13 @@ def test_merge_three_scans(solver):
     from yoho.multiway import merge_scans
 
     poses, clouds = _room_scans()
-    res = merge_scans(clouds, seed=0, solver=solver)
+    turned = solver == "irls"  # issue 41's rule under measurement: the turned fits, measured on request
+    res = merge_scans(clouds, seed=0, solver=solver, turned_fit=turned)
     assert all(res.connected) and not res.unplaced
     assert len(res.pairs) == 3 and len(res.edges_used) >= 2
+    # measured for every confident registration with turned_fit, for none without
+    assert all((p.turned_fit is not None) == (turned and p.confident) for p in res.pairs)
+    assert not turned or all(p.turned_fit < 0.9 for p in res.pairs if p.confident)  # a furnished room
     for k in (1, 2):
         rre, rte = transform_errors(res.T_world_scan[k], invert_transform(poses[0]) @ poses[k])
         assert rre < 2.0 and rte < 0.05

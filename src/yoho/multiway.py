@@ -28,6 +28,7 @@ from yoho.confidence import Evidence, alignment_evidence, assess
 from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
+from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
 from yoho.matching import check_matching, match_descriptors
 from yoho.nn import YohoNetworks
@@ -235,7 +236,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 iters: int | None = None, seed: int = 0, weights: str | None = None,
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls", free_space: bool = True,
                 top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
-                workers: int = 1, scheduler: str | None = None, matching: str = "mutual") -> MergeResult:
+                workers: int = 1, scheduler: str | None = None, matching: str = "mutual",
+                turned_fit: bool = False) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -260,6 +262,9 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             each judged by its own confidence model. The merge's rules were measured with
             "mutual" (the default, the only one the command line offers); "union" is for
             benchmarks.
+        turned_fit: measure every confident registration's turned fit, so that one that fits
+            about as well turned vouches for no join (:data:`AMBIGUOUS_TURNED_FIT`; issue 41's
+            rule under measurement, not yet the merge's: ``benchmarks/multiview.py --turned-fit``).
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -292,7 +297,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         icp_refs = [None if c is None else run.share(c) for c in icp_clouds]
         def register(todo):
             jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
-                     origins[a], origins[b]) for a, b in todo]
+                     origins[a], origins[b], True, turned_fit) for a, b in todo]
             return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
 
         pairs = register(candidates)
@@ -308,7 +313,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         if join:
             result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
-                                     free_space, run)
+                                     free_space, run, turned_fit)
         result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
@@ -336,7 +341,7 @@ def join_neighbours(pairs: list[PairRecord], part: list[int], scene: list[int], 
 
 def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: MergeResult, cfg: YohoConfig,
                     method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
-                    free_space: bool = True, run=None) -> MergeResult:
+                    free_space: bool = True, run=None, turned_fit: bool = False) -> MergeResult:
     """Register what the solve left outside the scene onto the part of the scene it overlaps,
     as one cloud each: every further component of ``JOIN_MIN_SCANS`` or more scans and every
     unplaced scan, onto its ``JOIN_NEIGHBOURS`` scene scans that its registrations found most
@@ -356,7 +361,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
 
     Returns ``result`` unchanged when nothing outside the scene has a registration with it, else
     the new solve, whose ``pairs`` end with the joins (those below ``JOIN_MIN_CONFIDENCE`` kept
-    out of the graph: :func:`place_scans`).
+    out of the graph: :func:`place_scans`). ``turned_fit``: as :func:`merge_scans`.
     """
     if not result.anchors:
         return result
@@ -389,7 +394,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
         icp = [run.share(c) for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
         joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[t], feats[q], icp[t], icp[q],
-                                      result.anchors[0], b, seed, origins[t], origins[q], False)
+                                      result.anchors[0], b, seed, origins[t], origins[q], False, turned_fit)
                                      for (t, q), b in zip(index, frames)])
     for p in joins:
         p.round = 2
@@ -430,10 +435,13 @@ def _extract_or_skip(*job) -> tuple[dict | None, IcpCloud | None, NDArray | str]
 
 
 def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,
-               a: int, b: int, seed: int, origin_a: NDArray, origin_b: NDArray, sensed: bool = True) -> PairRecord:
+               a: int, b: int, seed: int, origin_a: NDArray, origin_b: NDArray, sensed: bool = True,
+               measure_turned: bool = False) -> PairRecord:
     """Register scan b onto scan a (``T_a_b``, between the scans' own frames, computed between
     their local origins) and assess it. ``sensed``: each cloud was taken from the origin of its
-    frame (a scan, not a component's merged cloud), which the free-space evidence needs."""
+    frame (a scan, not a component's merged cloud), which the free-space evidence needs. With
+    ``measure_turned``, a confident registration's ``turned_fit`` is measured
+    (:func:`yoho.icp.turned_fit`)."""
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = match_descriptors(fb["descriptors"], fa["descriptors"], cfg.matching)
     nets = _networks(weights)
@@ -445,9 +453,11 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
                                   -origin_b if sensed else None, -origin_a if sensed else None)
     evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
     verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers, matching=cfg.matching)
+    # only a confident registration can vouch for a join: does it fit about as well turned?
+    turned = measure_turned_fit(cb, ca, T) if measure_turned and verdict.confident else None
     T = from_local_origins(T, origin_b, origin_a)
     return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
-                      verdict.confidence, verdict.confident, rmse, evidence.to_dict())
+                      verdict.confidence, verdict.confident, rmse, evidence.to_dict(), turned_fit=turned)
 
 
 def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:

@@ -15,7 +15,8 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
    (:func:`log_odds`), between two groups only over registrations that share no scan
    (:func:`independent_evidence`), with the loops through a third scan outside both groups
    (:func:`_two_hop_paths`). One registration against another is no check: a join that any
-   registration contradicts needs two that agree. Given a free-space test
+   registration contradicts needs two that agree. A registration that fits about as well turned
+   (``Edge.ambiguous``) vouches for no join. Given a free-space test
    (:mod:`yoho.visibility`), a join must also not put one scan's surface into the space
    another scan's sensor saw through. After each join the cluster is straightened by the
    refinement of step 3 over the edges inside it, so that errors added up along a chain do not
@@ -424,7 +425,9 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     has. Many agreeing doubtful edges are not enough:
     a cluster registered 180 degrees turned in a nearly symmetric room agrees with itself
     across all its scans at once (mit_lab's first 20 fragments), so only a confident
-    registration vouches for a join.
+    registration vouches for a join, and only one that does not fit about as well turned
+    (``Edge.ambiguous``: in a symmetric room a right registration and a turned one fit alike,
+    so the fit is no evidence of which it is).
 
     With ``conflict`` (scans a, b and ``T_a_b`` -> (points seen, points in free space), both
     ways; :mod:`yoho.visibility`), a join that puts more than ``max_conflict`` of the points
