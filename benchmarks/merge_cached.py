@@ -34,9 +34,10 @@ its conflict, a turned one keep it.
 Each registration's turned fit (``yoho.multiway.PairRecord.turned_fit``: how well it fits
 turned, as kept; ``--ambiguous REPORT``: from ``screens/symmetric_alternative.py``'s report
 instead) over ``--ambiguous-ratio`` makes it ambiguous. With ``--ambiguous-rule join`` (the
-default, the merge's rule) an ambiguous registration vouches for no join (its weight still
-counts as evidence); with ``cap`` its confidence is capped at ``AMBIGUOUS_CONFIDENCE`` instead
-(rejected on 2026-12-24); ``off`` ignores the turned fits (the merge before the rule).
+default; the rule of ``yoho.multiway.merge_scans(turned_fit=True)``, under measurement) an
+ambiguous registration vouches for no join (its weight still counts as evidence); with ``cap``
+its confidence is capped at ``AMBIGUOUS_CONFIDENCE`` instead (rejected on 2026-12-24); ``off``
+ignores the turned fits (the shipped merge, which measures none).
 """
 
 from __future__ import annotations
@@ -191,12 +192,12 @@ def main(argv=None) -> int:
                     help="screens/symmetric_alternative.py's report: the registrations' turned fits, instead "
                          "of those kept with them")
     ap.add_argument("--ambiguous-ratio", type=float, default=AMBIGUOUS_TURNED_FIT,
-                    help="the turned fit over which a registration is ambiguous (default: the merge's, "
+                    help="the turned fit over which a registration is ambiguous (default: merge_scans', "
                          f"{AMBIGUOUS_TURNED_FIT}); with the cap rule the confident counts reported are after the cap")
     ap.add_argument("--ambiguous-rule", choices=("join", "cap", "off"), default="join",
-                    help="'join' (the merge's rule): an ambiguous registration vouches for no join, its weight "
-                         "still counts; 'cap': its confidence is capped instead (rejected 2026-12-24); "
-                         "'off': turned fits ignored (the merge before the rule)")
+                    help="'join' (merge_scans' turned_fit rule, under measurement): an ambiguous registration "
+                         "vouches for no join, its weight still counts; 'cap': its confidence is capped instead "
+                         "(rejected 2026-12-24); 'off': turned fits ignored (the shipped merge)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):

@@ -117,8 +117,9 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
     registered here). ``turned_fit``: measure the confident registrations' turned fits (those
     kept without one too: :func:`fill_turned_fits`) and refuse the joins only ambiguous ones
-    vouch for (``yoho.multiway.merge_scans``). ``matching``: the registrations' correspondences; other than mutual, they
-    are kept in a sub-folder of ``pairs_dir`` named by it."""
+    vouch for (``yoho.multiway.merge_scans``). ``matching``: the registrations'
+    correspondences; other than mutual, they are kept in a sub-folder of ``pairs_dir`` named by
+    it."""
     ids = ids if ids is not None else scene.fragment_ids()
     if pairs_dir is not None and matching != "mutual":
         pairs_dir = Path(pairs_dir) / matching

@@ -6,8 +6,8 @@ of its overlap with scan a (through the overlap's centre) by 90, 180 and 270 deg
 (``yoho.icp.turned_placements``), each turned placement refined by ICP (``yoho.icp.refine_icp``),
 and its fit (the fraction of scan b within ``FIT_VOXELS`` of scan a,
 ``yoho.icp.alignment_fitness``) compared with the kept one's. An alternative counts only where
-ICP leaves it more than ``yoho.icp.TURNED_DISTINCT_DEG`` from the kept placement (the ratio is
-``yoho.icp.turned_fit``'s, 0 where too little overlaps to turn).
+ICP leaves it more than ``yoho.icp.TURNED_DISTINCT_DEG`` from the kept placement (the ratio of
+``yoho.icp.turned_fit``, but 0 where too little overlaps to turn, where that gives None).
 A registration whose best distinct alternative fits nearly as well is ambiguous: a symmetric
 room fits turned. The screen reports, for right and wrong registrations (``merge_eval.WRONG``
 against the recorded poses) of each ``--data`` root (the generated rooms, the real scenes), the

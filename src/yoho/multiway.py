@@ -51,7 +51,8 @@ JOIN_NEIGHBOURS = 3  # scans of the scene (and of a component) merged into one c
 JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count per scan, up to this
 AMBIGUOUS_TURNED_FIT = 0.9
 """A registration whose best turned placement (``PairRecord.turned_fit``) fits over this
-fraction of its own fit is ambiguous and vouches for no join (``yoho.posegraph.Edge``)."""
+fraction of its own fit is ambiguous and vouches for no join (``yoho.posegraph.Edge``). The
+turned fit is measured only on request (:func:`merge_scans` ``turned_fit``)."""
 JOIN_MIN_CONFIDENCE = 0.5
 """A join (:func:`join_components`) enters the graph when at least this confident (more likely
 right than wrong). A doubtful join adds little for a placement, and its mistakes are not
