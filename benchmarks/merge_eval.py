@@ -44,7 +44,7 @@ from yoho.multiway import PairRecord, join_components, merge_scans, place_scans
 from yoho.nn import DEFAULT_WEIGHTS
 from yoho.parallel import runner
 from yoho.pipeline import REFERENCE_VOXEL, YohoConfig
-from yoho.pointops import local_origin
+from yoho.pointops import from_local_origins, local_origin
 
 CORRECT = (5.0, 0.2)  # degrees, metres
 WRONG = (15.0, 0.5)
@@ -103,9 +103,7 @@ def fill_turned_fits(clouds: list, pairs: list[PairRecord]) -> int:
                 o = local_origin(clouds[k], REFERENCE_VOXEL)
                 icp[k] = o, prepare_icp_cloud(clouds[k] - o, REFERENCE_VOXEL)
         (o_a, a), (o_b, b) = icp[p.a], icp[p.b]
-        T_local = p.T_a_b.copy()
-        T_local[:3, 3] += T_local[:3, :3] @ o_b - o_a  # the inverse of from_local_origins
-        p.turned_fit = turned_fit(b, a, T_local)
+        p.turned_fit = turned_fit(b, a, from_local_origins(p.T_a_b, -o_b, -o_a))  # into the local frames
     return len(todo)
 
 
