@@ -91,19 +91,23 @@ def load_kept_pairs(path: Path, matching: str = "mutual") -> list[PairRecord]:
     return pairs
 
 
-def fill_turned_fits(clouds: list, pairs: list[PairRecord]) -> int:
+def _turned_fit_task(cloud_a: np.ndarray, cloud_b: np.ndarray, T_a_b: np.ndarray) -> float | None:
+    """The turned fit of one kept registration (``T_a_b``, (4, 4), metres) with both scans
+    moved to their local origins and prepared for ICP, as ``merge_scans`` measures it."""
+    o_a, o_b = local_origin(cloud_a, REFERENCE_VOXEL), local_origin(cloud_b, REFERENCE_VOXEL)
+    a, b = (prepare_icp_cloud(c - o, REFERENCE_VOXEL) for c, o in ((cloud_a, o_a), (cloud_b, o_b)))
+    return turned_fit(b, a, from_local_origins(T_a_b, -o_b, -o_a))  # into the local frames
+
+
+def fill_turned_fits(clouds: list, pairs: list[PairRecord], workers: int = 1) -> int:
     """Measure the turned fit (``yoho.icp.turned_fit``) of every confident registration kept
     without one (kept before the merge measured it), as ``merge_scans`` does (the scans moved
-    to their local origins): how many."""
+    to their local origins), on ``workers`` processes: how many."""
     todo = [p for p in pairs if p.confident and p.turned_fit is None and p.num_inliers > 0]
-    icp: dict[int, tuple] = {}  # scan -> (its local origin, the scan there prepared for ICP)
-    for p in todo:
-        for k in (p.a, p.b):
-            if k not in icp:
-                o = local_origin(clouds[k], REFERENCE_VOXEL)
-                icp[k] = o, prepare_icp_cloud(clouds[k] - o, REFERENCE_VOXEL)
-        (o_a, a), (o_b, b) = icp[p.a], icp[p.b]
-        p.turned_fit = turned_fit(b, a, from_local_origins(p.T_a_b, -o_b, -o_a))  # into the local frames
+    with runner(workers) as run:
+        fits = run.map(_turned_fit_task, [(clouds[p.a], clouds[p.b], p.T_a_b) for p in todo])
+    for p, fit in zip(todo, fits):
+        p.turned_fit = fit
     return len(todo)
 
 
@@ -128,7 +132,7 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     if cached is not None and cached.exists():
         pairs = load_kept_pairs(cached, matching)
         if turned_fit:
-            fill_turned_fits(clouds, pairs)
+            fill_turned_fits(clouds, pairs, workers)
         res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver)
         if join:
             with runner(workers) as run:

@@ -203,7 +203,7 @@ def test_merge_cached_reads_the_turned_fits_of_a_screen_report(tmp_path):
 def test_kept_registrations_get_the_turned_fit_the_merge_measures():
     """merge_eval.fill_turned_fits measures a confident registration kept without a turned fit
     as the merge does (about the scans' local origins, here far from their frames'), and leaves
-    a doubtful one, and one already measured, as they are."""
+    a doubtful one, and one already measured, as they are; two workers measure the same."""
     import merge_eval
     from yoho.icp import prepare_icp_cloud, turned_fit
     from yoho.multiway import PairRecord
@@ -220,3 +220,5 @@ def test_kept_registrations_get_the_turned_fit_the_merge_measures():
                         ex.T_target_source)
     assert pairs[0].turned_fit == pytest.approx(direct, abs=0.02) and pairs[0].turned_fit < 0.8
     assert pairs[1].turned_fit is None and pairs[2].turned_fit == 0.123
+    again = [PairRecord(0, 1, T, 50, 0.3, 0.8, 0.9, True)]
+    assert merge_eval.fill_turned_fits(clouds, again, workers=2) == 1 and again[0].turned_fit == pairs[0].turned_fit
