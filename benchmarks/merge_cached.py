@@ -198,6 +198,9 @@ def main(argv=None) -> int:
                     help="'join' (merge_scans' turned_fit rule, under measurement): an ambiguous registration "
                          "vouches for no join, its weight still counts; 'cap': its confidence is capped instead "
                          "(rejected 2026-12-24); 'off': turned fits ignored (the shipped merge)")
+    ap.add_argument("--uncontested", action="store_true",
+                    help="solve as the merge before 2026-12-24: keep the scans another group claims and the groups "
+                         "apart from the scene that no confident loop checks (yoho.posegraph.solve_once contested)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if len(args.data) != len(args.pairs_dir):
@@ -210,6 +213,7 @@ def main(argv=None) -> int:
     data = {s["name"]: labelled(s, shipped.features) for s in scenes} if args.refit_leave_scene_out else {}
     out: dict = {"data": args.data, "confidence": "refit, leave scene out" if data else "shipped", "scenes": {}}
     out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio, "rule": args.ambiguous_rule}
+    out["contested"] = not args.uncontested
     for s in scenes:
         model = shipped
         if data:
@@ -231,7 +235,8 @@ def main(argv=None) -> int:
                 if is_flagged:
                     p.confidence = min(p.confidence, AMBIGUOUS_CONFIDENCE)
                     p.confident = False
-        res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL, ambiguous_turned_fit=args.ambiguous_ratio)
+        res = place_scans(s["clouds"], s["pairs"], REFERENCE_VOXEL, ambiguous_turned_fit=args.ambiguous_ratio,
+                          contested=not args.uncontested)
         wrong = wrong_placements(res, s["truth"])
         confident = [k for k, p in enumerate(s["pairs"]) if p.confidence >= 0.8 and p.num_inliers >= MIN_EDGE_INLIERS]
         gross = [k for k in confident if is_wrong(*s["errors"][k])]

@@ -6,7 +6,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from yoho.geometry import invert_transform, make_transform, random_rotations, transform_errors
-from yoho.posegraph import Edge, SOLVERS, grow_clusters, has_loop, solve_multiview, triangle_support
+from yoho.posegraph import (Edge, SOLVERS, claimed_elsewhere, grow_clusters, has_loop, solve_multiview,
+                            triangle_support)
 
 AVAILABLE = ["irls"]
 try:
@@ -409,6 +410,61 @@ def test_a_join_vouched_for_only_by_ambiguous_registrations_is_refused():
     assert len(res.refused) == 1 and "fits about as well turned" in res.refused[0]["reason"]
     res = solve_multiview(10, inside + between(False), threshold=0.3)
     assert res.component == [0] * 10 and res.refused == []
+
+
+def test_a_scan_another_group_claims_is_contested():
+    """hotel_umd3's scan 26 (2026-12-24): placed in one group by two registrations that agree
+    (a room turned 180 degrees), while two registrations of another group agree on another
+    placement of it and nothing else of the two groups agrees with the join that implies.
+    claimed_elsewhere names the claiming group and its registrations; a claim of one
+    registration is none, and a claim that another registration between the groups confirms
+    is a join the growth missed, not a contest."""
+    rng = np.random.default_rng(7)
+    truth = [make_transform(r, rng.uniform(-3, 3, 3)) for r in random_rotations(7, rng)]
+    turn = make_transform(Rotation.from_euler("z", 180, degrees=True).as_matrix(), [0.5, 0.0, 0.0])
+    cluster = [0, 0, 0, 1, 1, 1, 1]  # scan 6 placed with 3-5, turned
+    poses = [truth[k] for k in range(3)] + [invert_transform(truth[3]) @ truth[k] for k in range(3, 6)]
+    poses.append(invert_transform(truth[3]) @ truth[6] @ turn)
+
+    def rel(a, b, T_b=None):
+        return invert_transform(truth[a]) @ (truth[b] if T_b is None else T_b)
+
+    inside = [Edge(0, 1, rel(0, 1), 0.9), Edge(1, 2, rel(1, 2), 0.9), Edge(3, 4, rel(3, 4), 0.9),
+              Edge(4, 5, rel(4, 5), 0.9), Edge(4, 6, rel(4, 6, truth[6] @ turn), 0.95),
+              Edge(5, 6, rel(5, 6, truth[6] @ turn), 0.93)]
+    claim = [Edge(1, 6, rel(1, 6), 0.88), Edge(2, 6, rel(2, 6), 0.90)]
+    found = claimed_elsewhere(6, cluster, poses, inside + claim, threshold=0.3, length_scale=1.0)
+    assert found == (0, [len(inside), len(inside) + 1])
+    assert claimed_elsewhere(6, cluster, poses, inside + claim[:1], threshold=0.3, length_scale=1.0) is None
+    # a registration of scan 3 to scan 0 that agrees with the join scan 6's claim implies: a join
+    T_0_3 = poses[1] @ rel(1, 6) @ invert_transform(poses[6]) @ poses[3]
+    confirms = Edge(0, 3, invert_transform(poses[0]) @ T_0_3, 0.85)
+    assert claimed_elsewhere(6, cluster, poses, inside + claim + [confirms], threshold=0.3, length_scale=1.0) is None
+    # doubtful registrations claim nothing
+    weak = [Edge(e.a, e.b, e.T_a_b, 0.6) for e in claim]
+    assert claimed_elsewhere(6, cluster, poses, inside + weak, threshold=0.3, length_scale=1.0) is None
+
+
+def test_a_group_apart_from_the_scene_needs_a_confident_loop():
+    """Scans 5-7 apart from the scene (0-4), registered 5-6 and 6-7 (0.9) and 5-7: when the
+    third registration is doubtful (0.6) no confident loop checks the group and it is left out
+    with the reason (procedural rooms 1 and 7, 2026-12-24: 5 of the 7 scans in such groups were
+    placed wrong); when it is confident (0.85) the group is a further component. The scene
+    itself needs no loop."""
+    truth, edges = scene_graph(n=8, steps=(1,), seed=2)
+    scene = [e for e in edges if e.a < 5 and e.b < 5]  # a chain: no loop
+    rel = [invert_transform(truth[a]) @ truth[b] for a, b in ((5, 6), (6, 7), (5, 7))]
+    for w, kept in ((0.6, False), (0.85, True)):
+        group = [Edge(5, 6, rel[0], 0.9), Edge(6, 7, rel[1], 0.9), Edge(5, 7, rel[2], w)]
+        res = solve_multiview(8, scene + group, threshold=0.3)
+        assert res.component[:5] == [0] * 5
+        if kept:
+            assert res.component[5] == res.component[6] == res.component[7] == 1
+        else:
+            assert res.component[5:] == [None] * 3
+            assert all("no loop of registrations of confidence 0.8" in res.reasons[k] for k in (5, 6, 7))
+        before = solve_multiview(8, scene + group, threshold=0.3, contested=False)
+        assert before.component[5:] == [1] * 3  # the merge before placed it either way
 
 
 def test_has_loop_counts_each_pair_once():

@@ -485,7 +485,7 @@ def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:
 
 def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,
                 solver: str = "irls", free_space: bool = True,
-                ambiguous_turned_fit: float = AMBIGUOUS_TURNED_FIT) -> MergeResult:
+                ambiguous_turned_fit: float = AMBIGUOUS_TURNED_FIT, contested: bool = True) -> MergeResult:
     """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
 
     Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge (a join of
@@ -494,7 +494,10 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     With ``free_space`` (each scan's sensor at its frame's origin), no join of the solve may put
     one scan's surface into the space another scan's sensor saw through
     (:func:`free_space_test`, :func:`yoho.posegraph.grow_clusters`). A registration whose
-    ``turned_fit`` is over ``ambiguous_turned_fit`` vouches for no join."""
+    ``turned_fit`` is over ``ambiguous_turned_fit`` vouches for no join. ``contested``: leave
+    out every scan another group of scans claims (:func:`yoho.posegraph.claimed_elsewhere`)
+    and every group of three or more apart from the scene that no confident loop checks
+    (False: the merge before 2026-12-24)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
@@ -504,7 +507,8 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
              for k in usable]
     test = free_space_test(clouds, voxel_size) if free_space else None
     graph: PoseGraphResult = solve_multiview(n, edges, AGREE_VOXELS * voxel_size,
-                                             LENGTH_SCALE_VOXELS * voxel_size, solver, conflict=test)
+                                             LENGTH_SCALE_VOXELS * voxel_size, solver, conflict=test,
+                                             contested=contested)
     unplaced = dict(graph.reasons)
     for k in unplaced:
         own = [p for p in pairs if k in (p.a, p.b)]

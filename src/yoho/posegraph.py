@@ -660,7 +660,7 @@ def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: 
 def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                     solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
                     conflict: Conflict | None = None, refine_joins: bool = True,
-                    max_undone: int = MAX_UNDONE_JOINS) -> PoseGraphResult:
+                    max_undone: int = MAX_UNDONE_JOINS, contested: bool = True) -> PoseGraphResult:
     """Place ``n`` nodes from ``edges`` by components (see the module docstring), then undo
     every join that a verified registration contradicts (:func:`verified_contradictions`):
     the join's agreeing registrations leave the graph and it is solved again, up to
@@ -675,7 +675,7 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
     while True:
         active = [k for k in range(len(edges)) if k not in banned]
         res = solve_once(n, [edges[k] for k in active], threshold, length_scale, solver, single_edge_weight,
-                         conflict, refine_joins)
+                         conflict, refine_joins, contested)
         res = _with_edge_indices(res, active, len(edges))
         found = verified_contradictions(edges, res, threshold, length_scale) if len(undone) < max_undone else []
         culprit = None
@@ -741,9 +741,57 @@ def verified_contradictions(edges: list[Edge], res: PoseGraphResult, threshold: 
     return [k for k in gross_contradictions(edges, res, threshold, min_weight) if count[k] > 0]
 
 
+def claimed_elsewhere(i: int, cluster: list[int], poses: list[NDArray | None], edges: list[Edge],
+                      threshold: float, length_scale: float, min_weight: float = CONTRADICTING_WEIGHT
+                      ) -> tuple[int, list[int]] | None:
+    """Whether another cluster claims node ``i``: registrations of weight ``min_weight`` or more
+    between ``i`` and two or more distinct nodes of one other cluster that agree with each other
+    on where ``i`` lies in that cluster's frame, while no other registration of that weight
+    between the two clusters agrees with the join of them that this placement implies (then the
+    claim is no join the growth missed but a contest: the scan is placed one way in its own
+    cluster and another way in that one, and at most one of them is right).
+
+    ``cluster`` and ``poses`` per node: its cluster label (negative: unplaced) and (4, 4) pose
+    in its cluster's frame (None: unplaced). Returns (the claiming cluster, its agreeing edges)
+    or None."""
+    mine = cluster[i]
+    claims: dict[int, list[tuple[int, int, NDArray]]] = {}  # cluster -> (edge, node, i in its frame)
+    for k, e in enumerate(edges):
+        if e.weight < min_weight or i not in (e.a, e.b) or e.a == e.b:
+            continue
+        j = e.a if e.b == i else e.b
+        if poses[j] is None or cluster[j] < 0 or cluster[j] == mine:
+            continue
+        T_j_i = e.T_a_b if e.a == j else invert_transform(e.T_a_b)
+        claims.setdefault(cluster[j], []).append((k, j, poses[j] @ T_j_i))
+    for d in sorted(claims):
+        entries = claims[d]
+        for _, _, P in entries:
+            agreeing = [(k, j) for k, j, Q in entries if _agrees(P, Q, threshold, length_scale)]
+            if len({j for _, j in agreeing}) < 2:
+                continue
+            T_d_mine = P @ invert_transform(poses[i])  # the join this placement implies
+            confirmed = False
+            for k, e in enumerate(edges):
+                if e.weight < min_weight or i in (e.a, e.b) or e.a == e.b:
+                    continue
+                u, v = (e.a, e.b) if cluster[e.a] == mine and cluster[e.b] == d else \
+                    (e.b, e.a) if cluster[e.b] == mine and cluster[e.a] == d else (None, None)
+                if u is None or poses[u] is None or poses[v] is None:
+                    continue
+                T_v_u = e.T_a_b if e.a == v else invert_transform(e.T_a_b)
+                if _agrees(poses[v] @ T_v_u, T_d_mine @ poses[u], threshold, length_scale):
+                    confirmed = True
+                    break
+            if not confirmed:
+                return d, sorted(k for k, _ in agreeing)
+    return None
+
+
 def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
-               conflict: Conflict | None = None, refine_joins: bool = True) -> PoseGraphResult:
+               conflict: Conflict | None = None, refine_joins: bool = True,
+               contested: bool = True) -> PoseGraphResult:
     """One solve: place ``n`` nodes from ``edges`` by components (see the module docstring).
 
     Args:
@@ -756,6 +804,11 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
             no such test.
         refine_joins: straighten each cluster by :func:`irls` after every join
             (:func:`grow_clusters`).
+        contested: leave out every scan that another cluster claims
+            (:func:`claimed_elsewhere`), and every group of three or more scans apart from the
+            largest whose registrations of ``single_edge_weight`` or more close no loop (a pair
+            apart is one registration, as ``yoho register`` gives it); since 2026-12-24, False:
+            the solve before.
     """
     refine = irls if solver == "irls" else refine_open3d
     count, tri_weight = triangle_support(n, edges, threshold, length_scale, TRIANGLE_EDGE_WEIGHT)
@@ -798,11 +851,16 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
                     proposals.append((k, poses[j] @ T, np.eye(4)))
             against = best_alternative(proposals, set(mine), weights, threshold, length_scale,
                                        CONTRADICTING_WEIGHT_SCAN) if len(mine) == 1 else 0.0
-            if (len(mine) >= 2 and held >= single_edge_weight) or (
-                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and against == 0):
+            claim = claimed_elsewhere(i, cluster, poses, edges, threshold, length_scale) if contested else None
+            if claim is None and ((len(mine) >= 2 and held >= single_edge_weight) or (
+                    len(mine) == 1 and weights[mine[0]] >= single_edge_weight and against == 0)):
                 weak[i] = len(mine) == 1
                 continue
-            if not mine:
+            if claim is not None:
+                reasons[i] = (f"another group of scans places it elsewhere: {len(claim[1])} registrations that agree "
+                              f"with each other (confidence {', '.join(f'{weights[k]:.2f}' for k in claim[1])}), "
+                              "where nothing else of the two groups agrees with joining them so")
+            elif not mine:
                 reasons[i] = f"none of its {len(own)} registrations agrees with the others' placement"
             elif len(mine) >= 2:
                 reasons[i] = (f"the {len(mine)} registrations that agree with its placement are too doubtful "
@@ -834,6 +892,18 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
     groups = sorted({int(labels[i]) for i in range(n) if poses[i] is not None},
                     key=lambda g: (-int(np.sum((labels == g) & np.array([p is not None for p in poses]))),
                                    int(np.flatnonzero(labels == g)[0])))
+    if contested:  # a group of three or more apart from the scene that no confident loop checks is left out
+        for g in groups[1:]:
+            members = [i for i in range(n) if labels[i] == g and poses[i] is not None]
+            inside = [(edges[k].a, edges[k].b) for k in kept if labels[edges[k].a] == g and labels[edges[k].b] == g
+                      and weights[k] >= single_edge_weight]
+            if len(members) >= 3 and not has_loop(inside):
+                for i in members:
+                    poses[i] = None
+                    reasons[i] = (f"in a group of {len(members)} scans apart from the scene that no loop of "
+                                  f"registrations of confidence {single_edge_weight} or more checks")
+        groups = [g for g in groups if any(labels[i] == g and poses[i] is not None for i in range(n))]
+        kept = [k for k in kept if poses[edges[k].a] is not None and poses[edges[k].b] is not None]
     component: list[int | None] = [None] * n
     anchors: list[int] = []
     out: list[NDArray | None] = [None] * n
