@@ -54,7 +54,7 @@ from yoho.train.sources import GENERATED_KINDS
 
 ROOT = Path(__file__).resolve().parent
 RECIPES = ROOT / "recipes.json"
-SHIPPED = "generated-rough-long"  # the recipe in RECIPES that made src/yoho/weights/yoho_pn.npz (TRAINING.md)
+SHIPPED = "triplet-loss-lr5e-4"  # the recipe in RECIPES that made src/yoho/weights/yoho_pn.npz (TRAINING.md)
 WEIGHTS_DIR = ROOT / "weights" / "folds"
 RECORDS_DIR = ROOT / "results" / "folds"
 RUN_FIELDS = ("data_root", "out", "val_scene")  # what a fold run sets, not the recipe
