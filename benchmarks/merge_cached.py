@@ -37,7 +37,9 @@ instead) over ``--ambiguous-ratio`` makes it ambiguous. With ``--ambiguous-rule 
 default; the rule of ``yoho.multiway.merge_scans(turned_fit=True)``, under measurement) an
 ambiguous registration vouches for no join (its weight still counts as evidence); with ``cap``
 its confidence is capped at ``AMBIGUOUS_CONFIDENCE`` instead (rejected on 2026-12-24); ``off``
-ignores the turned fits (the shipped merge, which measures none).
+ignores the turned fits (the shipped merge, which measures none). ``--uncontested`` solves as
+the merge before 2026-12-24 did: the scans another group claims and the groups apart from the
+scene that no confident loop checks stay placed (``yoho.posegraph.solve_once`` ``contested``).
 """
 
 from __future__ import annotations

@@ -30,7 +30,11 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
    placed when two or more agreeing edges hold it (a loop) with a total weight of at least
    ``single_edge_weight``, or one agreeing edge of that weight that no other registration to
    a placed scan contradicts (:func:`best_alternative`; flagged weakly supported); the others
-   are left unplaced with the reason. The largest component is the scene; the rest are listed.
+   are left unplaced with the reason, and so is a scan that another cluster claims
+   (:func:`claimed_elsewhere`: two of its confident registrations to that cluster agree on a
+   placement there that nothing else between the clusters confirms). A group of three or more
+   scans apart from the largest whose confident edges close no loop is left out. The largest
+   component is the scene; the rest are listed.
 5. **Undo what a verified registration contradicts** (:func:`solve_multiview`). A confident
    registration that a loop of confident registrations verifies, and that the solved scene
    contradicts grossly (:func:`verified_contradictions`), shows a group joined wrong: the
