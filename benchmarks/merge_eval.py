@@ -38,7 +38,7 @@ from yoho.confidence import Evidence, assess
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
-from yoho.icp import prepare_icp_cloud, turned_fit
+from yoho.icp import IcpCloud, prepare_icp_cloud, turned_fit
 from yoho.io import check_writable
 from yoho.multiway import PairRecord, join_components, merge_scans, place_scans
 from yoho.nn import DEFAULT_WEIGHTS
@@ -91,21 +91,23 @@ def load_kept_pairs(path: Path, matching: str = "mutual") -> list[PairRecord]:
     return pairs
 
 
-def _turned_fit_task(cloud_a: np.ndarray, cloud_b: np.ndarray, T_a_b: np.ndarray) -> float | None:
-    """The turned fit of one kept registration (``T_a_b``, (4, 4), metres) with both scans
-    moved to their local origins and prepared for ICP, as ``merge_scans`` measures it."""
-    o_a, o_b = local_origin(cloud_a, REFERENCE_VOXEL), local_origin(cloud_b, REFERENCE_VOXEL)
-    a, b = (prepare_icp_cloud(c - o, REFERENCE_VOXEL) for c, o in ((cloud_a, o_a), (cloud_b, o_b)))
-    return turned_fit(b, a, from_local_origins(T_a_b, -o_b, -o_a))  # into the local frames
+def _icp_at_local_origin(cloud: np.ndarray) -> tuple[np.ndarray, IcpCloud]:
+    """A scan's local origin (metres) and the scan moved there, prepared for ICP, as
+    ``merge_scans`` prepares it."""
+    origin = local_origin(cloud, REFERENCE_VOXEL)
+    return origin, prepare_icp_cloud(cloud - origin, REFERENCE_VOXEL)
 
 
 def fill_turned_fits(clouds: list, pairs: list[PairRecord], workers: int = 1) -> int:
     """Measure the turned fit (``yoho.icp.turned_fit``) of every confident registration kept
     without one (kept before the merge measured it), as ``merge_scans`` does (the scans moved
-    to their local origins), on ``workers`` processes: how many."""
+    to their local origins, each prepared once), on ``workers`` processes: how many."""
     todo = [p for p in pairs if p.confident and p.turned_fit is None and p.num_inliers > 0]
+    scans = sorted({k for p in todo for k in (p.a, p.b)})
     with runner(workers) as run:
-        fits = run.map(_turned_fit_task, [(clouds[p.a], clouds[p.b], p.T_a_b) for p in todo])
+        icp = dict(zip(scans, run.map(_icp_at_local_origin, [(clouds[k],) for k in scans])))
+        fits = run.map(turned_fit, [(icp[p.b][1], icp[p.a][1], from_local_origins(p.T_a_b, -icp[p.b][0], -icp[p.a][0]))
+                                    for p in todo])  # each registration into the local frames
     for p, fit in zip(todo, fits):
         p.turned_fit = fit
     return len(todo)
