@@ -472,3 +472,31 @@ def test_has_loop_counts_each_pair_once():
     assert not has_loop([(0, 1), (1, 2), (2, 3), (5, 6)])  # a chain and a pair
     assert has_loop([(0, 1), (1, 2), (5, 6), (2, 0)])
     assert has_loop([(4, 5), (5, 6), (6, 7), (7, 4), (0, 1)])
+
+
+def test_every_join_a_verified_registration_contradicts_is_undone_in_one_round():
+    """Procedural room 2 (2026-12-24): the growth joined many groups turned, and undoing one
+    join a round left 23 of its 28 scans turned when the rounds ran out. Here two pairs of
+    groups (0-3 with 4-7, 8-11 with 12-15) are each joined turned by two independent confident
+    registrations (0.99) that outweigh two right ones through one scan (0.85, 5 and 13); after
+    the solve those right ones are contradicted and verified by a loop (with a registration
+    inside the first group). One round undoes both joins, and no scan is placed wrong."""
+    rng = np.random.default_rng(7)
+    truth = [make_transform(Rotation.from_rotvec([0.0, 0.0, 0.4 * k]).as_matrix(),
+                            np.array([np.cos(0.3 * k), np.sin(0.3 * k), 0.05 * k]) * 3.0) for k in range(16)]
+    turn = make_transform(Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix(), np.array([1.0, -0.5, 0.0]))
+
+    def rel(a, b, world=np.eye(4)):
+        return _noisy(invert_transform(truth[a]) @ world @ truth[b], rng, 0.3, 0.005)
+
+    edges = []
+    for first in (0, 4, 8, 12):  # four groups of four, each all pairs, right
+        g = range(first, first + 4)
+        edges += [Edge(a, b, rel(a, b), 0.95) for a in g for b in g if a < b]
+    for a, b in ((0, 4), (8, 12)):  # each pair of groups: two turned ones, then two right ones through one scan
+        edges += [Edge(a, b + 2, rel(a, b + 2, turn), 0.99), Edge(a + 1, b + 3, rel(a + 1, b + 3, turn), 0.99),
+                  Edge(a + 2, b + 1, rel(a + 2, b + 1), 0.85), Edge(a + 3, b + 1, rel(a + 3, b + 1), 0.85)]
+    turned = solve_multiview(16, edges, threshold=0.2, max_rounds=0)
+    assert len(_placed_wrong(turned, truth)) >= 8  # the growth alone joins both turned
+    res = solve_multiview(16, edges, threshold=0.2, max_rounds=1)
+    assert len(res.undone) == 2 and _placed_wrong(res, truth) == []

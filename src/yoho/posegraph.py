@@ -39,7 +39,7 @@ nothing is gated on one threshold. :func:`solve_multiview`, after SGHR (Wang et 
    registration that a loop of confident registrations verifies, and that the solved scene
    contradicts grossly (:func:`verified_contradictions`), shows a group joined wrong: the
    join that first put its two scans together is undone (its agreeing registrations leave the
-   graph) and the graph is solved again.
+   graph), every such join of the solve in one round, and the graph is solved again.
 
 A scan left out is honest; a group placed turned corrupts the scene without a sign. So every
 rule above refuses when the evidence is split, at the price of scans left out.
@@ -123,8 +123,11 @@ GROSS_ROTATION_DEG = 15.0
 GROSS_TRANSLATION = 2.5
 """In agreement thresholds (8 voxels in yoho.multiway: 0.5 m at 2.5 cm voxels)."""
 
-MAX_UNDONE_JOINS = 5
-"""Joins :func:`solve_multiview` may undo before it returns the solve as it stands."""
+MAX_UNDO_ROUNDS = 5
+"""Rounds of undoing :func:`solve_multiview` may make before it returns the solve as it stands.
+Each round undoes every join a verified registration contradicts, then solves again (one join a
+round left procedural room 2 of 2026-12-24 with 23 of its 28 scans turned after 5 rounds and 65
+verified registrations contradicted; every such join a round: 8, after 28 joins undone)."""
 
 MAX_JOIN_CONFLICT = 0.05
 """A join whose scan pairs put more than this fraction of the points they see into each other's
@@ -664,37 +667,40 @@ def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: 
 def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                     solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
                     conflict: Conflict | None = None, refine_joins: bool = True,
-                    max_undone: int = MAX_UNDONE_JOINS, contested: bool = True) -> PoseGraphResult:
+                    max_rounds: int = MAX_UNDO_ROUNDS, contested: bool = True) -> PoseGraphResult:
     """Place ``n`` nodes from ``edges`` by components (see the module docstring), then undo
     every join that a verified registration contradicts (:func:`verified_contradictions`):
-    the join's agreeing registrations leave the graph and it is solved again, up to
-    ``max_undone`` times. The result lists them (``undone``).
+    the agreeing registrations of each such join leave the graph, all in one round, and it is
+    solved again, for up to ``max_rounds`` rounds. The result lists them (``undone``).
 
-    Args: as :func:`solve_once`, and ``max_undone``.
+    Args: as :func:`solve_once`, and ``max_rounds``.
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
     banned: set[int] = set()
     undone: list[dict] = []
+    rounds = 0
     while True:
         active = [k for k in range(len(edges)) if k not in banned]
         res = solve_once(n, [edges[k] for k in active], threshold, length_scale, solver, single_edge_weight,
                          conflict, refine_joins, contested)
         res = _with_edge_indices(res, active, len(edges))
-        found = verified_contradictions(edges, res, threshold, length_scale) if len(undone) < max_undone else []
-        culprit = None
+        found = verified_contradictions(edges, res, threshold, length_scale) if rounds < max_rounds else []
+        culprits: list[tuple[dict, Edge]] = []
         for k in found:  # the heaviest first; the join that first put its two scans together
             e = edges[k]
             culprit = next((j for j in res.joins if (e.a in j["cluster_a"] and e.b in j["cluster_b"])
                             or (e.b in j["cluster_a"] and e.a in j["cluster_b"])), None)
-            if culprit is not None:
-                break
-        if culprit is None:
+            if culprit is not None and all(culprit is not c for c, _ in culprits):
+                culprits.append((culprit, e))
+        if not culprits:
             res.undone = undone
             return res
-        banned |= set(culprit["agreeing_edges"])
-        undone.append({**{key: v for key, v in culprit.items() if key != "T_root_a_root_b"},
-                       "contradicted_by": [int(e.a), int(e.b), round(float(e.weight), 4)]})
+        rounds += 1
+        for culprit, e in culprits:
+            banned |= set(culprit["agreeing_edges"])
+            undone.append({**{key: v for key, v in culprit.items() if key != "T_root_a_root_b"},
+                           "contradicted_by": [int(e.a), int(e.b), round(float(e.weight), 4)]})
 
 
 def _with_edge_indices(res: PoseGraphResult, active: list[int], n_edges: int) -> PoseGraphResult:
