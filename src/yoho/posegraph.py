@@ -125,9 +125,10 @@ GROSS_TRANSLATION = 2.5
 
 MAX_UNDO_ROUNDS = 5
 """Rounds of undoing :func:`solve_multiview` may make before it returns the solve as it stands.
-Each round undoes every join a verified registration contradicts, then solves again (one join a
-round left procedural room 2 of 2026-12-24 with 23 of its 28 scans turned after 5 rounds and 65
-verified registrations contradicted; every such join a round: 8, after 28 joins undone)."""
+Each round undoes every join a verified registration contradicts, then solves again. One join a
+round left procedural room 2 (2026-12-24, its kept registrations) in three groups turned against
+each other after 5 rounds, with 65 verified registrations contradicted; every such join a round
+undid 28 joins, and the merge with its component joins placed 9 scans wrong there instead of 23."""
 
 MAX_JOIN_CONFLICT = 0.05
 """A join whose scan pairs put more than this fraction of the points they see into each other's
