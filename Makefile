@@ -3,6 +3,9 @@ PYTHON ?= python3.11
 VENV   := .venv
 DATA   ?= ../shared/data
 BIN    := $(VENV)/bin
+# No pip cache: the wheels (torch, Open3D) would sit on disk twice, and a CI run once ran out
+# of disk installing them ("No space left on device", 2026-12-24).
+export PIP_NO_CACHE_DIR := 1
 
 .PHONY: demo test docs-check results results-quick clean
 
