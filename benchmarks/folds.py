@@ -27,6 +27,13 @@ JSON line a pair, as ``screens/compare.py --pairs-out`` writes them) to
 weights and the seed match, so a recipe costs its four trainings and evaluations once. A fold
 training longer than a session runs in parts: ``--time-limit MINUTES`` stops it after an epoch,
 its state beside the fold model (``SCENE.resume.pt``), and the same command continues it.
+
+An estimator change (RANSAC, matching; no training) is scored on the same fold models: their
+records go to another ``--records-dir`` and the baseline's are read, as stored, from
+``--baseline-records-dir``:
+
+    python benchmarks/folds.py --data ../shared/data --recipe triplet-loss-lr5e-4 --workers 2 \
+        --records-dir benchmarks/results/folds/estimator-CHANGE --baseline-records-dir benchmarks/results/folds
 """
 
 from __future__ import annotations
@@ -571,6 +578,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="feature cache")
     ap.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
     ap.add_argument("--records-dir", type=Path, default=RECORDS_DIR)
+    ap.add_argument("--baseline-records-dir", type=Path, default=None,
+                    help="read the baseline's records from this folder, as stored there (never recomputed): "
+                         "with --records-dir elsewhere, the same fold models scored by today's estimator "
+                         "against the estimator that stored them")
     ap.add_argument("--out", default=None, help="JSON report (default: RECORDS_DIR/NAME.json)")
     ap.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
                     help="a fold training stops after the first epoch that ends past this many minutes, its state "
@@ -636,11 +647,15 @@ def main(argv=None) -> int:
     if args.baseline != "none":
         base_set = recipes[args.baseline]["set"]
         same_models = resolve_recipe(base_set) == report["recipe"]
-        if same_models and args.matching == args.baseline_matching:
+        base_args = args
+        if args.baseline_records_dir is not None:
+            base_args = argparse.Namespace(**{**vars(args), "records_dir": args.baseline_records_dir,
+                                              "stored_only": True})
+        if same_models and args.matching == args.baseline_matching and base_args is args:
             report["paired"] = None
         else:
             try:
-                base_report, base_pairs = score_recipe(args.baseline, base_set, args, scenes, log,
+                base_report, base_pairs = score_recipe(args.baseline, base_set, base_args, scenes, log,
                                                        args.baseline_matching)
             except InputError as exc:
                 ap.error(str(exc))
@@ -654,6 +669,7 @@ def main(argv=None) -> int:
                 diffs[f"{b}, mean of scenes"] = paired(base_pairs, pairs, (b,), args.bootstrap, 0, per_scene=True)
             report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
                                 "baseline_matching": args.baseline_matching,
+                                "baseline_records": str(base_args.records_dir),
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
             # Two recipes: widen by the spread of two trainings. One recipe, two matchings: both
             # sides use the very same fold models, so no training spread lies between them.

@@ -213,3 +213,55 @@ def test_no_hypotheses_give_an_empty_result(problem):
     src, tgt, _, _ = problem
     res = ransac_triplets(src, tgt, 0.05, iters=0, seed=0)
     assert res.num_hypotheses == 0 and res.num_inliers == 0
+
+
+def test_free_space_turns_the_choice_from_a_turned_room_to_the_true_pose(rng):
+    """Two scans of an almost symmetric room (tests/test_visibility.py): 40 correspondences
+    agree with the room turned 180 degrees, 30 with the true pose. Turned, the room still lays
+    most of the source onto the target, so inliers x overlap picks it; with the sensors known,
+    the furniture it puts into the target's free space lowers its score and the true pose wins."""
+    from test_visibility import FLIP, _poses, _scan
+
+    from yoho.geometry import invert_transform
+    from yoho.pointops import voxel_downsample
+    from yoho.ransac import OverlapVerifier
+
+    T_wa, T_wb = _poses()
+    pa = voxel_downsample(_scan(T_wa[:3, 3], seed=1), 0.05)
+    pb = voxel_downsample(_scan(T_wb[:3, 3], seed=2), 0.05)
+    T, T_turned = invert_transform(T_wa) @ T_wb, invert_transform(T_wa) @ FLIP @ T_wb
+    true_idx, turned_idx = rng.choice(len(pb), 30, replace=False), rng.choice(len(pb), 40, replace=False)
+    src = np.concatenate([pb[true_idx], pb[turned_idx], rng.uniform(-2, 2, (100, 3))])
+    tgt = np.concatenate([apply_transform(T, pb[true_idx]), apply_transform(T_turned, pb[turned_idx]),
+                          rng.uniform(-2, 2, (100, 3))])
+    rots = random_rotations(len(src), seed=3)
+    rots[:30], rots[30:35] = T[:3, :3], T_turned[:3, :3]  # the 10 refitted hold both poses
+    overlap_only = OverlapVerifier(pb, pa, 0.1)
+    assert overlap_only.conflict(T) is None and overlap_only.score(T) == overlap_only(T)
+    picked = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0, verify=overlap_only)
+    assert transform_errors(picked.T_target_source, T_turned)[0] < 1.0
+    sensed = OverlapVerifier(pb, pa, 0.1, sensors=(np.zeros(3), np.zeros(3)), margin=0.2)
+    assert sensed.conflict(T) < 0.01 < 0.05 < sensed.conflict(T_turned)
+    picked = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0, verify=sensed)
+    rre, rte = transform_errors(picked.T_target_source, T)
+    assert rre < 1.0 and rte < 0.02 and picked.num_inliers == 30
+
+
+def test_the_free_space_test_follows_the_sensors_out_of_the_origin(rng):
+    """The same clouds and sensors moved together by any offsets give the same conflict for the
+    correspondingly moved pose: the verifier works about the sensors, not the frames' origins."""
+    from test_visibility import FLIP, _poses, _scan
+
+    from yoho.geometry import invert_transform
+    from yoho.pointops import voxel_downsample
+    from yoho.ransac import OverlapVerifier
+
+    T_wa, T_wb = _poses()
+    pa = voxel_downsample(_scan(T_wa[:3, 3], seed=1), 0.1)
+    pb = voxel_downsample(_scan(T_wb[:3, 3], seed=2), 0.1)
+    T_turned = invert_transform(T_wa) @ FLIP @ T_wb
+    base = OverlapVerifier(pb, pa, 0.1, (np.zeros(3), np.zeros(3)), 0.2).conflict(T_turned)
+    oa, ob = np.array([3.0, -1.0, 0.5]), np.array([-2.0, 4.0, 1.0])
+    T_moved = make_transform(np.eye(3), oa) @ T_turned @ make_transform(np.eye(3), -ob)
+    moved = OverlapVerifier(pb + ob, pa + oa, 0.1, (ob, oa), 0.2).conflict(T_moved)
+    assert base > 0.05 and moved == pytest.approx(base)

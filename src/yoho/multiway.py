@@ -49,6 +49,11 @@ FREE_SPACE_VOXELS = 2.0  # the scans are downsampled to this many voxels for the
 JOIN_MIN_SCANS = 2  # a further component of at least this many scans is joined to the scene as a whole
 JOIN_NEIGHBOURS = 3  # scans of the scene (and of a component) merged into one cloud for a join
 JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count per scan, up to this
+MERGE_REFIT_TOP = 10
+"""The merge's registrations keep the hypothesis selection of 2026-12-23: 10 refits, scored by
+inliers x overlap without the free-space factor (:meth:`yoho.ransac.OverlapVerifier.score`),
+which pairwise registration has used since 2026-12-24. A merge change ships only when it places
+no scan wrong on any scene measured; the procedural rooms have not been merged with it yet."""
 AMBIGUOUS_TURNED_FIT = 0.9
 """A registration whose best turned placement (``PairRecord.turned_fit``) fits over this
 fraction of its own fit is ambiguous and vouches for no join (``yoho.posegraph.Edge``). The
@@ -446,8 +451,8 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = match_descriptors(fb["descriptors"], fa["descriptors"], cfg.matching)
     nets = _networks(weights)
-    verify = overlap_verifier(fb, fa, cfg)
-    res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify)
+    verify = overlap_verifier(fb, fa, cfg)  # no free-space score: see MERGE_REFIT_TOP
+    res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify, MERGE_REFIT_TOP)
     extra = ransac_evidence(nets, fb, fa, corr, res, verify)
     T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
     geometry = alignment_evidence(cb, ca, T, res.T_target_source if refine == "icp" else None,

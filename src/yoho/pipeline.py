@@ -29,8 +29,9 @@ from yoho.matching import check_matching, match_descriptors
 from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
 from yoho.pointops import auto_voxel_size, bounding_extent, from_local_origins, local_origin, voxel_downsample
-from yoho.ransac import (AGREEMENT_DEG, OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
+from yoho.ransac import (AGREEMENT_DEG, REFIT_TOP, OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
                          ransac_triplets)
+from yoho.visibility import MARGIN_VOXELS, sensor_is_plausible
 
 REFERENCE_VOXEL = 0.025
 METHODS = ("yoho-o", "yoho-c", "yoho-ransac")
@@ -232,10 +233,17 @@ def one_shot_rotations(networks: YohoNetworks, source: Features, target: Feature
     return out
 
 
-def overlap_verifier(source: Features, target: Features, config: YohoConfig) -> OverlapVerifier:
+def overlap_verifier(source: Features, target: Features, config: YohoConfig,
+                     sensors: tuple[NDArray, NDArray] | None = None) -> OverlapVerifier:
     """The hypothesis verifier of a pair: how much of the source's voxelised cloud a transform
-    lays within ``config.overlap_distance`` of the target's."""
-    return OverlapVerifier(source["cloud"], target["cloud"], config.overlap_distance)
+    lays within ``config.overlap_distance`` of the target's, and, with ``sensors`` (each cloud's
+    sensor (3,) in its own frame, data units), how much of either it puts into the other's free
+    space (margin ``MARGIN_VOXELS`` voxels). Sensors far from their cloud
+    (:func:`yoho.visibility.sensor_is_plausible`: a georeferenced frame) are left out."""
+    src, tgt = source["cloud"], target["cloud"]
+    if sensors is not None and not (sensor_is_plausible(src, sensors[0]) and sensor_is_plausible(tgt, sensors[1])):
+        sensors = None
+    return OverlapVerifier(src, tgt, config.overlap_distance, sensors, MARGIN_VOXELS * config.voxel_size)
 
 
 AGREEMENT_INLIERS = 256  # inliers whose local rotations are checked against the global one
@@ -265,11 +273,13 @@ def ransac_evidence(networks: YohoNetworks, source: Features, target: Features, 
 
 def estimate(networks: YohoNetworks, source: Features, target: Features, corr: NDArray,
              method: str, threshold: float, iters: int, seed: int,
-             verify: OverlapVerifier | None = None) -> tuple[RansacResult, dict]:
+             verify: OverlapVerifier | None = None, refine_top: int = REFIT_TOP
+             ) -> tuple[RansacResult, dict]:
     """Run one estimator on matched features; returns the RANSAC result and timings.
 
-    ``verify`` (:func:`overlap_verifier`) picks among the refitted best hypotheses by inliers x
-    overlap; without it by inliers alone."""
+    ``verify`` (:func:`overlap_verifier`) picks among the ``refine_top`` refitted best
+    hypotheses by inliers x :meth:`yoho.ransac.OverlapVerifier.score`; without it by inliers
+    alone."""
     if method not in METHODS:
         raise InputError(f"unknown method '{method}'; choose from {', '.join(METHODS)}")
     src = source["keypoints"][corr[:, 0]]
@@ -277,17 +287,21 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
     t0 = time.perf_counter()
     info: dict = {}
     if method == "yoho-ransac":
-        res = ransac_triplets(src, tgt, threshold, iters, seed, verify)
+        res = ransac_triplets(src, tgt, threshold, iters, seed, verify, refine_top)
     elif method == "yoho-c":
         coarse = coarse_rotations(source, target, corr)
-        res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed, verify)
+        res = ransac_coarse_verified(src, tgt, coarse, threshold, iters, seed, verify, refine_top)
     else:
         def rotations_of(pick: NDArray) -> NDArray:  # only the sampled correspondences
             return one_shot_rotations(networks, source, target, corr[pick])
 
-        res = ransac_one_shot(src, tgt, rotations_of, threshold, iters, seed, verify)
+        res = ransac_one_shot(src, tgt, rotations_of, threshold, iters, seed, verify, refine_top)
     info["estimate_s"] = time.perf_counter() - t0
     return res, info
+
+
+SENSORS_AT_ORIGIN = (np.zeros(3), np.zeros(3))
+"""A benchmark's fragments were taken from the origins of their frames (3DMatch: the first camera)."""
 
 
 class YohoMethod:
@@ -324,7 +338,7 @@ class YohoMethod:
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
         corr = match_descriptors(source["descriptors"], target["descriptors"], self.config_.matching)
-        verify = overlap_verifier(source, target, self.config_)
+        verify = overlap_verifier(source, target, self.config_, SENSORS_AT_ORIGIN)
         res, info = estimate(self.extractor.networks, source, target, corr, self.name,
                              self.config_.inlier_threshold, self.config_.iters, seed, verify)
         info["evidence"] = ransac_evidence(self.extractor.networks, source, target, corr, res, verify)
@@ -442,7 +456,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     t1 = time.perf_counter()
     corr = match_descriptors(src_f["descriptors"], tgt_f["descriptors"], cfg.matching)
     t2 = time.perf_counter()
-    verify = overlap_verifier(src_f, tgt_f, cfg)
+    verify = overlap_verifier(src_f, tgt_f, cfg, (-o_src, -o_tgt))  # the sensors at the files' origins
     res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
                          iters, seed, verify)
     extra = ransac_evidence(extractor.networks, src_f, tgt_f, corr, res, verify)

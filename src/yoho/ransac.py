@@ -6,10 +6,11 @@
 * ``ransac_one_shot`` (YOHO-O): one correspondence per hypothesis, R = R_r, t = q - R p.
 
 Every estimator scores hypotheses by the number of correspondences within
-``inlier_threshold`` (metres), refits its 10 best by iterated least squares on their inliers
+``inlier_threshold`` (metres), refits its ``REFIT_TOP`` best by iterated least squares on their inliers
 (:func:`refine_on_inliers`) and keeps the refit with the most inliers; given an
-:class:`OverlapVerifier` (the two clouds), the one with the most inliers times the fraction of
-the source cloud it lays onto the target.
+:class:`OverlapVerifier` (the two clouds), the one with the most inliers times its
+:meth:`OverlapVerifier.score`: the fraction of the source cloud it lays onto the target, lowered
+where it puts either cloud into free space the other's sensor saw through.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from yoho.geometry import kabsch, make_transform, rotation_error_deg
 from yoho.pointops import capped_subset
+from yoho.visibility import RangeImage, free_space_conflict
 
 VERIFY_SOURCE_POINTS = 5000  # source points an OverlapVerifier tests (a seeded subset)
 
@@ -129,20 +131,46 @@ REFIT_WIDEN = 3.0
 (chosen on the validation scene: 1, 2 and 3 were tried; 3 helped YOHO-O on 3DLoMatch most)."""
 
 
+REFIT_TOP = 50
+"""Hypotheses refitted (the most inliers first), of which :func:`_best` keeps one (10 before
+2026-12-24; 10 and 50 tried on the development scenes, TRAINING.md)."""
+
+FREE_SPACE_WEIGHT = 4.0
+"""How much a hypothesis's free-space conflict lowers its score (:meth:`OverlapVerifier.score`):
+times max(0, 1 - FREE_SPACE_WEIGHT x conflict). Chosen on one development scene's 3DLoMatch pairs
+(kitchen, its fold model; 1, 2 and 4 tried), then checked on the other three (TRAINING.md)."""
+
+
 class OverlapVerifier:
-    """The fraction of a source cloud that a transform lays within ``distance`` of a target cloud.
+    """The fraction of a source cloud that a transform lays within ``distance`` of a target cloud,
+    and, given the sensors, how much of either cloud it puts into the other's free space.
 
     Args:
         source_cloud: (M, 3) source points (a seeded subset of ``VERIFY_SOURCE_POINTS`` is tested).
         target_cloud: (M', 3) target points.
         distance: how near a target point must be (data units; 2 voxels in the pipeline).
+        sensors: (sensor of the source, sensor of the target), each (3,) in its cloud's frame,
+            or None: the free-space test (:mod:`yoho.visibility`) is then left out.
+        margin: the free-space test's margin (data units); needed with ``sensors``.
     """
 
-    def __init__(self, source_cloud: NDArray, target_cloud: NDArray, distance: float):
+    def __init__(self, source_cloud: NDArray, target_cloud: NDArray, distance: float,
+                 sensors: tuple[NDArray, NDArray] | None = None, margin: float | None = None):
         src = np.asarray(source_cloud, np.float64)
+        tgt = np.asarray(target_cloud, np.float64)
         self.source = src[capped_subset(len(src), VERIFY_SOURCE_POINTS)]
-        self.tree = cKDTree(np.asarray(target_cloud, np.float64))
+        self.tree = cKDTree(tgt)
         self.distance = float(distance)
+        self._free_space = None
+        if sensors is not None and len(src) and len(tgt):
+            if margin is None:
+                raise ValueError("OverlapVerifier: the free-space test needs a margin")
+            ss, st = (np.asarray(c, np.float64) for c in sensors)
+            # both clouds about their sensors; T_target_source becomes T' = T(-st) T T(ss)
+            src_s, tgt_s = src - ss, tgt - st
+            self._free_space = (RangeImage.of_scan(tgt_s), tgt_s[capped_subset(len(tgt_s), VERIFY_SOURCE_POINTS)],
+                                RangeImage.of_scan(src_s), src_s[capped_subset(len(src_s), VERIFY_SOURCE_POINTS)],
+                                ss, st, float(margin))
 
     def __call__(self, T: NDArray) -> float:
         """Overlap fraction in [0, 1] of T_target_source (4, 4); 0 for an empty cloud."""
@@ -152,17 +180,37 @@ class OverlapVerifier:
         dist, _ = self.tree.query(moved, distance_upper_bound=self.distance)
         return float(np.isfinite(dist).mean())
 
+    def conflict(self, T: NDArray) -> float | None:
+        """Of the tested points of either cloud that land where the other's sensor looked, the
+        fraction T_target_source (4, 4) puts into its free space; None without sensors, 0 when
+        none lands in view."""
+        if self._free_space is None:
+            return None
+        image_t, pts_t, image_s, pts_s, ss, st, margin = self._free_space
+        T_about = np.asarray(T, np.float64).copy()
+        T_about[:3, 3] = T_about[:3, :3] @ ss + T_about[:3, 3] - st
+        seen, bad = free_space_conflict(image_t, pts_t, image_s, pts_s, T_about, margin)
+        return bad / seen if seen else 0.0
 
-def _best(rotations, translations, source, target, threshold, refine_top: int = 10,
+    def score(self, T: NDArray) -> float:
+        """What a hypothesis's inlier count is weighed by: the overlap fraction, times
+        max(0, 1 - ``FREE_SPACE_WEIGHT`` x :meth:`conflict`) when the sensors are known."""
+        overlap = self(T)
+        conflict = self.conflict(T)
+        return overlap if conflict is None else overlap * max(0.0, 1.0 - FREE_SPACE_WEIGHT * conflict)
+
+
+def _best(rotations, translations, source, target, threshold, refine_top: int = REFIT_TOP,
           verify: OverlapVerifier | None = None) -> RansacResult:
     """Refit the ``refine_top`` best-scoring hypotheses on their inliers; keep the best refit.
 
     Each refit is a local optimisation (:func:`refine_on_inliers`, first with a wider
-    threshold). Refitting a few runners-up as well as the winner costs little and rescues
-    cases where a slightly wrong hypothesis has the most inliers but a nearby one refits better.
-    The best refit has the most inliers, or with ``verify`` the most inliers x overlap fraction
-    (a wrong pose that gathers chance inliers among the correspondences lays little of the
-    source cloud onto the target).
+    threshold). Refitting runners-up as well as the winner costs little and rescues cases
+    where a slightly wrong hypothesis has the most inliers but another refits better.
+    The best refit has the most inliers, or with ``verify`` the most inliers x
+    :meth:`OverlapVerifier.score` (a wrong pose that gathers chance inliers among the
+    correspondences lays little of the source cloud onto the target, or lays it into space the
+    target's sensor saw through).
     """
     if len(rotations) == 0:
         return _empty(len(source))
@@ -172,7 +220,9 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
     for k in order:
         T, inliers = refine_on_inliers(make_transform(rotations[k], translations[k]),
                                        source, target, threshold, widen=REFIT_WIDEN)
-        score = inliers.sum() * (verify(T) if verify is not None else 1.0)
+        if best is not None and inliers.sum() <= best[2]:
+            continue  # the score is at most the inlier count: this refit cannot win
+        score = inliers.sum() * (verify.score(T) if verify is not None else 1.0)
         if best is None or score > best[2]:
             best = (T, inliers, score)
     runner_up = runner_up_inliers(rotations, translations, counts, best[0], source, threshold)
@@ -200,16 +250,18 @@ def triplet_hypotheses(source: NDArray, target: NDArray, iters: int, seed: int =
 
 
 def ransac_triplets(source: NDArray, target: NDArray, threshold: float, iters: int = 1000,
-                    seed: int = 0, verify: OverlapVerifier | None = None) -> RansacResult:
+                    seed: int = 0, verify: OverlapVerifier | None = None,
+                    refine_top: int = REFIT_TOP) -> RansacResult:
     """Classic RANSAC: ``iters`` random 3-correspondence hypotheses.
 
     Args:
         source, target: (C, 3) corresponding points (metres).
         threshold: inlier distance (metres).
+        refine_top: hypotheses refitted, of which one is kept (:func:`_best`).
     """
     if len(source) < 3:
         return _empty(len(source))
-    return _best(*triplet_hypotheses(source, target, iters, seed), source, target, threshold, verify=verify)
+    return _best(*triplet_hypotheses(source, target, iters, seed), source, target, threshold, refine_top, verify)
 
 
 def _distinct_triplets(rng: np.random.Generator, n: int, count: int) -> NDArray[np.int64]:
@@ -248,16 +300,17 @@ def coarse_verified_hypotheses(source: NDArray, target: NDArray, coarse_index: N
 
 def ransac_coarse_verified(source: NDArray, target: NDArray, coarse_index: NDArray,
                            threshold: float, iters: int = 1000, seed: int = 0,
-                           verify: OverlapVerifier | None = None) -> RansacResult:
+                           verify: OverlapVerifier | None = None, refine_top: int = REFIT_TOP) -> RansacResult:
     """YOHO-C: triplets whose three correspondences share one coarse rotation.
 
     Args:
         coarse_index: (C,) group index of each correspondence's coarse rotation.
+        refine_top: hypotheses refitted, of which one is kept (:func:`_best`).
     """
     if len(source) < 3:
         return _empty(len(source))
     return _best(*coarse_verified_hypotheses(source, target, coarse_index, iters, seed),
-                 source, target, threshold, verify=verify)
+                 source, target, threshold, refine_top, verify)
 
 
 def one_shot_hypotheses(source: NDArray, target: NDArray,
@@ -288,13 +341,15 @@ def _one_shot(source, target, rotations, iters: int, seed: int) -> tuple[NDArray
 
 def ransac_one_shot(source: NDArray, target: NDArray,
                     rotations: NDArray | Callable[[NDArray], NDArray], threshold: float,
-                    iters: int = 1000, seed: int = 0, verify: OverlapVerifier | None = None) -> RansacResult:
+                    iters: int = 1000, seed: int = 0, verify: OverlapVerifier | None = None,
+                    refine_top: int = REFIT_TOP) -> RansacResult:
     """YOHO-O: each hypothesis is one correspondence with its refined rotation
-    (:func:`one_shot_hypotheses`); at most ``iters`` correspondences are tried."""
+    (:func:`one_shot_hypotheses`); at most ``iters`` correspondences are tried, and
+    ``refine_top`` of them refitted (:func:`_best`)."""
     if len(source) == 0:
         return _empty(0)
     pick, rot, trans = _one_shot(source, target, rotations, iters, seed)
-    res = _best(rot, trans, source, target, threshold, verify=verify)
+    res = _best(rot, trans, source, target, threshold, refine_top, verify)
     # Its own signal, free here: of the sampled correspondences that are inliers of the result,
     # the fraction whose own rotation (their hypothesis') agrees with the result's.
     own = res.inliers[pick]
