@@ -92,11 +92,14 @@ def refine_on_inliers(T: NDArray, source: NDArray, target: NDArray, threshold: f
         T_target_source (4, 4) and its inlier mask at ``threshold``.
     """
     best_T, best_inliers = T, _inlier_mask(T, source, target, threshold)
-    current = T
+    current, last = T, None  # last: (threshold, support) of the previous refit
     for thr in np.concatenate([np.geomspace(widen, 1.0, rounds), np.ones(rounds)]) * threshold:
         support = _inlier_mask(current, source, target, thr)
         if support.sum() < 3:
             break
+        if last is not None and last[0] == thr and np.array_equal(last[1], support):
+            break  # a fixed point: this refit would repeat the last one, and so would the rest
+        last = (thr, support)
         current = kabsch(source[support], target[support])
         inliers = _inlier_mask(current, source, target, threshold)
         if inliers.sum() > best_inliers.sum():
@@ -216,17 +219,23 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
         return _empty(len(source))
     counts = count_inliers(rotations, translations, source, target, threshold)
     order = np.argsort(-counts, kind="stable")[:refine_top]  # ties: first hypothesis first
-    best: tuple | None = None
-    for k in order:
-        T, inliers = refine_on_inliers(make_transform(rotations[k], translations[k]),
-                                       source, target, threshold, widen=REFIT_WIDEN)
-        if best is not None and inliers.sum() <= best[2]:
-            continue  # the score is at most the inlier count: this refit cannot win
-        score = inliers.sum() * (verify.score(T) if verify is not None else 1.0)
-        if best is None or score > best[2]:
-            best = (T, inliers, score)
-    runner_up = runner_up_inliers(rotations, translations, counts, best[0], source, threshold)
-    return RansacResult(best[0], best[1], len(rotations), runner_up)
+    refits = [refine_on_inliers(make_transform(rotations[k], translations[k]), source, target, threshold,
+                                widen=REFIT_WIDEN) for k in order]
+    n_inliers = np.array([inliers.sum() for _, inliers in refits])
+    # The highest score wins, the first refit on ties. A score is at most the refit's inlier
+    # count, so the refits are scored from the most inliers down, until none left can win.
+    best, best_score = 0, -1.0
+    for i in np.argsort(-n_inliers, kind="stable"):
+        if n_inliers[i] < best_score:
+            break
+        if n_inliers[i] == best_score and i > best:
+            continue  # it could at most tie, and it comes later
+        score = n_inliers[i] * (verify.score(refits[i][0]) if verify is not None else 1.0)
+        if score > best_score or (score == best_score and i < best):
+            best, best_score = int(i), score
+    T, inliers = refits[best]
+    runner_up = runner_up_inliers(rotations, translations, counts, T, source, threshold)
+    return RansacResult(T, inliers, len(rotations), runner_up)
 
 
 def _empty(n: int) -> RansacResult:
