@@ -223,14 +223,19 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
                                 widen=REFIT_WIDEN) for k in order]
     n_inliers = np.array([inliers.sum() for _, inliers in refits])
     # The highest score wins, the first refit on ties. A score is at most the refit's inlier
-    # count, so the refits are scored from the most inliers down, until none left can win.
+    # count, so the refits are scored from the most inliers down, until none left can win;
+    # refits that converged to the same pose (many do) are scored once.
     best, best_score = 0, -1.0
+    scored: dict[bytes, float] = {}
     for i in np.argsort(-n_inliers, kind="stable"):
         if n_inliers[i] < best_score:
             break
         if n_inliers[i] == best_score and i > best:
             continue  # it could at most tie, and it comes later
-        score = n_inliers[i] * (verify.score(refits[i][0]) if verify is not None else 1.0)
+        key = refits[i][0].tobytes()
+        if key not in scored:
+            scored[key] = n_inliers[i] * (verify.score(refits[i][0]) if verify is not None else 1.0)
+        score = scored[key]
         if score > best_score or (score == best_score and i < best):
             best, best_score = int(i), score
     T, inliers = refits[best]
