@@ -58,6 +58,35 @@ def test_same_seed_same_result(example):
     np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
 
 
+def test_no_free_space_leaves_the_sensors_out_of_the_selection_and_the_confidence(example, monkeypatch):
+    """By default the verifier gets each cloud's sensor at its file's origin (in the local frame
+    register works in); with free_space=False it gets none, and the confidence's free-space
+    evidence goes unmeasured. The example registers either way."""
+    import yoho.pipeline as pipeline
+
+    seen = {}
+    real_verifier, real_evidence = pipeline.overlap_verifier, pipeline.alignment_evidence
+
+    def verifier(source, target, config, sensors=None):
+        seen["sensors"] = sensors
+        return real_verifier(source, target, config, sensors)
+
+    def evidence(*args):
+        seen["conflict"] = (out := real_evidence(*args))["free_space_conflict"]
+        return out
+
+    monkeypatch.setattr(pipeline, "overlap_verifier", verifier)
+    monkeypatch.setattr(pipeline, "alignment_evidence", evidence)
+    for free_space in (True, False):
+        res = register(example.source, example.target, seed=0, free_space=free_space)
+        rre, rte = transform_errors(res.T_target_source, example.T_target_source)
+        assert rre < 5.0 and rte < 0.1, (free_space, rre, rte)
+        if free_space:
+            assert len(seen["sensors"]) == 2 and seen["conflict"] is not None
+        else:
+            assert seen["sensors"] is None and seen["conflict"] is None
+
+
 def test_arbitrary_rotation_of_the_source(example):
     R = make_transform(random_rotations(1, seed=21)[0], [1.0, -2.0, 0.5])
     moved = apply_transform(R, example.source)

@@ -400,7 +400,7 @@ class RegistrationResult:
 def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
              voxel_size: float | str = REFERENCE_VOXEL, iters: int | None = None, seed: int = 0,
              num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp",
-             matching: str = "mutual") -> RegistrationResult:
+             matching: str = "mutual", free_space: bool = True) -> RegistrationResult:
     """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
 
     Args:
@@ -421,6 +421,10 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
             "mutual" (default) or "union", every keypoint's nearest neighbour both ways, which
             registers more pairs at 1.35-2 times the estimation time; each has its own calibrated
             confidence.
+        free_space: take each cloud's sensor at the origin of its frame (depth cameras, 3DMatch
+            fragments, LiDAR sweeps) and use the free space it saw: to score RANSAC's hypotheses
+            (:meth:`yoho.ransac.OverlapVerifier.score`) and as evidence of the confidence. False for
+            clouds whose frame origin is not where they were taken from (a map).
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
     """
@@ -456,7 +460,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     t1 = time.perf_counter()
     corr = match_descriptors(src_f["descriptors"], tgt_f["descriptors"], cfg.matching)
     t2 = time.perf_counter()
-    verify = overlap_verifier(src_f, tgt_f, cfg, (-o_src, -o_tgt))  # the sensors at the files' origins
+    sensors = (-o_src, -o_tgt) if free_space else None  # the sensors at the files' origins
+    verify = overlap_verifier(src_f, tgt_f, cfg, sensors)
     res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
                          iters, seed, verify)
     extra = ransac_evidence(extractor.networks, src_f, tgt_f, corr, res, verify)
@@ -471,7 +476,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
     geometry = alignment_evidence(src_icp, tgt_icp, T, res.T_target_source if refine == "icp" else None,
-                                  -o_src, -o_tgt)  # the sensors at the files' origins
+                                  *(sensors or (None, None)))
     verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra, **geometry), cfg.voxel_size,
                      min_inliers=cfg.min_inliers, matching=cfg.matching)
     conditioning = geometry["overlap_conditioning"]

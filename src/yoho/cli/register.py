@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -48,7 +49,8 @@ def _cmd_register(args) -> int:
     (source, target), voxel_size = load_clouds([args.source, args.target], args.voxel_size)
     res = register(source, target, method=args.method, voxel_size=voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
-                   weights=args.weights, refine=args.refine, matching=args.matching)
+                   weights=args.weights, refine=args.refine, matching=args.matching,
+                   free_space=args.free_space)
     _print_result(res, args.json)
     if res.message:
         print(f"warning: {res.message}", file=sys.stderr)
@@ -106,6 +108,11 @@ def add_parser(sub) -> None:
     p.add_argument("--keypoints", type=positive_int, default=5000)
     add_matching_option(p)
     add_refine_option(p, "icp")
+    p.add_argument("--free-space", action=argparse.BooleanOptionalAction, default=True,
+                   help="score RANSAC's hypotheses and the confidence by the free space each cloud's sensor saw "
+                        "through, taking the sensor at the origin of its file's frame, as for depth cameras, 3DMatch "
+                        "fragments and LiDAR sweeps (default on; --no-free-space for clouds whose frame origin is not "
+                        "where they were taken from, such as a map)")
     p.add_argument("--out", default=None, help="write T_target_source here (.txt or .json)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--save-merged", default=None, help="write SRC (moved, orange) + TGT (blue) as .ply")
