@@ -136,7 +136,7 @@ REFIT_WIDEN = 3.0
 
 REFIT_TOP = 50
 """Hypotheses refitted (the most inliers first), of which :func:`_best` keeps one (10 before
-2026-12-24; 10 and 50 tried on the development scenes, TRAINING.md)."""
+2026-12-24; 10, 20, 30 and 50 tried on the development scenes' YOHO-O records, TRAINING.md)."""
 
 FREE_SPACE_WEIGHT = 4.0
 """How much a hypothesis's free-space conflict lowers its score (:meth:`OverlapVerifier.score`):
