@@ -52,8 +52,9 @@ JOIN_MAX_KEYPOINTS = 20_000  # keypoints of a merged cloud: the scans' own count
 MERGE_REFIT_TOP = 10
 """The merge's registrations keep the hypothesis selection of 2026-12-23: 10 refits, scored by
 inliers x overlap without the free-space factor (:meth:`yoho.ransac.OverlapVerifier.score`),
-which pairwise registration has used since 2026-12-24. A merge change ships only when it places
-no scan wrong on any scene measured; the procedural rooms have not been merged with it yet."""
+which pairwise registration has used since 2026-12-24. Merged with that one (50 refits, the
+free-space score; branch ``merge-free-space-selection``), procedural rooms 0-7 placed 41 scans
+wrong against 26 (benchmarks/RESULTS.md), so the merge keeps this one."""
 AMBIGUOUS_TURNED_FIT = 0.9
 """A registration whose best turned placement (``PairRecord.turned_fit``) fits over this
 fraction of its own fit is ambiguous and vouches for no join (``yoho.posegraph.Edge``). The
