@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from common import write_report
-from yoho.benchmark import DEFAULT_CACHE, FeatureCache, _pair_seed
+from yoho.benchmark import DEFAULT_CACHE, _SceneFeatures, benchmark_cache
 from yoho.datasets import load_benchmark
 from yoho.matching import match_descriptors
 from yoho.methods import make_method
+from yoho.parallel import runner
 from yoho.pipeline import SENSORS_AT_ORIGIN, estimate, overlap_verifier
 from yoho.ransac import REFIT_TOP
 
@@ -50,19 +51,15 @@ def main(argv=None) -> int:
         ap.error(f"--scene {args.scene}: not a scene of {args.data}")
     scene = scenes[0]
     method = make_method("yoho-o", weights=args.weights)
-    cache = FeatureCache(args.cache_dir, method, {"rotation_seed": None, "seed": 0})  # as run_benchmark, seed 0
-    feats: dict[int, dict] = {}
-
-    def features(k: int) -> dict:
-        if k not in feats:
-            hit = cache.load(scene.name, k, scene.fragment_path(k))
-            feats[k] = hit[0] if hit is not None else method.extract(bench.load_fragment(scene, k), _pair_seed(0, scene.name, k, 1 << 30))
-        return feats[k]
-
+    pairs = scene.pairs[: args.pairs]
+    ids = sorted({p.i for p in pairs} | {p.j for p in pairs})
+    with runner(1) as run:  # the benchmark's features at seed 0, from its cache or computed into it
+        feats = _SceneFeatures(bench, scene, ids, method, benchmark_cache(args.cache_dir, method, bench, 0), 0,
+                               False, int(1500e6), run)
     cfg, nets = method.config_, method.extractor.networks
     times = {"today": [], "before": []}
-    for pair in scene.pairs[: args.pairs]:
-        src, tgt = features(pair.j), features(pair.i)
+    for pair in pairs:
+        src, tgt = feats[pair.j], feats[pair.i]
         corr = match_descriptors(src["descriptors"], tgt["descriptors"], cfg.matching)
         for name, sensors, top in (("today", SENSORS_AT_ORIGIN, REFIT_TOP), ("before", None, 10)):
             t0 = time.perf_counter()

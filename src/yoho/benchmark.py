@@ -83,6 +83,12 @@ class FeatureCache:
         tmp.replace(p)
 
 
+def benchmark_cache(folder: Path | None, method: RegistrationMethod, bench: RegistrationBenchmark,
+                    seed: int) -> FeatureCache:
+    """The feature cache :func:`run_benchmark` reads and writes for ``bench`` at ``seed``."""
+    return FeatureCache(folder, method, {"rotation_seed": bench.rotation_seed, "seed": seed})
+
+
 class _SceneFeatures:
     """Features of one scene's fragments, computed (or read from the cache) up front.
 
@@ -267,8 +273,7 @@ def run_benchmark(data_root: str | Path, benchmark: str, method: RegistrationMet
     # Without a cache the features still spill to a temporary folder, so that at most
     # feature_memory_mb of them stay in memory (a scene's group features can pass 4 GB).
     spill_dir = tempfile.TemporaryDirectory(prefix="yoho-features-") if cache_dir is None else None
-    cache = FeatureCache(Path(spill_dir.name) if spill_dir else cache_dir, method,
-                         {"rotation_seed": bench.rotation_seed, "seed": seed})
+    cache = benchmark_cache(Path(spill_dir.name) if spill_dir else cache_dir, method, bench, seed)
     pairs_out: list[dict] = []
     feature_seconds: list[float] = []
     pair_seconds: list[float] = []
