@@ -295,6 +295,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="model JSON")
     ap.add_argument("--report", default="benchmarks/results/confidence.json")
     ap.add_argument("--plot", default="benchmarks/figures/confidence_reliability.png")
+    ap.add_argument("--fold-models", default=None,
+                    help="also write, for every scene, the model fitted without it (FOLDER/SCENE.json, its "
+                         "threshold the nested one): what a change judged on that scene may use honestly")
     ap.add_argument("--rows", default=None,
                     help="cache of the labelled feature rows (.json.gz): read when it was made from the same "
                          "pairs files and options, written otherwise (the slow part: evidence and negatives)")
@@ -309,7 +312,7 @@ def main(argv=None) -> int:
         ap.error(f"{other[0]}: registered with {_matching_of(other[0])} matching, not --matching {args.matching}")
     try:  # the outputs and the data, before the work
         for flag, path in (("--out", args.out), ("--report", args.report), ("--plot", args.plot),
-                           ("--rows", args.rows)):
+                           ("--rows", args.rows), ("--fold-models", args.fold_models and str(Path(args.fold_models) / "x"))):
             if path:
                 check_writable(path, flag, make_parent=True)
         load_benchmark(args.data, "3DMatch")
@@ -380,6 +383,13 @@ def main(argv=None) -> int:
                             "command": " ".join(sys.argv)})
     model.threshold = threshold
     model.save(args.out)
+    if args.fold_models:
+        for sc, nest in nested["by_scene"].items():
+            rest = scene_of != sc
+            held = fit(x[rest], y[rest], info={**model.info, "fitted_on_scenes": [s for s in scenes if s != sc],
+                                               "held_out_scene": sc, "n_pairs": int(rest.sum())})
+            held.threshold = nest["threshold"]
+            held.save(Path(args.fold_models) / f"{sc}.json")
     Path(args.report).write_text(json.dumps(report, indent=1) + "\n")
     plot_reliability(Path(args.plot), held_p[ok], y[ok])
     print(json.dumps({k: v for k, v in report.items() if k not in ("reliability", "threshold_sweep")}, indent=1))

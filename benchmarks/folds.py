@@ -43,6 +43,7 @@ import dataclasses
 import gzip
 import hashlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -237,16 +238,19 @@ def records_path(weights: Path, scene: str, seed: int, folder: Path = RECORDS_DI
     return folder / weights.parent.name / f"{scene}.seed{seed}{tail}.jsonl.gz"
 
 
-def read_records(path: Path, weights_sha1: str, matching: str = "mutual") -> list[dict] | None:
+def read_records(path: Path, weights_sha1: str, matching: str = "mutual", confidence_sha1: str | None = None
+                 ) -> list[dict] | None:
     """The stored per-pair records of one fold and seed, or None when absent or made by other
-    weights or another matching (its first line is a header naming them; no "matching" there
-    is mutual, as every record before the option was)."""
+    weights, another matching or another confidence model (its first line is a header naming
+    them; no "matching" there is mutual, as every record before the option was; no
+    "confidence_sha1" the shipped model)."""
     if not path.exists():
         return None
     with gzip.open(path, "rt") as fh:
         lines = fh.read().splitlines()
     header = json.loads(lines[0])
-    if header.get("weights_sha1") != weights_sha1 or header.get("matching", "mutual") != matching:
+    if (header.get("weights_sha1") != weights_sha1 or header.get("matching", "mutual") != matching
+            or header.get("confidence_sha1") != confidence_sha1):
         return None
     return [json.loads(line) for line in lines[1:]]
 
@@ -262,31 +266,45 @@ def write_records(path: Path, header: dict, records: list[dict]) -> None:
 
 def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cache_dir: Path | None,
                   workers: int, folder: Path = RECORDS_DIR, iters: int = 1000, stored_only: bool = False,
-                  matching: str = "mutual") -> tuple[list[dict], float]:
+                  matching: str = "mutual", confidence: Path | None = None) -> tuple[list[dict], float]:
     """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights`` and
-    ``matching`` (:data:`yoho.matching.MATCHINGS`):
+    ``matching`` (:data:`yoho.matching.MATCHINGS`), judged by the confidence model at
+    ``confidence`` (default: the shipped one; :data:`yoho.confidence.MODEL_ENV`):
     (records, seconds; 0 when they were stored). Each record is as ``screens/compare.py --pairs-out``
     writes it: the ICP-refined scores at the top, the RANSAC ones under "unrefined"."""
+    from yoho.confidence import MODEL_ENV
     from yoho.methods import make_method
 
     sha1 = _weights_sha1(weights)
+    confidence_sha1 = _weights_sha1(confidence) if confidence is not None else None
     path = records_path(weights, scene, seed, folder, matching)
-    stored = read_records(path, sha1, matching)
+    stored = read_records(path, sha1, matching, confidence_sha1)
     if stored is not None:
         return stored, 0.0
     if stored_only:
         raise InputError(f"{path}: no stored records for these weights (--stored-only)")
     t0 = time.perf_counter()
     records = []
-    for bench in BENCHMARKS:
-        method = make_method("yoho-o", iters=iters, weights=str(weights), matching=matching)
-        res = run_benchmark(benchmark_root, bench, method, scenes=[scene], seed=seed, cache_dir=cache_dir,
-                            progress=False, refine="icp", workers=workers)
-        records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": seed, **r}
-                    for r in res["pairs"]]
+    before = os.environ.get(MODEL_ENV)
+    if confidence is not None:  # the harness and its worker processes judge with it
+        os.environ[MODEL_ENV] = str(confidence)
+    try:
+        for bench in BENCHMARKS:
+            method = make_method("yoho-o", iters=iters, weights=str(weights), matching=matching)
+            res = run_benchmark(benchmark_root, bench, method, scenes=[scene], seed=seed, cache_dir=cache_dir,
+                                progress=False, refine="icp", workers=workers)
+            records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": seed, **r}
+                        for r in res["pairs"]]
+    finally:
+        if before is None:
+            os.environ.pop(MODEL_ENV, None)
+        else:
+            os.environ[MODEL_ENV] = before
     seconds = time.perf_counter() - t0
     write_records(path, {"weights_sha1": sha1, "weights": str(weights), "scene": scene, "seed": seed,
-                         "iters": iters, "matching": matching, "seconds": seconds}, records)
+                         "iters": iters, "matching": matching, "seconds": seconds,
+                         **({"confidence": str(confidence), "confidence_sha1": confidence_sha1} if confidence else {})},
+                  records)
     return records, seconds
 
 
@@ -530,7 +548,8 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, match
         recs = []
         for seed in args.seeds:
             r, dt = evaluate_fold(weights, scene, seed, args.benchmark_data, args.cache_dir, args.workers,
-                                  args.records_dir, stored_only=args.stored_only, matching=matching)
+                                  args.records_dir, stored_only=args.stored_only, matching=matching,
+                                  confidence=args.confidence_folds / f"{scene}.json" if args.confidence_folds else None)
             recs += r
             t_eval += dt
             log(f"{name}: {scene} seed {seed} ({dt:.0f} s)")
@@ -582,6 +601,10 @@ def main(argv=None) -> int:
                     help="read the baseline's records from this folder, as stored there (never recomputed): "
                          "with --records-dir elsewhere, the same fold models scored by today's estimator "
                          "against the estimator that stored them")
+    ap.add_argument("--confidence-folds", type=Path, default=None,
+                    help="judge each fold's pairs with FOLDER/SCENE.json, the confidence fitted without that scene "
+                         "(benchmarks/fit_confidence.py --fold-models; default: the shipped model); the baseline's "
+                         "stored records are read as they are")
     ap.add_argument("--out", default=None, help="JSON report (default: RECORDS_DIR/NAME.json)")
     ap.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
                     help="a fold training stops after the first epoch that ends past this many minutes, its state "
@@ -622,6 +645,11 @@ def main(argv=None) -> int:
         if unknown:
             ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
         scenes = [s for s in scenes if s in args.folds]
+    if args.confidence_folds is not None:
+        missing = [s for s in scenes if not (args.confidence_folds / f"{s}.json").is_file()]
+        if missing:
+            ap.error(f"--confidence-folds: no {args.confidence_folds / (missing[0] + '.json')} "
+                     "(benchmarks/fit_confidence.py --fold-models writes them)")
     tail = (("" if args.matching == "mutual" else f".{args.matching}")
             + ("" if args.baseline_matching == "mutual" else f".against-{args.baseline_matching}")
             + (".screen" if args.screen else ""))
@@ -650,7 +678,7 @@ def main(argv=None) -> int:
         base_args = args
         if args.baseline_records_dir is not None:
             base_args = argparse.Namespace(**{**vars(args), "records_dir": args.baseline_records_dir,
-                                              "stored_only": True})
+                                              "stored_only": True, "confidence_folds": None})
         if same_models and args.matching == args.baseline_matching and base_args is args:
             report["paired"] = None
         else:

@@ -354,3 +354,20 @@ def test_confidence_screen_adds_the_generated_rows_to_the_fits_only(tmp_path, ca
         cs.main(["--rows", str(tmp_path / "real.json.gz"), "--generated-rows", str(tmp_path / "real.json.gz"),
                  "--generated", str(folder), "--out", str(out)])
     assert "not generated scenes" in capsys.readouterr().err
+
+
+def test_a_model_named_by_the_environment_replaces_the_shipped_mutual_one(tmp_path, monkeypatch):
+    from yoho.confidence import MODEL_ENV
+
+    shipped = shipped_model("mutual")
+    other = ConfidenceModel(list(np.zeros(len(shipped.coef))), 2.0, shipped.mean, shipped.scale, shipped.features)
+    other.save(tmp_path / "held_out.json")
+    monkeypatch.setenv(MODEL_ENV, str(tmp_path / "held_out.json"))
+    expected = 1.0 / (1.0 + np.exp(-2.0))  # no coefficients: the intercept alone
+    assert assess(_evidence(), 0.025).confidence == pytest.approx(expected)
+    assert assess(_evidence(), 0.025, matching="union").confidence != pytest.approx(expected)  # union keeps its own
+    monkeypatch.setenv(MODEL_ENV, str(tmp_path / "absent.json"))
+    with pytest.raises(FileNotFoundError, match="absent.json"):
+        shipped_model("mutual")
+    monkeypatch.delenv(MODEL_ENV)
+    assert shipped_model("mutual") is shipped

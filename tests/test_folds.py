@@ -236,6 +236,11 @@ def test_stored_records_are_reused_only_for_their_own_weights(tmp_path):
     folds.write_records(union, {"weights_sha1": "abc", "matching": "union"}, [{"x": 3}])
     assert folds.read_records(union, "abc", "union") == [{"x": 3}]
     assert folds.read_records(union, "abc") is None
+    # records judged by another confidence model than the shipped one say which, and are read only for it
+    judged = tmp_path / "judged.seed0.jsonl.gz"
+    folds.write_records(judged, {"weights_sha1": "abc", "confidence_sha1": "c1"}, [{"x": 4}])
+    assert folds.read_records(judged, "abc", confidence_sha1="c1") == [{"x": 4}]
+    assert folds.read_records(judged, "abc") is None and folds.read_records(path, "abc", confidence_sha1="c1") is None
 
 
 # ----------------------------------------------------------------------------- the command

@@ -87,6 +87,31 @@ def test_no_free_space_leaves_the_sensors_out_of_the_selection_and_the_confidenc
             assert seen["sensors"] is None and seen["conflict"] is None
 
 
+def test_a_pick_that_is_not_confident_gives_way_to_a_more_confident_alternative(example, monkeypatch):
+    """RANSAC's pick turned away from the true pose, with the true one as its only alternative:
+    register judges both and returns the true, confident one; with no alternatives judged
+    (RETRY_ALTERNATIVES = 0) the turned pick stays, not confident."""
+    import yoho.pipeline as pipeline
+    from yoho.ransac import RansacResult
+
+    real_estimate = pipeline.estimate
+
+    def turned_estimate(*args, **kwargs):
+        res, info = real_estimate(*args, **kwargs)
+        turned = make_transform(random_rotations(1, seed=5)[0], [0.5, 0.0, 0.0]) @ res.T_target_source
+        wrong = RansacResult(turned, np.zeros_like(res.inliers), res.num_hypotheses, res.num_inliers, 0.0,
+                             _others=lambda k: [res][:k])
+        return wrong, info
+
+    monkeypatch.setattr(pipeline, "estimate", turned_estimate)
+    res = register(example.source, example.target, seed=0)
+    rre, rte = transform_errors(res.T_target_source, example.T_target_source)
+    assert res.confident and rre < 5.0 and rte < 0.1, (rre, rte)
+    monkeypatch.setattr(pipeline, "RETRY_ALTERNATIVES", 0)
+    res = register(example.source, example.target, seed=0)
+    assert not res.confident and transform_errors(res.T_target_source, example.T_target_source)[0] > 15.0
+
+
 def test_arbitrary_rotation_of_the_source(example):
     R = make_transform(random_rotations(1, seed=21)[0], [1.0, -2.0, 0.5])
     moved = apply_transform(R, example.source)

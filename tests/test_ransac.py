@@ -265,3 +265,44 @@ def test_the_free_space_test_follows_the_sensors_out_of_the_origin(rng):
     T_moved = make_transform(np.eye(3), oa) @ T_turned @ make_transform(np.eye(3), -ob)
     moved = OverlapVerifier(pb + ob, pa + oa, 0.1, (ob, oa), 0.2).conflict(T_moved)
     assert base > 0.05 and moved == pytest.approx(base)
+
+
+def _two_motions(rng):
+    """500 correspondences: 60 of motion A, 40 of motion B (turned 90 degrees), the rest random."""
+    T_a = make_transform(random_rotations(1, seed=11)[0], [0.5, -0.2, 1.0])
+    T_b = T_a @ make_transform(random_rotations(1, seed=12)[0], [0.3, 0.0, 0.0])
+    src = rng.uniform(-2, 2, size=(500, 3))
+    tgt = rng.uniform(-2, 2, size=(500, 3))
+    tgt[:60] = apply_transform(T_a, src[:60]) + rng.normal(scale=0.01, size=(60, 3))
+    tgt[60:100] = apply_transform(T_b, src[60:100]) + rng.normal(scale=0.01, size=(40, 3))
+    rots = random_rotations(500, seed=3)
+    rots[:60], rots[60:100] = T_a[:3, :3], T_b[:3, :3]
+    return src, tgt, rots, T_a, T_b
+
+
+def test_alternatives_are_the_next_motions_far_from_the_result(rng):
+    src, tgt, rots, T_a, T_b = _two_motions(rng)
+    res = ransac_one_shot(src, tgt, rots, 0.05, iters=1000, seed=0, refine_top=120)  # motion B's among the refits
+    assert transform_errors(res.T_target_source, T_a)[0] < 2.0
+    alts = res.alternatives(3)
+    assert alts, "the second motion is an alternative"
+    rre, rte = transform_errors(alts[0].T_target_source, T_b)
+    assert rre < 2.0 and rte < 0.05
+    assert alts[0].inliers[60:100].mean() > 0.9 and alts[0].inliers[:60].mean() < 0.05
+    assert alts[0].runner_up >= 55  # motion A is far from it
+    assert alts[0].rotation_agreement > 0.9  # its inliers' own rotations agree with it
+    for k, alt in enumerate(alts):  # each far from the result and from those before it
+        for other in [res, *alts[:k]]:
+            rre, rte = transform_errors(alt.T_target_source, other.T_target_source)
+            assert rre > 15.0 or rte > 0.25
+    assert res.alternatives(0) == [] and len(res.alternatives(1)) == 1
+    assert [a.num_inliers for a in res.alternatives(3)] == [a.num_inliers for a in alts]  # the same when asked again
+
+
+def test_a_single_motion_has_no_alternative_near_it(problem):
+    src, tgt, T, inlier = problem
+    res = ransac_triplets(src, tgt, 0.05, iters=3000, seed=0)
+    for alt in res.alternatives(5):
+        rre, rte = transform_errors(alt.T_target_source, T)
+        assert rre > 15.0 or rte > 0.25
+        assert alt.num_inliers < res.num_inliers

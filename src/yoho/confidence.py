@@ -14,6 +14,7 @@ uses and records the weights' sha1 it was fitted for.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -231,14 +232,22 @@ def alignment_evidence(source: IcpCloud, target: IcpCloud, T_final: NDArray, T_c
 
 
 _LOADED: dict[str, ConfidenceModel | None] = {}
+MODEL_ENV = "YOHO_CONFIDENCE_MODEL"
+"""An environment variable naming a model file (``ConfidenceModel.save``) that replaces the
+shipped mutual-matching model: how ``benchmarks/folds.py --confidence-folds`` judges each
+development scene with the model fitted without it (its worker processes inherit it)."""
 
 
 def shipped_model(matching: str = "mutual") -> ConfidenceModel | None:
-    """The shipped model for registrations on ``matching`` correspondences (loaded once), or
-    None when the package has none."""
-    if matching not in _LOADED:
-        _LOADED[matching] = ConfidenceModel.load(MODEL_PATHS[matching])
-    return _LOADED[matching]
+    """The shipped model for registrations on ``matching`` correspondences (loaded once a path),
+    or None when the package has none; for mutual matching the file ``YOHO_CONFIDENCE_MODEL``
+    names, when set."""
+    path = str(os.environ.get(MODEL_ENV) or MODEL_PATHS[matching]) if matching == "mutual" else str(MODEL_PATHS[matching])
+    if path not in _LOADED:
+        if matching == "mutual" and os.environ.get(MODEL_ENV) and not Path(path).is_file():
+            raise FileNotFoundError(f"{MODEL_ENV}={path}: no such model file")
+        _LOADED[path] = ConfidenceModel.load(path)
+    return _LOADED[path]
 
 
 @dataclass

@@ -24,17 +24,16 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from yoho.confidence import Evidence, alignment_evidence, assess
 from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
-from yoho.icp import IcpCloud, check_refine, final_alignment, prepare_icp_cloud
+from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud
 from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
 from yoho.matching import check_matching, match_descriptors
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, overlap_verifier,
-                           ransac_evidence, resolve_voxel_size)
+from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, judge, overlap_verifier,
+                           resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
 from yoho.posegraph import (SOLVERS, Conflict, Edge, PoseGraphResult, gross_contradictions, reindex_join,
                             solve_multiview)
@@ -454,17 +453,15 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     nets = _networks(weights)
     verify = overlap_verifier(fb, fa, cfg)  # no free-space score: see MERGE_REFIT_TOP
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify, MERGE_REFIT_TOP)
-    extra = ransac_evidence(nets, fb, fa, corr, res, verify)
-    T, fitness, rmse = final_alignment(cb, ca, res.T_target_source, refine)
-    geometry = alignment_evidence(cb, ca, T, res.T_target_source if refine == "icp" else None,
-                                  -origin_b if sensed else None, -origin_a if sensed else None)
-    evidence = Evidence(res.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
-    verdict = assess(evidence, cfg.voxel_size, min_inliers=cfg.min_inliers, matching=cfg.matching)
+    # no alternatives judged either (register's retry): the merge has not been measured with it
+    judged = judge(nets, fb, fa, corr, res, verify, cb, ca, refine, cfg,
+                   (-origin_b, -origin_a) if sensed else None, alternatives=0)
+    T, verdict = judged.T_target_source, judged.verdict
     # only a confident registration can vouch for a join: does it fit about as well turned?
     turned = measure_turned_fit(cb, ca, T) if measure_turned and verdict.confident else None
     T = from_local_origins(T, origin_b, origin_a)
-    return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), fitness,
-                      verdict.confidence, verdict.confident, rmse, evidence.to_dict(), turned_fit=turned)
+    return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), judged.fitness,
+                      verdict.confidence, verdict.confident, judged.rmse, judged.evidence.to_dict(), turned_fit=turned)
 
 
 def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.confidence import Evidence, alignment_evidence, assess
+from yoho.confidence import Assessment, Evidence, alignment_evidence, assess
 from yoho.errors import DegenerateScanError, InputError
 from yoho.features import (PatchConfig, Patches, Support, encode_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
@@ -300,6 +300,58 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
     return res, info
 
 
+RETRY_ALTERNATIVES = 3
+"""When RANSAC's pick is not confident, :func:`judge` also judges up to this many refits far
+from it (:meth:`yoho.ransac.RansacResult.alternatives`) and keeps the most confident. Screened
+on one development scene's 3DLoMatch pairs first (kitchen: with 1, 2 and 3 the registrations
+right after ICP rose from 0.702 to 0.729, 0.740 and 0.748; TRAINING.md)."""
+
+
+@dataclass
+class Judged:
+    """A RANSAC result as the confidence judged it: ``T_target_source`` (4, 4) the final
+    estimate (after ICP for refine "icp"), its ICP ``fitness`` and ``rmse`` (data units), the
+    :class:`yoho.confidence.Evidence` and the verdict (``confidence``, ``confident``, ``message``)."""
+
+    result: RansacResult
+    T_target_source: NDArray[np.float64]
+    fitness: float
+    rmse: float | None
+    evidence: Evidence
+    verdict: Assessment
+    ransac_extra: dict = field(default_factory=dict)  # ransac_evidence's fields
+    geometry: dict = field(default_factory=dict)  # alignment_evidence's fields
+
+
+def judge(networks: YohoNetworks, source: Features, target: Features, corr: NDArray, res: RansacResult,
+          verify: OverlapVerifier | None, source_icp, target_icp, refine: str, config: YohoConfig,
+          sensors: tuple[NDArray, NDArray] | None = None, alternatives: int | None = None) -> Judged:
+    """The final alignment and confidence of RANSAC's result ``res``; when it is not confident,
+    also of up to ``alternatives`` (default ``RETRY_ALTERNATIVES``) refits far from it: the most
+    confident wins (the result itself on ties). ``source_icp``/``target_icp``: the clouds
+    prepared by :func:`yoho.icp.prepare_icp_cloud`; ``sensors``: each cloud's sensor (3,) in its
+    frame for the free-space evidence, or None."""
+    alternatives = RETRY_ALTERNATIVES if alternatives is None else alternatives
+
+    def one(r: RansacResult) -> Judged:
+        extra = ransac_evidence(networks, source, target, corr, r, verify)
+        T, fitness, rmse = final_alignment(source_icp, target_icp, r.T_target_source, refine)
+        geometry = alignment_evidence(source_icp, target_icp, T, r.T_target_source if refine == "icp" else None,
+                                      *(sensors or (None, None)))
+        evidence = Evidence(r.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
+        verdict = assess(evidence, config.voxel_size, min_inliers=config.min_inliers, matching=config.matching)
+        return Judged(r, T, fitness, rmse, evidence, verdict, extra, geometry)
+
+    best = one(res)
+    if best.verdict.confident:
+        return best
+    for alt in res.alternatives(alternatives):
+        other = one(alt)
+        if other.verdict.confidence > best.verdict.confidence:
+            best = other
+    return best
+
+
 SENSORS_AT_ORIGIN = (np.zeros(3), np.zeros(3))
 """A benchmark's fragments were taken from the origins of their frames (3DMatch: the first camera)."""
 
@@ -337,12 +389,23 @@ class YohoMethod:
         return self.extractor.extract(points, seed)
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
-        corr = match_descriptors(source["descriptors"], target["descriptors"], self.config_.matching)
-        verify = overlap_verifier(source, target, self.config_, SENSORS_AT_ORIGIN)
+        """RANSAC's result as :func:`register` picks it (:func:`judge`, with ICP on the
+        features' voxelised clouds), unrefined: the harness refines and scores it itself."""
+        cfg = self.config_
+        corr = match_descriptors(source["descriptors"], target["descriptors"], cfg.matching)
+        verify = overlap_verifier(source, target, cfg, SENSORS_AT_ORIGIN)
         res, info = estimate(self.extractor.networks, source, target, corr, self.name,
-                             self.config_.inlier_threshold, self.config_.iters, seed, verify)
-        info["evidence"] = ransac_evidence(self.extractor.networks, source, target, corr, res, verify)
-        info["matching"] = self.config_.matching  # which confidence model judges it
+                             cfg.inlier_threshold, cfg.iters, seed, verify)
+        t0 = time.perf_counter()
+        if RETRY_ALTERNATIVES > 0:
+            clouds = [prepare_icp_cloud(f["cloud"].astype(np.float64), cfg.voxel_size) for f in (source, target)]
+            judged = judge(self.extractor.networks, source, target, corr, res, verify, *clouds, "icp", cfg,
+                           SENSORS_AT_ORIGIN)
+            res, info["evidence"] = judged.result, judged.ransac_extra
+        else:
+            info["evidence"] = ransac_evidence(self.extractor.networks, source, target, corr, res, verify)
+        info["judge_s"] = time.perf_counter() - t0
+        info["matching"] = cfg.matching  # which confidence model judges it
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
 
@@ -464,22 +527,17 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     verify = overlap_verifier(src_f, tgt_f, cfg, sensors)
     res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
                          iters, seed, verify)
-    extra = ransac_evidence(extractor.networks, src_f, tgt_f, corr, res, verify)
     t3 = time.perf_counter()
-    T = res.T_target_source
     timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
     src_icp = prepare_icp_cloud(source, cfg.voxel_size)
     tgt_icp = prepare_icp_cloud(target, cfg.voxel_size)
-    T, fitness, rmse = final_alignment(src_icp, tgt_icp, T, refine)
+    judged = judge(extractor.networks, src_f, tgt_f, corr, res, verify, src_icp, tgt_icp, refine, cfg, sensors)
+    res, T, fitness, rmse, verdict = judged.result, judged.T_target_source, judged.fitness, judged.rmse, judged.verdict
     if refine == "icp":
-        timings["icp_s"] = time.perf_counter() - t3
+        timings["icp_s"] = time.perf_counter() - t3  # with any alternatives judged
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    geometry = alignment_evidence(src_icp, tgt_icp, T, res.T_target_source if refine == "icp" else None,
-                                  *(sensors or (None, None)))
-    verdict = assess(Evidence(res.num_inliers, n_corr, fitness, rmse, **extra, **geometry), cfg.voxel_size,
-                     min_inliers=cfg.min_inliers, matching=cfg.matching)
-    conditioning = geometry["overlap_conditioning"]
+    conditioning = judged.geometry["overlap_conditioning"]
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message
     if degenerate:

@@ -15,7 +15,7 @@ where it puts either cloud into free space the other's sensor saw through.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -43,10 +43,19 @@ class RansacResult:
     num_hypotheses: int
     runner_up: int = 0
     rotation_agreement: float | None = None  # YOHO-O: see ransac_one_shot
+    _others: Callable[[int], list[RansacResult]] | None = field(default=None, repr=False, compare=False)
 
     @property
     def num_inliers(self) -> int:
         return int(self.inliers.sum())
+
+    def alternatives(self, k: int) -> list[RansacResult]:
+        """Up to ``k`` more of the refits (the ``refine_top`` best hypotheses refitted), each far
+        from the result and from the ones before it (as
+        ``runner_up`` means far), the best-scoring first: what :func:`yoho.pipeline.register`
+        judges when the result is not confident. Scored only when asked for; each has its own
+        ``runner_up`` and ``rotation_agreement``."""
+        return self._others(k) if self._others is not None and k > 0 else []
 
 
 def count_inliers(rotations: NDArray, translations: NDArray, source: NDArray, target: NDArray,
@@ -122,11 +131,18 @@ def runner_up_inliers(rotations: NDArray, translations: NDArray, counts: NDArray
     :class:`RansacResult`); 0 when none is far."""
     if len(rotations) == 0:
         return 0
-    angle = rotation_error_deg(rotations, T[:3, :3])
-    c = source.mean(axis=0)
-    moved = rotations @ c + translations - (T[:3, :3] @ c + T[:3, 3])
-    far = (angle > FAR_ROTATION_DEG) | (np.linalg.norm(moved, axis=1) > FAR_THRESHOLDS * threshold)
+    far = _far(rotations, translations, T, source.mean(axis=0), threshold)
     return int(counts[far].max()) if far.any() else 0
+
+
+def _far(rotations: NDArray, translations: NDArray, T: NDArray, centre: NDArray, threshold: float
+         ) -> NDArray[np.bool_]:
+    """(H,) whether each hypothesis (H, 3, 3), (H, 3) is far from T (4, 4): its rotation more
+    than ``FAR_ROTATION_DEG`` away, or ``centre`` (3,) moved more than ``FAR_THRESHOLDS`` x
+    ``threshold`` from where T puts it."""
+    angle = rotation_error_deg(rotations, T[:3, :3])
+    moved = rotations @ centre + translations - (T[:3, :3] @ centre + T[:3, 3])
+    return (angle > FAR_ROTATION_DEG) | (np.linalg.norm(moved, axis=1) > FAR_THRESHOLDS * threshold)
 
 
 REFIT_WIDEN = 3.0
@@ -240,7 +256,27 @@ def _best(rotations, translations, source, target, threshold, refine_top: int = 
             best, best_score = int(i), score
     T, inliers = refits[best]
     runner_up = runner_up_inliers(rotations, translations, counts, T, source, threshold)
-    return RansacResult(T, inliers, len(rotations), runner_up)
+
+    def others(k: int) -> list[RansacResult]:
+        for i, (T_i, _) in enumerate(refits):  # every refit scored now (the search above stopped early)
+            key = T_i.tobytes()
+            if key not in scored:
+                scored[key] = n_inliers[i] * (verify.score(T_i) if verify is not None else 1.0)
+        scores = np.array([scored[T_i.tobytes()] for T_i, _ in refits])
+        heads = [refits[best][0]]
+        out = []
+        centre = source.mean(axis=0)
+        for i in np.argsort(-scores, kind="stable"):  # ties: the first refit first
+            T_i, inliers_i = refits[i]
+            if len(out) == k or scores[i] <= 0:
+                break
+            if all(_far(T_i[None, :3, :3], T_i[None, :3, 3], H, centre, threshold)[0] for H in heads):
+                heads.append(T_i)
+                out.append(RansacResult(T_i, inliers_i, len(rotations), runner_up_inliers(
+                    rotations, translations, counts, T_i, source, threshold)))
+        return out
+
+    return RansacResult(T, inliers, len(rotations), runner_up, _others=others)
 
 
 def _empty(n: int) -> RansacResult:
@@ -364,15 +400,26 @@ def ransac_one_shot(source: NDArray, target: NDArray,
         return _empty(0)
     pick, rot, trans = _one_shot(source, target, rotations, iters, seed)
     res = _best(rot, trans, source, target, threshold, refine_top, verify)
-    # Its own signal, free here: of the sampled correspondences that are inliers of the result,
-    # the fraction whose own rotation (their hypothesis') agrees with the result's.
-    own = res.inliers[pick]
-    if own.any():
-        res.rotation_agreement = float(np.mean(rotation_error_deg(rot[own], res.T_target_source[:3, :3])
-                                               <= AGREEMENT_DEG))
-    else:
-        res.rotation_agreement = 0.0
+    _set_agreement(res, pick, rot)
+    others = res._others
+    if others is not None:
+        def with_agreement(k: int) -> list[RansacResult]:
+            alts = others(k)
+            for alt in alts:
+                _set_agreement(alt, pick, rot)
+            return alts
+
+        res._others = with_agreement
     return res
+
+
+def _set_agreement(res: RansacResult, pick: NDArray, rot: NDArray) -> None:
+    """YOHO-O's own signal, free here: of the sampled correspondences ``pick`` (H,) that are
+    inliers of ``res``, the fraction whose own rotation (their hypothesis', ``rot`` (H, 3, 3))
+    agrees with the result's (0 when none is an inlier)."""
+    own = res.inliers[pick]
+    res.rotation_agreement = (float(np.mean(rotation_error_deg(rot[own], res.T_target_source[:3, :3]) <= AGREEMENT_DEG))
+                              if own.any() else 0.0)
 
 
 AGREEMENT_DEG = 20.0
