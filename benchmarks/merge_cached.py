@@ -55,7 +55,7 @@ from common import write_report
 from merge_eval import CORRECT, is_wrong, kept_pairs_path, load_kept_pairs, reassess
 from multiview import BENCHMARKS, chosen_scenes, scene_parts, scene_weights, score_pairs, wrong_placements
 from yoho.cli.merge import single_registration_joins
-from yoho.confidence import Evidence, feature_vector, fit, shipped_model
+from yoho.confidence import Evidence, feature_vector, fit, merge_model
 from yoho.geometry import invert_transform, transform_errors
 from yoho.icp import IcpCloud, prepare_icp_cloud, refine_icp
 from yoho.multiway import AMBIGUOUS_TURNED_FIT, MIN_EDGE_INLIERS, free_space_test, place_scans
@@ -211,7 +211,7 @@ def main(argv=None) -> int:
     scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
     if not scenes:
         ap.error("no scene has kept registrations under --pairs-dir")
-    shipped = shipped_model()
+    shipped = merge_model()  # the merge's own model (yoho.confidence.MERGE_MODEL_PATHS)
     data = {s["name"]: labelled(s, shipped.features) for s in scenes} if args.refit_leave_scene_out else {}
     out: dict = {"data": args.data, "confidence": "refit, leave scene out" if data else "shipped", "scenes": {}}
     out["ambiguous"] = {"screen": args.ambiguous, "ratio": args.ambiguous_ratio, "rule": args.ambiguous_rule}

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from common import write_report
-from yoho.confidence import Evidence, assess
+from yoho.confidence import Evidence, assess, merge_model
 from yoho.datasets import load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
@@ -75,7 +75,8 @@ def kept_pairs_path(pairs_dir: Path, scene: str, ids: list[int], weights: str | 
 
 def reassess(pairs: list[PairRecord], model=None, matching: str = "mutual") -> None:
     """Set each registration's confidence from the evidence it kept, by ``model`` (default: the
-    confidence model installed now for registrations of ``matching``)."""
+    model the merge installed now judges registrations of ``matching`` by, ``yoho.confidence.merge_model``)."""
+    model = model or merge_model(matching)
     for p in pairs:
         if p.evidence:
             verdict = assess(Evidence(**p.evidence), REFERENCE_VOXEL, model, matching=matching)

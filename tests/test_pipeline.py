@@ -269,6 +269,24 @@ def _true_records(poses, n, rng, wrong=()):
     return out
 
 
+def test_the_merge_judges_its_registrations_by_the_model_of_its_own_selection():
+    """The merge keeps the hypothesis selection of 2026-12-23 and the confidence model fitted on
+    its registrations (confidence.MERGE_MODEL_PATHS), not register's."""
+    from yoho.confidence import Evidence, feature_vector, merge_model, shipped_model
+    from yoho.multiway import merge_scans
+
+    _, clouds = _room_scans()
+    res = merge_scans(clouds, seed=0)
+    model, other = merge_model(), shipped_model()
+    assert model.info != other.info  # two fits, so a registration's confidence tells which judged it
+    for p in res.pairs:
+        x = feature_vector(Evidence(**p.evidence), 0.025, model.features)
+        assert p.confidence == pytest.approx(float(model.predict(x)))
+        assert p.confident == (p.confidence >= model.threshold)
+    assert any(float(other.predict(feature_vector(Evidence(**p.evidence), 0.025, other.features)))
+               != pytest.approx(p.confidence) for p in res.pairs)
+
+
 def test_merge_rejects_deliberately_wrong_registrations(rng):
     """Six scans of a room, all 15 pairs registered; three registrations are wrong and more
     confident than the right ones. Cycle consistency rejects exactly those three and every

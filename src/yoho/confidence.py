@@ -36,6 +36,11 @@ DEFAULT_PATH = Path(__file__).parent / "weights" / "confidence.json"
 MODEL_PATHS = {"mutual": DEFAULT_PATH, "union": DEFAULT_PATH.with_name("confidence_union.json")}
 """The shipped model of each matching (:data:`yoho.matching.MATCHINGS`): union matches give
 several times the inliers at a lower ratio, so each set has a model fitted on its own evidence."""
+MERGE_MODEL_PATHS = {"mutual": DEFAULT_PATH.with_name("confidence_merge.json"), "union": MODEL_PATHS["union"]}
+"""The models the merge's registrations are judged by (:func:`merge_model`). They keep the
+hypothesis selection of 2026-12-23 (``yoho.multiway.MERGE_REFIT_TOP``), and the mutual model
+shipped with it to 2026-12-24 was fitted on that selection's registrations, so it stays theirs;
+the merge was measured with it (benchmarks/RESULTS.md). Union: the model ``register`` uses."""
 CONDITIONING_FLOOR = 1e-4
 """The overlap conditioning's floor in its log feature (0 means fewer overlapping points than ICP needs)."""
 THRESHOLD = 0.5
@@ -242,12 +247,23 @@ def shipped_model(matching: str = "mutual") -> ConfidenceModel | None:
     """The shipped model for registrations on ``matching`` correspondences (loaded once a path),
     or None when the package has none; for mutual matching the file ``YOHO_CONFIDENCE_MODEL``
     names, when set."""
-    path = str(os.environ.get(MODEL_ENV) or MODEL_PATHS[matching]) if matching == "mutual" else str(MODEL_PATHS[matching])
-    if path not in _LOADED:
-        if matching == "mutual" and os.environ.get(MODEL_ENV) and not Path(path).is_file():
-            raise FileNotFoundError(f"{MODEL_ENV}={path}: no such model file")
-        _LOADED[path] = ConfidenceModel.load(path)
-    return _LOADED[path]
+    override = os.environ.get(MODEL_ENV) if matching == "mutual" else None
+    if override and not Path(override).is_file():
+        raise FileNotFoundError(f"{MODEL_ENV}={override}: no such model file")
+    return _load(override or MODEL_PATHS[matching])
+
+
+def merge_model(matching: str = "mutual") -> ConfidenceModel | None:
+    """The model the merge judges its registrations on ``matching`` correspondences by
+    (:data:`MERGE_MODEL_PATHS`; loaded once), or None when the package has none."""
+    return _load(MERGE_MODEL_PATHS[matching])
+
+
+def _load(path: str | Path) -> ConfidenceModel | None:
+    key = str(path)
+    if key not in _LOADED:
+        _LOADED[key] = ConfidenceModel.load(path)
+    return _LOADED[key]
 
 
 @dataclass

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from yoho.confidence import merge_model
 from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud
@@ -453,9 +454,10 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     nets = _networks(weights)
     verify = overlap_verifier(fb, fa, cfg)  # no free-space score: see MERGE_REFIT_TOP
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify, MERGE_REFIT_TOP)
-    # no alternatives judged either (register's retry): the merge has not been measured with it
+    # no alternatives judged (register's retry), and the confidence model of this selection: the
+    # merge has been measured with neither register's
     judged = judge(nets, fb, fa, corr, res, verify, cb, ca, refine, cfg,
-                   (-origin_b, -origin_a) if sensed else None, alternatives=0)
+                   (-origin_b, -origin_a) if sensed else None, alternatives=0, model=merge_model(cfg.matching))
     T, verdict = judged.T_target_source, judged.verdict
     # only a confident registration can vouch for a join: does it fit about as well turned?
     turned = measure_turned_fit(cb, ca, T) if measure_turned and verdict.confident else None

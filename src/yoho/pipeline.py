@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.confidence import Assessment, Evidence, alignment_evidence, assess
+from yoho.confidence import Assessment, ConfidenceModel, Evidence, alignment_evidence, assess
 from yoho.errors import DegenerateScanError, InputError
 from yoho.features import (PatchConfig, Patches, Support, encode_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
@@ -325,12 +325,14 @@ class Judged:
 
 def judge(networks: YohoNetworks, source: Features, target: Features, corr: NDArray, res: RansacResult,
           verify: OverlapVerifier | None, source_icp, target_icp, refine: str, config: YohoConfig,
-          sensors: tuple[NDArray, NDArray] | None = None, alternatives: int | None = None) -> Judged:
+          sensors: tuple[NDArray, NDArray] | None = None, alternatives: int | None = None,
+          model: ConfidenceModel | None = None) -> Judged:
     """The final alignment and confidence of RANSAC's result ``res``; when it is not confident,
     also of up to ``alternatives`` (default ``RETRY_ALTERNATIVES``) refits far from it: the most
     confident wins (the result itself on ties). ``source_icp``/``target_icp``: the clouds
     prepared by :func:`yoho.icp.prepare_icp_cloud`; ``sensors``: each cloud's sensor (3,) in its
-    frame for the free-space evidence, or None."""
+    frame for the free-space evidence, or None; ``model``: the confidence model (default: the
+    shipped one of ``config.matching``)."""
     alternatives = RETRY_ALTERNATIVES if alternatives is None else alternatives
 
     def one(r: RansacResult) -> Judged:
@@ -339,7 +341,7 @@ def judge(networks: YohoNetworks, source: Features, target: Features, corr: NDAr
         geometry = alignment_evidence(source_icp, target_icp, T, r.T_target_source if refine == "icp" else None,
                                       *(sensors or (None, None)))
         evidence = Evidence(r.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
-        verdict = assess(evidence, config.voxel_size, min_inliers=config.min_inliers, matching=config.matching)
+        verdict = assess(evidence, config.voxel_size, model, min_inliers=config.min_inliers, matching=config.matching)
         return Judged(r, T, fitness, rmse, evidence, verdict, extra, geometry)
 
     best = one(res)
