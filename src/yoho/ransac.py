@@ -10,7 +10,9 @@ Every estimator scores hypotheses by the number of correspondences within
 (:func:`refine_on_inliers`) and keeps the refit with the most inliers; given an
 :class:`OverlapVerifier` (the two clouds), the one with the most inliers times its
 :meth:`OverlapVerifier.score`: the fraction of the source cloud it lays onto the target, lowered
-where it puts either cloud into free space the other's sensor saw through.
+where it puts either cloud into free space the other's sensor saw through. The refits far from
+the one kept are there on request (:meth:`RansacResult.alternatives`), for a caller that judges
+them otherwise (:func:`yoho.pipeline.judge`: by the calibrated confidence after ICP).
 """
 
 from __future__ import annotations
