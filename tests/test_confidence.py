@@ -5,6 +5,7 @@ import pytest
 
 from yoho.confidence import (CONDITIONING_FLOOR, FEATURES, ConfidenceModel, Evidence, assess, feature_vector, fit,
                              precision_recall, shipped_model)
+from yoho.errors import InputError
 from yoho.matching import MATCHINGS
 from yoho.ransac import runner_up_inliers
 from yoho.geometry import make_transform
@@ -367,7 +368,7 @@ def test_a_model_named_by_the_environment_replaces_the_shipped_mutual_one(tmp_pa
     assert assess(_evidence(), 0.025).confidence == pytest.approx(expected)
     assert assess(_evidence(), 0.025, matching="union").confidence != pytest.approx(expected)  # union keeps its own
     monkeypatch.setenv(MODEL_ENV, str(tmp_path / "absent.json"))
-    with pytest.raises(FileNotFoundError, match="absent.json"):
+    with pytest.raises(InputError, match="absent.json"):
         shipped_model("mutual")
     monkeypatch.delenv(MODEL_ENV)
     assert shipped_model("mutual") is shipped

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
+from yoho.errors import InputError
 from yoho.geometry import apply_transform, make_transform
 from yoho.icp import IcpCloud, alignment_fitness, overlap_conditioning
 from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
@@ -249,7 +250,7 @@ def shipped_model(matching: str = "mutual") -> ConfidenceModel | None:
     names, when set."""
     override = os.environ.get(MODEL_ENV) if matching == "mutual" else None
     if override and not Path(override).is_file():
-        raise FileNotFoundError(f"{MODEL_ENV}={override}: no such model file")
+        raise InputError(f"{MODEL_ENV}={override}: no such confidence model file")
     return _load(override or MODEL_PATHS[matching])
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.confidence import Assessment, ConfidenceModel, Evidence, alignment_evidence, assess
+from yoho.confidence import Assessment, ConfidenceModel, Evidence, alignment_evidence, assess, shipped_model
 from yoho.errors import DegenerateScanError, InputError
 from yoho.features import (PatchConfig, Patches, Support, encode_patches, extract_patches, select_keypoints,
                            support_cloud, usable_patches)
@@ -499,6 +499,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     factory = method_factory(method) if peer else None  # an unknown name fails here
     check_refine(refine)
     check_matching_for(method, matching)
+    if not peer:
+        shipped_model(matching)  # a YOHO_CONFIDENCE_MODEL that names no file fails here, before the work
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
         raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
     iters_or_own = {} if iters is None else {"iters": iters}
