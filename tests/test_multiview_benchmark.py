@@ -128,9 +128,10 @@ def test_a_rescan_is_merged_by_the_fold_model_that_held_out_its_source_scene(tmp
 
 
 def test_kept_registrations_are_rejudged_by_the_confidence_of_their_matching(tmp_path):
-    """A cached union registration gets the union model's confidence back, not the mutual one's."""
+    """A cached union registration gets the union model's confidence back, not the mutual one's;
+    each the merge's model of its matching (yoho.confidence.merge_model), not register's."""
     import merge_eval
-    from yoho.confidence import Evidence, assess
+    from yoho.confidence import Evidence, assess, merge_model
     from yoho.multiway import PairRecord
 
     ev = Evidence(num_inliers=300, num_correspondences=6000, icp_fitness=0.6, icp_rmse=0.01, overlap=0.5,
@@ -140,9 +141,10 @@ def test_kept_registrations_are_rejudged_by_the_confidence_of_their_matching(tmp
     path.write_text(json.dumps({"pairs": [record.to_dict()]}))
     union = merge_eval.load_kept_pairs(path, "union")[0]
     mutual = merge_eval.load_kept_pairs(path)[0]
-    assert union.confidence == pytest.approx(assess(ev, 0.025, matching="union").confidence)
-    assert mutual.confidence == pytest.approx(assess(ev, 0.025).confidence)
+    assert union.confidence == pytest.approx(assess(ev, 0.025, merge_model("union"), matching="union").confidence)
+    assert mutual.confidence == pytest.approx(assess(ev, 0.025, merge_model()).confidence)
     assert union.confidence != mutual.confidence
+    assert mutual.confidence != pytest.approx(assess(ev, 0.025).confidence)  # register's model judges otherwise
 
 
 def test_a_refused_join_is_judged_by_the_recorded_poses():
