@@ -310,17 +310,23 @@ right after ICP rose from 0.702 to 0.729, 0.740 and 0.748; TRAINING.md)."""
 @dataclass
 class Judged:
     """A RANSAC result as the confidence judged it: ``T_target_source`` (4, 4) the final
-    estimate (after ICP for refine "icp"), its ICP ``fitness`` and ``rmse`` (data units), the
-    :class:`yoho.confidence.Evidence` and the verdict (``confidence``, ``confident``, ``message``)."""
+    estimate (after ICP for refine "icp"), the :class:`yoho.confidence.Evidence` (its ICP
+    fitness and rmse those of the final estimate) and the verdict (``confidence``,
+    ``confident``, ``message``)."""
 
     result: RansacResult
     T_target_source: NDArray[np.float64]
-    fitness: float
-    rmse: float | None
     evidence: Evidence
     verdict: Assessment
-    ransac_extra: dict = field(default_factory=dict)  # ransac_evidence's fields
-    geometry: dict = field(default_factory=dict)  # alignment_evidence's fields
+    ransac_extra: dict = field(default_factory=dict)  # ransac_evidence's fields, as the benchmark records them
+
+    @property
+    def fitness(self) -> float:
+        return self.evidence.icp_fitness
+
+    @property
+    def rmse(self) -> float | None:
+        return self.evidence.icp_rmse
 
 
 def judge(networks: YohoNetworks, source: Features, target: Features, corr: NDArray, res: RansacResult,
@@ -342,7 +348,7 @@ def judge(networks: YohoNetworks, source: Features, target: Features, corr: NDAr
                                       *(sensors or (None, None)))
         evidence = Evidence(r.num_inliers, len(corr), fitness, rmse, **extra, **geometry)
         verdict = assess(evidence, config.voxel_size, model, min_inliers=config.min_inliers, matching=config.matching)
-        return Judged(r, T, fitness, rmse, evidence, verdict, extra, geometry)
+        return Judged(r, T, evidence, verdict, extra)
 
     best = one(res)
     if best.verdict.confident:
@@ -541,7 +547,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         timings["icp_s"] = time.perf_counter() - t3  # with any alternatives judged
     n_corr = len(corr)
     ratio = res.num_inliers / n_corr if n_corr else 0.0
-    conditioning = judged.geometry["overlap_conditioning"]
+    conditioning = judged.evidence.overlap_conditioning
     degenerate = conditioning < DEGENERATE_CONDITIONING
     message = verdict.message
     if degenerate:
