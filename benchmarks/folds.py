@@ -605,6 +605,9 @@ def main(argv=None) -> int:
                     help="judge each fold's pairs with FOLDER/SCENE.json, the confidence fitted without that scene "
                          "(benchmarks/fit_confidence.py --fold-models; default: the shipped model); the baseline's "
                          "stored records are read as they are")
+    ap.add_argument("--baseline-confidence-folds", type=Path, default=None,
+                    help="with --baseline-records-dir: the baseline's records were judged by FOLDER/SCENE.json "
+                         "(default: by the shipped model)")
     ap.add_argument("--out", default=None, help="JSON report (default: RECORDS_DIR/NAME.json)")
     ap.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
                     help="a fold training stops after the first epoch that ends past this many minutes, its state "
@@ -645,10 +648,14 @@ def main(argv=None) -> int:
         if unknown:
             ap.error(f"--folds: {', '.join(unknown)} not among the scenes of {args.benchmark_data}")
         scenes = [s for s in scenes if s in args.folds]
-    if args.confidence_folds is not None:
-        missing = [s for s in scenes if not (args.confidence_folds / f"{s}.json").is_file()]
+    if args.baseline_confidence_folds is not None and args.baseline_records_dir is None:
+        ap.error("--baseline-confidence-folds names how stored baseline records were judged: "
+                 "give --baseline-records-dir too")
+    for opt, folder in (("--confidence-folds", args.confidence_folds),
+                        ("--baseline-confidence-folds", args.baseline_confidence_folds)):
+        missing = [s for s in scenes if folder is not None and not (folder / f"{s}.json").is_file()]
         if missing:
-            ap.error(f"--confidence-folds: no {args.confidence_folds / (missing[0] + '.json')} "
+            ap.error(f"{opt}: no {folder / (missing[0] + '.json')} "
                      "(benchmarks/fit_confidence.py --fold-models writes them)")
     tail = (("" if args.matching == "mutual" else f".{args.matching}")
             + ("" if args.baseline_matching == "mutual" else f".against-{args.baseline_matching}")
@@ -678,7 +685,8 @@ def main(argv=None) -> int:
         base_args = args
         if args.baseline_records_dir is not None:
             base_args = argparse.Namespace(**{**vars(args), "records_dir": args.baseline_records_dir,
-                                              "stored_only": True, "confidence_folds": None})
+                                              "stored_only": True,
+                                              "confidence_folds": args.baseline_confidence_folds})
         if same_models and args.matching == args.baseline_matching and base_args is args:
             report["paired"] = None
         else:

@@ -323,6 +323,14 @@ def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
         folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", '{"arch": 3}'])
     err = capsys.readouterr().err
     assert "the recipe" in err and "arch must be" in err
+    with pytest.raises(SystemExit):  # how stored baseline records were judged means nothing without them
+        folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", "{}",
+                    "--baseline-confidence-folds", str(tmp_path)])
+    assert "--baseline-records-dir" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a folder without the fold's model, before any work
+        folds.main(["--data", str(data), "--benchmark-data", str(data), "--set", "{}",
+                    "--baseline-records-dir", str(tmp_path), "--baseline-confidence-folds", str(tmp_path)])
+    assert "--baseline-confidence-folds: no" in capsys.readouterr().err
 
 
 def test_a_fold_training_stopped_at_its_time_limit_continues_where_it_stopped(tmp_path, capsys):
