@@ -175,7 +175,8 @@ def test_benchmark_scripts_take_the_options_shown():
                 if t.startswith("--") and t.split("=")[0] not in opts]
         if toks[1] == "benchmarks/folds.py":  # a recipe is named in recipes.json
             bad += [f"{where}: no recipe {v} in benchmarks/recipes.json" for k, v in zip(toks, toks[1:])
-                    if k in ("--recipe", "--baseline") and v not in RECIPES]
+                    if (k == "--recipe" and v not in RECIPES)
+                    or (k == "--baseline" and v not in RECIPES and v != "none")]  # none: no comparison
     assert not bad, "\n".join(bad)
 
 
