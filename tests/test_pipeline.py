@@ -535,3 +535,19 @@ def test_single_registration_joins_name_where_the_scene_rests_on_one_registratio
              {"cluster_a": [10, 11], "cluster_b": [12, 13], "agreeing": [[10, 12, 0.9]]}]
     merged = SimpleNamespace(joins=joins, component=[0] * 10 + [1] * 4)
     assert single_registration_joins(merged) == [3]
+
+
+def test_a_second_network_adds_its_matches_and_the_same_network_twice_changes_nothing(example):
+    from yoho.pipeline import YohoMethod
+
+    one = YohoMethod("yoho-o", num_keypoints=1000)
+    two = YohoMethod("yoho-o", num_keypoints=1000, second_weights=str(DEFAULT_WEIGHTS))
+    f1 = [one.extract(p, seed=0) for p in (example.source, example.target)]
+    f2 = [two.extract(p, seed=0) for p in (example.source, example.target)]
+    assert np.array_equal(f2[0]["second_descriptors"], f1[0]["descriptors"])
+    a, b = one.register(*f1, seed=0), two.register(*f2, seed=0)
+    assert b.info["second_matches"] == 0  # every match of the second network is one of the first's
+    assert np.allclose(a.T_target_source, b.T_target_source) and len(a.correspondences) == len(b.correspondences)
+    assert two.feature_config() != one.feature_config()  # the harness caches them apart
+    with pytest.raises(InputError, match="yoho-o with mutual"):
+        YohoMethod("yoho-c", second_weights=str(DEFAULT_WEIGHTS))

@@ -306,3 +306,15 @@ def test_a_single_motion_has_no_alternative_near_it(problem):
         rre, rte = transform_errors(alt.T_target_source, T)
         assert rre > 15.0 or rte > 0.25
         assert alt.num_inliers < res.num_inliers
+
+
+def test_merged_match_sets_keep_the_first_then_the_seconds_new_rows():
+    from yoho.matching import merge_match_sets
+
+    first = np.array([[0, 1], [2, 3]])
+    second = np.array([[2, 3], [4, 5], [0, 2]])
+    corr, from_second = merge_match_sets(first, second)
+    assert corr.tolist() == [[0, 1], [2, 3], [4, 5], [0, 2]] and corr.dtype == np.int64
+    assert from_second.tolist() == [False, False, True, True]
+    corr, from_second = merge_match_sets(np.zeros((0, 2), np.int64), second)
+    assert corr.tolist() == second.tolist() and from_second.all()

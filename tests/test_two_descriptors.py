@@ -3,7 +3,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from conftest import make_tiny_benchmark
@@ -12,16 +11,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks" / "screens"))
 pytest.importorskip("torch")  # folds.py, whose figures the screen shares, imports the training
 import two_descriptors  # noqa: E402
-
-
-def test_merged_matches_keep_the_first_set_then_the_second_sets_new_ones():
-    first = np.array([[0, 1], [2, 3]])
-    second = np.array([[2, 3], [4, 5], [0, 2]])
-    corr, from_second = two_descriptors.merged_matches(first, second)
-    assert corr.tolist() == [[0, 1], [2, 3], [4, 5], [0, 2]]
-    assert from_second.tolist() == [False, False, True, True]
-    corr, from_second = two_descriptors.merged_matches(np.zeros((0, 2), np.int64), second)
-    assert corr.tolist() == second.tolist() and from_second.all()
 
 
 def test_one_network_twice_adds_no_match_and_registers_as_it_alone(tmp_path, capsys):

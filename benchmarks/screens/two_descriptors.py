@@ -39,65 +39,18 @@ from yoho.benchmark import _pose_scores, run_benchmark  # noqa: E402
 from yoho.confidence import MODEL_ENV  # noqa: E402
 from yoho.datasets import BENCHMARKS  # noqa: E402
 from yoho.datasets import load_benchmark  # noqa: E402
-from yoho.errors import InputError  # noqa: E402
-from yoho.icp import prepare_icp_cloud  # noqa: E402
-from yoho.matching import match_descriptors  # noqa: E402
-from yoho.methods import PairOutcome  # noqa: E402
-from yoho.ransac import ransac_one_shot  # noqa: E402
-
-SECOND = ("descriptors", "f0", "fl")  # the second network's arrays, kept under "second_" + name
-
-
-def merged_matches(first: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(C, 2) the first set's matches, then the second's not among them; (C,) bool, True where a
-    match came from the second set."""
-    seen = {tuple(r) for r in first.tolist()}
-    extra = np.array([r for r in second.tolist() if tuple(r) not in seen], dtype=np.int64).reshape(-1, 2)
-    return np.concatenate([first.reshape(-1, 2), extra]), np.r_[np.zeros(len(first), bool), np.ones(len(extra), bool)]
-
 
 class TwoDescriptors(P.YohoMethod):
-    """yoho-o on the matches of two networks (``weights``, then ``second_weights``)."""
+    """yoho-o on the matches of two networks (:class:`yoho.pipeline.YohoMethod` with
+    ``second_weights``), keeping RANSAC's plain pick beside the judged one."""
 
     def __init__(self, weights: str, second_weights: str):
-        super().__init__("yoho-o", weights=weights)
-        self.second = P.YohoMethod("yoho-o", weights=second_weights)
+        super().__init__("yoho-o", weights=weights, second_weights=second_weights)
 
-    def feature_config(self) -> dict:
-        return {**super().feature_config(), "second": self.second.feature_config()}
-
-    def extract(self, points, seed=0):
-        a = self.extractor.extract(points, seed)
-        b = self.second.extractor.extract(points, seed)
-        if not np.array_equal(a["keypoints"], b["keypoints"]):
-            raise InputError("the two networks drew different keypoints")
-        return {**a, **{"second_" + k: b[k] for k in SECOND}}
-
-    def register(self, source, target, seed=0):
-        cfg = self.config_
-        views = [{**f, **{k: f["second_" + k] for k in SECOND}} for f in (source, target)]
-        corr, from_second = merged_matches(
-            match_descriptors(source["descriptors"], target["descriptors"], "mutual"),
-            match_descriptors(views[0]["descriptors"], views[1]["descriptors"], "mutual"))
-        first_net, second_net = self.extractor.networks, self.second.extractor.networks
-
-        def rotations_of(pick):
-            out = np.empty((len(pick), 3, 3))
-            b = from_second[pick]
-            if (~b).any():
-                out[~b] = P.one_shot_rotations(first_net, source, target, corr[pick[~b]])
-            if b.any():
-                out[b] = P.one_shot_rotations(second_net, *views, corr[pick[b]])
-            return out
-
-        verify = P.overlap_verifier(source, target, cfg, P.SENSORS_AT_ORIGIN)
-        res = ransac_one_shot(source["keypoints"][corr[:, 0]], target["keypoints"][corr[:, 1]], rotations_of,
-                              cfg.inlier_threshold, cfg.iters, seed, verify)
-        plain = res.T_target_source.copy()
-        clouds = [prepare_icp_cloud(f["cloud"].astype(np.float64), cfg.voxel_size) for f in (source, target)]
-        judged = P.judge(first_net, source, target, corr, res, verify, *clouds, "icp", cfg, P.SENSORS_AT_ORIGIN)
-        info = {"plain": plain.tolist(), "matches_second": int(from_second.sum()), "evidence": judged.ransac_extra}
-        return PairOutcome(judged.result.T_target_source, corr, judged.result.num_inliers, info)
+    def _estimate_two(self, source, target, corr, seed, verify):
+        res, info, corr = super()._estimate_two(source, target, corr, seed, verify)
+        info["plain"] = res.T_target_source.tolist()
+        return res, info, corr
 
 
 def read_records(path: Path) -> list[dict]:
@@ -137,7 +90,7 @@ def main(argv=None) -> int:
         res = run_benchmark(args.data, bench_name, method, scenes=[args.scene], seed=args.seed, cache_dir=args.cache_dir,
                             progress=False, refine="icp", workers=args.workers,
                             pair_hook=lambda s, t, o, g: {"plain": o.info["plain"],
-                                                          "matches_second": o.info["matches_second"]})
+                                                          "matches_second": o.info["second_matches"]})
         bench = load_benchmark(args.data, bench_name)
         pairs = {(p.i, p.j): p for sc in bench.scenes if sc.name == args.scene for p in sc.pairs}
         for r in res["pairs"]:

@@ -103,6 +103,18 @@ def match_descriptors(source_descriptors: NDArray, target_descriptors: NDArray,
     return np.stack([keep, s2t[keep]], axis=1).astype(np.int64)
 
 
+def merge_match_sets(first: NDArray, second: NDArray) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Two correspondence sets over the same keypoints as one: (C, 2) int64 the rows of
+    ``first`` (K1, 2), then those of ``second`` (K2, 2) not among them, in their order; and (C,)
+    bool, True where a row came from ``second``."""
+    first = np.asarray(first, np.int64).reshape(-1, 2)
+    second = np.asarray(second, np.int64).reshape(-1, 2)
+    seen = {tuple(r) for r in first.tolist()}
+    new = np.array([tuple(r) not in seen for r in second.tolist()], dtype=bool)
+    return (np.concatenate([first, second[new]]),
+            np.r_[np.zeros(len(first), bool), np.ones(int(new.sum()), bool)])
+
+
 def mutual_nearest_neighbours(source_descriptors: NDArray, target_descriptors: NDArray,
                               chunk: int = 2048) -> NDArray[np.int64]:
     """Pairs (s, t) where t is s's nearest target descriptor and s is t's nearest source one:

@@ -25,7 +25,7 @@ from yoho.geometry import quaternion_to_matrix, rotation_error_deg
 from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, overlap_conditioning,
                       prepare_icp_cloud)
 from yoho.io import validate_points
-from yoho.matching import check_matching, match_descriptors
+from yoho.matching import check_matching, match_descriptors, merge_match_sets
 from yoho.methods import Features, PairOutcome
 from yoho.nn import YohoNetworks
 from yoho.pointops import auto_voxel_size, bounding_extent, from_local_origins, local_origin, voxel_downsample
@@ -364,16 +364,35 @@ SENSORS_AT_ORIGIN = (np.zeros(3), np.zeros(3))
 """A benchmark's fragments were taken from the origins of their frames (3DMatch: the first camera)."""
 
 
+SECOND_ARRAYS = ("descriptors", "f0", "fl")
+"""What a second network adds to a keypoint's features, under "second_" + the name."""
+
+
+def second_view(features: Features) -> Features:
+    """The features as the second network describes them (its arrays under the usual names)."""
+    return {**features, **{k: features["second_" + k] for k in SECOND_ARRAYS}}
+
+
 class YohoMethod:
-    """A YOHO estimator as a benchmark method (see :mod:`yoho.methods`)."""
+    """A YOHO estimator as a benchmark method (see :mod:`yoho.methods`).
+
+    ``second_weights`` (yoho-o, mutual matching only): a second network describes the same
+    keypoints, and RANSAC gets both networks' mutual matches (:func:`yoho.matching.merge_match_sets`),
+    each match's rotation from the network that matched it; the first network's rotations give
+    the evidence that judges the pick (``benchmarks/screens/two_descriptors.py``)."""
 
     def __init__(self, variant: str = "yoho-o", iters: int = 1000, num_keypoints: int = 5000,
-                 weights: str | None = None, voxel_size: float = REFERENCE_VOXEL, matching: str = "mutual"):
+                 weights: str | None = None, voxel_size: float = REFERENCE_VOXEL, matching: str = "mutual",
+                 second_weights: str | None = None):
         check_matching(matching)
+        if second_weights is not None and (variant != "yoho-o" or matching != "mutual"):
+            raise InputError("a second network's matches take yoho-o with mutual matching")
         self.name = variant
         self.weights = weights
-        self.extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
-            voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching))
+        config = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching)
+        self.extractor = YohoExtractor(YohoNetworks.load(weights), config)
+        self.second_weights = second_weights
+        self.second = None if second_weights is None else YohoExtractor(YohoNetworks.load(second_weights), config)
         self.config_ = self.extractor.config
 
     def config(self) -> dict:
@@ -383,7 +402,9 @@ class YohoMethod:
                 "overlap_distance": c.overlap_distance, "planarity_min": c.planarity_min, "patch": c.patch.__dict__,
                 "weights": self.weights or "shipped",
                 "weights_tag": self.extractor.networks.config.get("tag", ""),
-                "weights_sha1": self.extractor.networks.config["sha1"]}
+                "weights_sha1": self.extractor.networks.config["sha1"],
+                **({"second_weights_sha1": self.second.networks.config["sha1"],
+                    "second_patch": self.second.config.patch.__dict__} if self.second else {})}
 
     def feature_config(self) -> dict:
         """What the features depend on (not the estimator): the cache key of the harness."""
@@ -394,7 +415,14 @@ class YohoMethod:
         return cfg
 
     def extract(self, points: NDArray, seed: int = 0) -> Features:
-        return self.extractor.extract(points, seed)
+        features = self.extractor.extract(points, seed)
+        if self.second is None:
+            return features
+        other = self.second.extract(points, seed)
+        if not np.array_equal(features["keypoints"], other["keypoints"]):
+            raise InputError("the two networks kept different keypoints (their patches differ in planarity)")
+        return {**features, **{"second_" + k: other[k] for k in SECOND_ARRAYS},
+                "timing": features["timing"] + other["timing"]}
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
         """RANSAC's result as :func:`register` picks it (:func:`judge`, with ICP on the
@@ -402,8 +430,11 @@ class YohoMethod:
         cfg = self.config_
         corr = match_descriptors(source["descriptors"], target["descriptors"], cfg.matching)
         verify = overlap_verifier(source, target, cfg, SENSORS_AT_ORIGIN)
-        res, info = estimate(self.extractor.networks, source, target, corr, self.name,
-                             cfg.inlier_threshold, cfg.iters, seed, verify)
+        if self.second is None:
+            res, info = estimate(self.extractor.networks, source, target, corr, self.name,
+                                 cfg.inlier_threshold, cfg.iters, seed, verify)
+        else:
+            res, info, corr = self._estimate_two(source, target, corr, seed, verify)
         t0 = time.perf_counter()
         if RETRY_ALTERNATIVES > 0:
             clouds = [prepare_icp_cloud(f["cloud"].astype(np.float64), cfg.voxel_size) for f in (source, target)]
@@ -415,6 +446,30 @@ class YohoMethod:
         info["judge_s"] = time.perf_counter() - t0
         info["matching"] = cfg.matching  # which confidence model judges it
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
+
+
+    def _estimate_two(self, source: Features, target: Features, corr: NDArray, seed: int,
+                      verify: OverlapVerifier) -> tuple[RansacResult, dict, NDArray]:
+        """yoho-o on the first network's matches ``corr`` and the second's; (result, timings,
+        the merged (C, 2) matches)."""
+        cfg = self.config_
+        views = second_view(source), second_view(target)
+        corr, from_second = merge_match_sets(corr, match_descriptors(views[0]["descriptors"],
+                                                                     views[1]["descriptors"], "mutual"))
+        nets = self.extractor.networks, self.second.networks
+
+        def rotations_of(pick: NDArray) -> NDArray:
+            out = np.empty((len(pick), 3, 3))
+            for net, (s, t), mine in ((nets[0], (source, target), ~from_second[pick]),
+                                      (nets[1], views, from_second[pick])):
+                if mine.any():
+                    out[mine] = one_shot_rotations(net, s, t, corr[pick[mine]])
+            return out
+
+        t0 = time.perf_counter()
+        res = ransac_one_shot(source["keypoints"][corr[:, 0]], target["keypoints"][corr[:, 1]], rotations_of,
+                              cfg.inlier_threshold, cfg.iters, seed, verify)
+        return res, {"estimate_s": time.perf_counter() - t0, "second_matches": int(from_second.sum())}, corr
 
 
 YOHO_O = functools.partial(YohoMethod, "yoho-o")
