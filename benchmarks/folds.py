@@ -231,26 +231,28 @@ def _weights_sha1(path: Path) -> str:
 
 
 def records_path(weights: Path, scene: str, seed: int, folder: Path = RECORDS_DIR,
-                 matching: str = "mutual") -> Path:
+                 matching: str = "mutual", second: Path | None = None) -> Path:
     """Where one fold's and seed's records are kept: ``SCENE.seedS.jsonl.gz`` for mutual
-    matching (the shipped one), ``SCENE.seedS.MATCHING.jsonl.gz`` for another."""
-    tail = "" if matching == "mutual" else f".{matching}"
+    matching (the shipped one), ``SCENE.seedS.MATCHING.jsonl.gz`` for another;
+    ``.second-HASH`` before the suffix when a second network (of recipe HASH) matched too."""
+    tail = ("" if matching == "mutual" else f".{matching}") + ("" if second is None else f".second-{second.parent.name}")
     return folder / weights.parent.name / f"{scene}.seed{seed}{tail}.jsonl.gz"
 
 
-def read_records(path: Path, weights_sha1: str, matching: str = "mutual", confidence_sha1: str | None = None
-                 ) -> list[dict] | None:
+def read_records(path: Path, weights_sha1: str, matching: str = "mutual", confidence_sha1: str | None = None,
+                 second_sha1: str | None = None) -> list[dict] | None:
     """The stored per-pair records of one fold and seed, or None when absent or made by other
-    weights, another matching or another confidence model (its first line is a header naming
-    them; no "matching" there is mutual, as every record before the option was; no
-    "confidence_sha1" the shipped model)."""
+    weights, another matching, another confidence model or another second network (its first
+    line is a header naming them; no "matching" there is mutual, as every record before the
+    option was; no "confidence_sha1" the shipped model; no "second_weights_sha1" none)."""
     if not path.exists():
         return None
     with gzip.open(path, "rt") as fh:
         lines = fh.read().splitlines()
     header = json.loads(lines[0])
     if (header.get("weights_sha1") != weights_sha1 or header.get("matching", "mutual") != matching
-            or header.get("confidence_sha1") != confidence_sha1):
+            or header.get("confidence_sha1") != confidence_sha1
+            or header.get("second_weights_sha1") != second_sha1):
         return None
     return [json.loads(line) for line in lines[1:]]
 
@@ -266,10 +268,12 @@ def write_records(path: Path, header: dict, records: list[dict]) -> None:
 
 def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cache_dir: Path | None,
                   workers: int, folder: Path = RECORDS_DIR, iters: int = 1000, stored_only: bool = False,
-                  matching: str = "mutual", confidence: Path | None = None) -> tuple[list[dict], float]:
+                  matching: str = "mutual", confidence: Path | None = None, second: Path | None = None
+                  ) -> tuple[list[dict], float]:
     """Every pair of both benchmarks of ``scene``, registered by yoho-o with ``weights`` and
-    ``matching`` (:data:`yoho.matching.MATCHINGS`), judged by the confidence model at
-    ``confidence`` (default: the shipped one; :data:`yoho.confidence.MODEL_ENV`):
+    ``matching`` (:data:`yoho.matching.MATCHINGS`), with ``second``'s matches beside them when
+    given (:class:`yoho.pipeline.YohoMethod` ``second_weights``), judged by the confidence model
+    at ``confidence`` (default: the shipped one; :data:`yoho.confidence.MODEL_ENV`):
     (records, seconds; 0 when they were stored). Each record is as ``screens/compare.py --pairs-out``
     writes it: the ICP-refined scores at the top, the RANSAC ones under "unrefined"."""
     from yoho.confidence import MODEL_ENV
@@ -277,8 +281,9 @@ def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cac
 
     sha1 = _weights_sha1(weights)
     confidence_sha1 = _weights_sha1(confidence) if confidence is not None else None
-    path = records_path(weights, scene, seed, folder, matching)
-    stored = read_records(path, sha1, matching, confidence_sha1)
+    second_sha1 = _weights_sha1(second) if second is not None else None
+    path = records_path(weights, scene, seed, folder, matching, second)
+    stored = read_records(path, sha1, matching, confidence_sha1, second_sha1)
     if stored is not None:
         return stored, 0.0
     if stored_only:
@@ -290,7 +295,8 @@ def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cac
         os.environ[MODEL_ENV] = str(confidence)
     try:
         for bench in BENCHMARKS:
-            method = make_method("yoho-o", iters=iters, weights=str(weights), matching=matching)
+            method = make_method("yoho-o", iters=iters, weights=str(weights), matching=matching,
+                                 second_weights=None if second is None else str(second))
             res = run_benchmark(benchmark_root, bench, method, scenes=[scene], seed=seed, cache_dir=cache_dir,
                                 progress=False, refine="icp", workers=workers)
             records += [{"method": "yoho-o", "benchmark": bench, "variant": "origin", "seed": seed, **r}
@@ -303,7 +309,8 @@ def evaluate_fold(weights: Path, scene: str, seed: int, benchmark_root: str, cac
     seconds = time.perf_counter() - t0
     write_records(path, {"weights_sha1": sha1, "weights": str(weights), "scene": scene, "seed": seed,
                          "iters": iters, "matching": matching, "seconds": seconds,
-                         **({"confidence": str(confidence), "confidence_sha1": confidence_sha1} if confidence else {})},
+                         **({"confidence": str(confidence), "confidence_sha1": confidence_sha1} if confidence else {}),
+                         **({"second_weights": str(second), "second_weights_sha1": second_sha1} if second else {})},
                   records)
     return records, seconds
 
@@ -545,11 +552,18 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, match
         weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log, not args.stored_only,
                                  args.generated, None if args.time_limit is None else 60 * args.time_limit)
         t_train += dt
+        second = None
+        if args.second_set is not None:  # the second recipe's model of the same fold
+            second, dt = train_fold(resolve_recipe(args.second_set), args.second_set, scene, args.data,
+                                    args.weights_dir, log, not args.stored_only, args.generated,
+                                    None if args.time_limit is None else 60 * args.time_limit)
+            t_train += dt
         recs = []
         for seed in args.seeds:
             r, dt = evaluate_fold(weights, scene, seed, args.benchmark_data, args.cache_dir, args.workers,
                                   args.records_dir, stored_only=args.stored_only, matching=matching,
-                                  confidence=args.confidence_folds / f"{scene}.json" if args.confidence_folds else None)
+                                  confidence=args.confidence_folds / f"{scene}.json" if args.confidence_folds else None,
+                                  second=second)
             recs += r
             t_eval += dt
             log(f"{name}: {scene} seed {seed} ({dt:.0f} s)")
@@ -562,7 +576,7 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, match
     for b in BENCHMARKS:
         mean_of_folds[b]["RR_per_seed"] = list(np.mean([folds[s][b]["RR_per_seed"] for s in scenes], axis=0))
     report = {"name": name, "set": overrides, "hash": recipe_hash(recipe), "recipe": recipe,
-              "matching": matching, "seeds": args.seeds, "folds": folds, "pooled": pooled, "mean_of_folds": mean_of_folds,
+              "matching": matching, "second_recipe": args.second_set, "seeds": args.seeds, "folds": folds, "pooled": pooled, "mean_of_folds": mean_of_folds,
               "gap": gaps, "time": {"train_s": t_train, "evaluate_s": t_eval}}
     return report, per_pair(records_all)
 
@@ -605,6 +619,10 @@ def main(argv=None) -> int:
                     help="judge each fold's pairs with FOLDER/SCENE.json, the confidence fitted without that scene "
                          "(benchmarks/fit_confidence.py --fold-models; default: the shipped model); the baseline's "
                          "stored records are read as they are")
+    ap.add_argument("--second-recipe", default=None,
+                    help="a recipe whose fold model of each fold matches beside the recipe's own (both networks' "
+                         "mutual matches, yoho.pipeline.YohoMethod second_weights; trained where missing); the "
+                         "baseline registers with its own network alone")
     ap.add_argument("--baseline-confidence-folds", type=Path, default=None,
                     help="with --baseline-records-dir: the baseline's records were judged by FOLDER/SCENE.json "
                          "(default: by the shipped model)")
@@ -630,6 +648,14 @@ def main(argv=None) -> int:
         name = args.recipe or "set-" + recipe_hash(resolve_recipe(json.loads(args.set)))
         overrides = recipes[args.recipe]["set"] if args.recipe else json.loads(args.set)
         resolve_recipe(overrides)
+        if args.second_recipe is not None:
+            if args.second_recipe not in recipes:
+                ap.error(f"--second-recipe {args.second_recipe}: not one of {', '.join(recipes)}")
+            if args.matching != "mutual":
+                ap.error("--second-recipe takes mutual matching")
+        args.second_set = recipes[args.second_recipe]["set"] if args.second_recipe else None
+        if args.generated and args.second_set is not None:
+            locate_generated(args.second_set, args.generated)
         if args.generated:  # a wrong folder is an error now, not after the first fold
             locate_generated(overrides, args.generated)
         scenes = fold_scenes(args.benchmark_data)
@@ -658,6 +684,7 @@ def main(argv=None) -> int:
             ap.error(f"{opt}: no {folder / (missing[0] + '.json')} "
                      "(benchmarks/fit_confidence.py --fold-models writes them)")
     tail = (("" if args.matching == "mutual" else f".{args.matching}")
+            + ("" if args.second_recipe is None else f".second-{args.second_recipe}")
             + ("" if args.baseline_matching == "mutual" else f".against-{args.baseline_matching}")
             + (".screen" if args.screen else ""))
     out = Path(args.out) if args.out else args.records_dir / f"{name}{tail}.json"
@@ -685,8 +712,10 @@ def main(argv=None) -> int:
         base_args = args
         if args.baseline_records_dir is not None:
             base_args = argparse.Namespace(**{**vars(args), "records_dir": args.baseline_records_dir,
-                                              "stored_only": True,
+                                              "stored_only": True, "second_set": None,
                                               "confidence_folds": args.baseline_confidence_folds})
+        elif args.second_set is not None:  # the baseline's network alone
+            base_args = argparse.Namespace(**{**vars(args), "second_set": None})
         if same_models and args.matching == args.baseline_matching and base_args is args:
             report["paired"] = None
         else:

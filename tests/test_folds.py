@@ -241,6 +241,12 @@ def test_stored_records_are_reused_only_for_their_own_weights(tmp_path):
     folds.write_records(judged, {"weights_sha1": "abc", "confidence_sha1": "c1"}, [{"x": 4}])
     assert folds.read_records(judged, "abc", confidence_sha1="c1") == [{"x": 4}]
     assert folds.read_records(judged, "abc") is None and folds.read_records(path, "abc", confidence_sha1="c1") is None
+    # records of two networks' matches name the second one, and are kept and read apart
+    two = folds.records_path(tmp_path / "h" / "s.npz", "scene", 0, tmp_path, second=tmp_path / "h2" / "s.npz")
+    assert two == tmp_path / "h" / "scene.seed0.second-h2.jsonl.gz"
+    folds.write_records(two, {"weights_sha1": "abc", "second_weights_sha1": "d2"}, [{"x": 5}])
+    assert folds.read_records(two, "abc", second_sha1="d2") == [{"x": 5}]
+    assert folds.read_records(two, "abc") is None and folds.read_records(path, "abc", second_sha1="d2") is None
 
 
 # ----------------------------------------------------------------------------- the command
@@ -300,6 +306,15 @@ def test_folds_trains_scores_and_then_reuses(tmp_path, capsys, monkeypatch):
     assert folds.main([*union_argv, "--baseline-matching", "union"]) == 0
     same = json.loads((tmp_path / "out.json").read_text())
     assert same["paired"] is None and same["time"]["evaluate_s"] == 0.0
+    # a second network's matches beside the first's: the same fold models twice add no match, so
+    # the records differ from the network's own in nothing but where they are kept
+    second_argv = [*argv[:4], "--recipe", "tiny", "--baseline", "tiny", "--second-recipe", "tiny", *argv[8:]]
+    assert folds.main(second_argv) == 0
+    two = json.loads((tmp_path / "out.json").read_text())
+    assert two["second_recipe"] == json.loads(recipe) and two["time"]["train_s"] == 0.0
+    assert two["time"]["evaluate_s"] > 0 and two["baseline_report"]["pooled"] == report["pooled"]
+    assert all(d["diff"] == 0.0 for d in two["paired"]["diffs"]["both"].values())
+    assert len(list((tmp_path / "r").glob(f"*/*.seed0.second-{report['hash']}.jsonl.gz"))) == 2
 
 
 def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):
