@@ -235,7 +235,8 @@ def records_path(weights: Path, scene: str, seed: int, folder: Path = RECORDS_DI
     """Where one fold's and seed's records are kept: ``SCENE.seedS.jsonl.gz`` for mutual
     matching (the shipped one), ``SCENE.seedS.MATCHING.jsonl.gz`` for another;
     ``.second-HASH`` before the suffix when a second network (of recipe HASH) matched too."""
-    tail = ("" if matching == "mutual" else f".{matching}") + ("" if second is None else f".second-{second.parent.name}")
+    tail = (("" if matching == "mutual" else f".{matching}")
+            + ("" if second is None else f".second-{second.parent.name}"))
     return folder / weights.parent.name / f"{scene}.seed{seed}{tail}.jsonl.gz"
 
 
@@ -576,8 +577,9 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, match
     for b in BENCHMARKS:
         mean_of_folds[b]["RR_per_seed"] = list(np.mean([folds[s][b]["RR_per_seed"] for s in scenes], axis=0))
     report = {"name": name, "set": overrides, "hash": recipe_hash(recipe), "recipe": recipe,
-              "matching": matching, "second_recipe": args.second_set, "seeds": args.seeds, "folds": folds, "pooled": pooled, "mean_of_folds": mean_of_folds,
-              "gap": gaps, "time": {"train_s": t_train, "evaluate_s": t_eval}}
+              "matching": matching, "second_recipe": args.second_set, "seeds": args.seeds, "folds": folds,
+              "pooled": pooled, "mean_of_folds": mean_of_folds, "gap": gaps,
+              "time": {"train_s": t_train, "evaluate_s": t_eval}}
     return report, per_pair(records_all)
 
 

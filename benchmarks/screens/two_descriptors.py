@@ -37,8 +37,8 @@ from folds import FIGURES, paired, per_pair, summarise  # noqa: E402
 from yoho import pipeline as P  # noqa: E402
 from yoho.benchmark import _pose_scores, run_benchmark  # noqa: E402
 from yoho.confidence import MODEL_ENV  # noqa: E402
-from yoho.datasets import BENCHMARKS  # noqa: E402
-from yoho.datasets import load_benchmark  # noqa: E402
+from yoho.datasets import BENCHMARKS, load_benchmark  # noqa: E402
+
 
 class TwoDescriptors(P.YohoMethod):
     """yoho-o on the matches of two networks (:class:`yoho.pipeline.YohoMethod` with
@@ -87,8 +87,8 @@ def main(argv=None) -> int:
     records, plain = [], []
     for bench_name in BENCHMARKS:
         method = TwoDescriptors(args.weights, args.second_weights)
-        res = run_benchmark(args.data, bench_name, method, scenes=[args.scene], seed=args.seed, cache_dir=args.cache_dir,
-                            progress=False, refine="icp", workers=args.workers,
+        res = run_benchmark(args.data, bench_name, method, scenes=[args.scene], seed=args.seed,
+                            cache_dir=args.cache_dir, progress=False, refine="icp", workers=args.workers,
                             pair_hook=lambda s, t, o, g: {"plain": o.info["plain"],
                                                           "matches_second": o.info["second_matches"]})
         bench = load_benchmark(args.data, bench_name)
