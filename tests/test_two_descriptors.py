@@ -30,3 +30,8 @@ def test_one_network_twice_adds_no_match_and_registers_as_it_alone(tmp_path, cap
         two_descriptors.main(["--data", str(data), "--scene", "synthetic-room", "--weights", weights,
                               "--second-weights", str(tmp_path / "none.npz"), "--out", str(out)])
     assert "no such file" in capsys.readouterr().err
+    for bad, said in ((["--scene", "nowhere", "--out", str(out)], "not a scene"),
+                      (["--scene", "synthetic-room", "--out", "/proc/x/y.json"], "--out")):
+        with pytest.raises(SystemExit):  # before any work
+            two_descriptors.main(["--data", str(data), "--weights", weights, "--second-weights", weights, *bad])
+        assert said in capsys.readouterr().err

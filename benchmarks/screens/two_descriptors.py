@@ -38,6 +38,8 @@ from yoho import pipeline as P  # noqa: E402
 from yoho.benchmark import _pose_scores, run_benchmark  # noqa: E402
 from yoho.confidence import MODEL_ENV  # noqa: E402
 from yoho.datasets import BENCHMARKS, load_benchmark  # noqa: E402
+from yoho.errors import InputError  # noqa: E402
+from yoho.io import check_writable  # noqa: E402
 
 
 class TwoDescriptors(P.YohoMethod):
@@ -81,6 +83,12 @@ def main(argv=None) -> int:
     for p in (args.weights, args.second_weights, args.confidence):
         if p is not None and not Path(p).is_file():
             ap.error(f"no such file: {p}")
+    try:
+        check_writable(args.out, "--out", make_parent=True)
+        if not any(sc.name == args.scene for b in BENCHMARKS for sc in load_benchmark(args.data, b).scenes):
+            ap.error(f"--scene {args.scene}: not a scene of {args.data}")
+    except InputError as exc:
+        ap.error(str(exc))
     if args.confidence is not None:
         os.environ[MODEL_ENV] = str(args.confidence)
     t0 = time.perf_counter()
