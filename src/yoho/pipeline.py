@@ -391,7 +391,6 @@ class YohoMethod:
         self.weights = weights
         config = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching)
         self.extractor = YohoExtractor(YohoNetworks.load(weights), config)
-        self.second_weights = second_weights
         self.second = None if second_weights is None else YohoExtractor(YohoNetworks.load(second_weights), config)
         self.config_ = self.extractor.config
 
@@ -446,7 +445,6 @@ class YohoMethod:
         info["judge_s"] = time.perf_counter() - t0
         info["matching"] = cfg.matching  # which confidence model judges it
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
-
 
     def _estimate_two(self, source: Features, target: Features, corr: NDArray, seed: int,
                       verify: OverlapVerifier) -> tuple[RansacResult, dict, NDArray]:
