@@ -550,15 +550,8 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, match
     folds, records_all, gaps = {}, [], {}
     t_train = t_eval = 0.0
     for scene in scenes:
-        weights, dt = train_fold(recipe, overrides, scene, args.data, args.weights_dir, log, not args.stored_only,
-                                 args.generated, None if args.time_limit is None else 60 * args.time_limit)
+        weights, second, dt = fold_models(overrides, args, scene, log)
         t_train += dt
-        second = None
-        if args.second_set is not None:  # the second recipe's model of the same fold
-            second, dt = train_fold(resolve_recipe(args.second_set), args.second_set, scene, args.data,
-                                    args.weights_dir, log, not args.stored_only, args.generated,
-                                    None if args.time_limit is None else 60 * args.time_limit)
-            t_train += dt
         recs = []
         for seed in args.seeds:
             r, dt = evaluate_fold(weights, scene, seed, args.benchmark_data, args.cache_dir, args.workers,
@@ -581,6 +574,38 @@ def score_recipe(name: str, overrides: dict, args, scenes: list[str], log, match
               "pooled": pooled, "mean_of_folds": mean_of_folds, "gap": gaps,
               "time": {"train_s": t_train, "evaluate_s": t_eval}}
     return report, per_pair(records_all)
+
+
+def fold_models(overrides: dict, args, scene: str, log) -> tuple[Path, Path | None, float]:
+    """The recipe's fold model with ``scene`` held out, the second recipe's (None without
+    ``--second-recipe``) and the seconds their trainings took here (:func:`train_fold`: trained
+    where missing, unless ``--stored-only``; ``--time-limit`` a part)."""
+    limit = None if args.time_limit is None else 60 * args.time_limit
+    weights, seconds = train_fold(resolve_recipe(overrides), overrides, scene, args.data, args.weights_dir, log,
+                                  not args.stored_only, args.generated, limit)
+    second = None
+    if args.second_set is not None:  # the second recipe's model of the same fold
+        second, dt = train_fold(resolve_recipe(args.second_set), args.second_set, scene, args.data,
+                                args.weights_dir, log, not args.stored_only, args.generated, limit)
+        seconds += dt
+    return weights, second, seconds
+
+
+def train_only(name: str, overrides: dict, args, scenes: list[str], log) -> int:
+    """Train each fold model of ``scenes`` that is missing (the second recipe's too), print
+    where it lies, and register nothing; 0, also when a training stopped at its time limit."""
+    sets = [(name, overrides)] + ([(args.second_recipe, args.second_set)] if args.second_set is not None else [])
+    for recipe_name, recipe_set in sets:
+        recipe = resolve_recipe(recipe_set)
+        write_recipe_card(args.weights_dir / recipe_hash(recipe), recipe_name, recipe)
+    try:
+        for scene in scenes:
+            weights, second, dt = fold_models(overrides, args, scene, log)
+            models = str(weights) + ("" if second is None else f", {second}")
+            log(f"{scene}: {models} ({'stored' if dt == 0 else f'trained in {dt:.0f} s'})")
+    except FoldStopped as exc:
+        print(f"folds.py: {exc}")
+    return 0
 
 
 def main(argv=None) -> int:
@@ -608,6 +633,9 @@ def main(argv=None) -> int:
                     help="the baseline's putative correspondences (default mutual, the shipped matching)")
     ap.add_argument("--stored-only", action="store_true",
                     help="train and register nothing: report the stored fold models and records only")
+    ap.add_argument("--train-only", action="store_true",
+                    help="train the missing fold models (of --second-recipe too) and stop: register nothing, "
+                         "write no report")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--bootstrap", type=int, default=10_000, help="bootstrap draws")
     ap.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE, help="feature cache")
@@ -638,6 +666,8 @@ def main(argv=None) -> int:
         ap.error(f"--time-limit must be > 0 minutes, got {args.time_limit}")
     if any(s < 0 for s in args.seeds) or not args.seeds:
         ap.error("--seeds: one or more seeds, each >= 0")
+    if args.train_only and args.stored_only:
+        ap.error("--train-only and --stored-only exclude each other")
     if args.workers < 1 or args.bootstrap < 100:
         ap.error("--workers must be >= 1 and --bootstrap >= 100")
     args.benchmark_data = args.benchmark_data or str(Path(args.data) / "3dmatch_test_predator")
@@ -701,6 +731,8 @@ def main(argv=None) -> int:
         print(msg, flush=True)
 
     t0 = time.perf_counter()
+    if args.train_only:
+        return train_only(name, overrides, args, scenes, log)
     try:
         report, pairs = score_recipe(name, overrides, args, scenes, log, args.matching)
     except InputError as exc:

@@ -374,3 +374,25 @@ def test_a_fold_training_stopped_at_its_time_limit_continues_where_it_stopped(tm
     with pytest.raises(SystemExit):
         folds.main([*argv, "--time-limit", "0"])
     assert "--time-limit must be > 0" in capsys.readouterr().err
+
+
+def test_train_only_trains_the_missing_fold_model_and_registers_nothing(tmp_path, capsys):
+    """--train-only trains a fold model (its recipe card beside it) and stops: no records, no
+    report; a second call finds it stored. With --stored-only it is refused."""
+    data = tmp_path / "data"
+    _two_scene_benchmark(data)
+    recipe = json.dumps({"quick": True, "batch_size": 16, "use_rgbd": False, "use_bunny": False})
+    argv = ["--data", str(data), "--benchmark-data", str(data), "--set", recipe, "--baseline", "none",
+            "--weights-dir", str(tmp_path / "w"), "--records-dir", str(tmp_path / "r"),
+            "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "out.json"),
+            "--folds", "synthetic-room", "--train-only"]
+    assert folds.main(argv) == 0
+    assert "trained in" in capsys.readouterr().out
+    model, = (tmp_path / "w").glob("*/synthetic-room.npz")
+    assert (model.parent / "recipe.json").is_file() and (model.parent / "synthetic-room.train.json").is_file()
+    assert not (tmp_path / "out.json").exists() and not list((tmp_path / "r").rglob("*.jsonl.gz"))
+    assert folds.main(argv) == 0
+    assert "(stored)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        folds.main([*argv, "--stored-only"])
+    assert "exclude each other" in capsys.readouterr().err
