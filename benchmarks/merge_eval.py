@@ -60,17 +60,19 @@ def is_wrong(rre: float, rte: float) -> bool:
     return bool(rre > WRONG[0] or rte > WRONG[1])
 
 
-def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str) -> str:
+def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str,
+               second_look: bool = False) -> str:
     sha = hashlib.sha1(Path(weights or DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12]
-    text = json.dumps([scene, ids, sha, "yoho-o", seed, refine, "retry10"])  # merge_scans' retry_k
+    key = [scene, ids, sha, "yoho-o", seed, refine, "retry10"]  # merge_scans' retry_k
+    text = json.dumps(key + (["second-look"] if second_look else []))  # keys kept before it stay valid
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
-def kept_pairs_path(pairs_dir: Path, scene: str, ids: list[int], weights: str | None, seed: int, refine: str
-                    ) -> Path:
+def kept_pairs_path(pairs_dir: Path, scene: str, ids: list[int], weights: str | None, seed: int, refine: str,
+                    second_look: bool = False) -> Path:
     """Where the registrations of ``scene``'s fragments ``ids`` are kept under ``pairs_dir``
     (:func:`merge_scene`), keyed by what they depend on (:func:`_pairs_key`)."""
-    return Path(pairs_dir) / f"{scene}.{_pairs_key(scene, ids, weights, seed, refine)}.json"
+    return Path(pairs_dir) / f"{scene}.{_pairs_key(scene, ids, weights, seed, refine, second_look)}.json"
 
 
 def reassess(pairs: list[PairRecord], model=None, matching: str = "mutual") -> None:
@@ -116,7 +118,7 @@ def fill_turned_fits(clouds: list, pairs: list[PairRecord], workers: int = 1) ->
 
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
-                join: bool = True, matching: str = "mutual", turned_fit: bool = False):
+                join: bool = True, matching: str = "mutual", turned_fit: bool = False, second_look: bool = False):
     """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
     registrations kept under ``pairs_dir`` (the component joins, ``join``, are made again from
     them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
@@ -124,13 +126,13 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     kept without one too: :func:`fill_turned_fits`) and refuse the joins only ambiguous ones
     vouch for (``yoho.multiway.merge_scans``). ``matching``: the registrations'
     correspondences; other than mutual, they are kept in a sub-folder of ``pairs_dir`` named by
-    it."""
+    it. ``second_look``: as ``merge_scans`` (its registrations kept under their own key)."""
     ids = ids if ids is not None else scene.fragment_ids()
     if pairs_dir is not None and matching != "mutual":
         pairs_dir = Path(pairs_dir) / matching
     ids = ids[:first] if first else ids
     clouds = [bench.load_fragment(scene, k) for k in ids]
-    cached = kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine) if pairs_dir else None
+    cached = kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine, second_look) if pairs_dir else None
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
         pairs = load_kept_pairs(cached, matching)
@@ -140,11 +142,12 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
         if join:
             with runner(workers) as run:
                 res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL, matching=matching), "yoho-o",
-                                      weights, refine, seed, solver, run=run, turned_fit=turned_fit)
+                                      weights, refine, seed, solver, run=run, turned_fit=turned_fit,
+                                      second_look=second_look)
         registered = False
     else:
         res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join,
-                          matching=matching, turned_fit=turned_fit)
+                          matching=matching, turned_fit=turned_fit, second_look=second_look)
         registered = True
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)

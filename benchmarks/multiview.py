@@ -219,10 +219,13 @@ def main(argv=None) -> int:
     ap.add_argument("--turned-fit", action="store_true",
                     help="issue 41's join rule under measurement: a join only registrations that fit about as "
                          "well turned vouch for is refused (yoho.multiway.merge_scans turned_fit)")
+    ap.add_argument("--second-look", action="store_true",
+                    help="a registration that is not confident is judged again at refits far from it, as register "
+                         "does (merge_scans second_look; measured 2026-12-25, not the merge's: RESULTS.md)")
     args = ap.parse_args(argv)
     benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
     out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching,
-                 "turned_fit": args.turned_fit, "scenes": {}}
+                 "turned_fit": args.turned_fit, "second_look": args.second_look, "scenes": {}}
     t_all = time.perf_counter()
     for name in names:
         per_bench, ids = scene_parts(benches, name)
@@ -230,7 +233,7 @@ def main(argv=None) -> int:
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching,
-            turned_fit=args.turned_fit)
+            turned_fit=args.turned_fit, second_look=args.second_look)
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)

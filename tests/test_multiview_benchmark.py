@@ -1,5 +1,6 @@
 """The SGHR-style multiview score (benchmarks/multiview.py): pairs from merged poses."""
 
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -224,3 +225,17 @@ def test_kept_registrations_get_the_turned_fit_the_merge_measures():
     assert pairs[1].turned_fit is None and pairs[2].turned_fit == 0.123
     again = [PairRecord(0, 1, T, 50, 0.3, 0.8, 0.9, True)]
     assert merge_eval.fill_turned_fits(clouds, again, workers=2) == 1 and again[0].turned_fit == pairs[0].turned_fit
+
+
+def test_registrations_with_the_second_look_are_kept_apart(tmp_path):
+    """The merge's registrations made with the second look are kept under their own key; those
+    kept before the option keep theirs."""
+    import merge_eval
+
+    weights = str(ROOT / "src" / "yoho" / "weights" / "yoho_pn.npz")
+    plain = merge_eval.kept_pairs_path(tmp_path, "room", [0, 1], weights, 0, "icp")
+    looked = merge_eval.kept_pairs_path(tmp_path, "room", [0, 1], weights, 0, "icp", second_look=True)
+    assert plain != looked and plain == merge_eval.kept_pairs_path(tmp_path, "room", [0, 1], weights, 0, "icp", False)
+    sha = hashlib.sha1(Path(weights).read_bytes()).hexdigest()[:12]
+    key = hashlib.sha1(json.dumps(["room", [0, 1], sha, "yoho-o", 0, "icp", "retry10"]).encode()).hexdigest()[:16]
+    assert plain.name == f"room.{key}.json"  # the key of the registrations kept before the option

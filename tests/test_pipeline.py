@@ -87,14 +87,10 @@ def test_no_free_space_leaves_the_sensors_out_of_the_selection_and_the_confidenc
             assert seen["sensors"] is None and seen["conflict"] is None
 
 
-def test_a_pick_that_is_not_confident_gives_way_to_a_more_confident_alternative(example, monkeypatch):
-    """RANSAC's pick turned away from the true pose, with the true one as its only alternative:
-    register judges both and returns the true, confident one; with no alternatives judged
-    (RETRY_ALTERNATIVES = 0) the turned pick stays, not confident."""
-    import yoho.pipeline as pipeline
+def _turned(real_estimate):
+    """``real_estimate`` with its pick turned away from the true pose and the true pick as the
+    only alternative (0 inliers for the turned one)."""
     from yoho.ransac import RansacResult
-
-    real_estimate = pipeline.estimate
 
     def turned_estimate(*args, **kwargs):
         res, info = real_estimate(*args, **kwargs)
@@ -103,13 +99,38 @@ def test_a_pick_that_is_not_confident_gives_way_to_a_more_confident_alternative(
                              _others=lambda k: [res][:k])
         return wrong, info
 
-    monkeypatch.setattr(pipeline, "estimate", turned_estimate)
+    return turned_estimate
+
+
+def test_a_pick_that_is_not_confident_gives_way_to_a_more_confident_alternative(example, monkeypatch):
+    """RANSAC's pick turned away from the true pose, with the true one as its only alternative:
+    register judges both and returns the true, confident one; with no alternatives judged
+    (RETRY_ALTERNATIVES = 0) the turned pick stays, not confident."""
+    import yoho.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "estimate", _turned(pipeline.estimate))
     res = register(example.source, example.target, seed=0)
     rre, rte = transform_errors(res.T_target_source, example.T_target_source)
     assert res.confident and rre < 5.0 and rte < 0.1, (rre, rte)
     monkeypatch.setattr(pipeline, "RETRY_ALTERNATIVES", 0)
     res = register(example.source, example.target, seed=0)
     assert not res.confident and transform_errors(res.T_target_source, example.T_target_source)[0] > 15.0
+
+
+def test_the_merge_takes_a_second_look_only_when_asked(example, monkeypatch):
+    """The merge's registration turned away from the true pose, with the true one as its only
+    alternative: by default (no second look) the turned pick stays, not confident, and the scan
+    is left out; with second_look the true, confident one places it, with its own inliers."""
+    import yoho.multiway as multiway
+
+    monkeypatch.setattr(multiway, "estimate", _turned(multiway.estimate))
+    clouds = [example.target, example.source]
+    plain = multiway.merge_scans(clouds, seed=0, join=False)
+    assert not plain.pairs[0].confident and not plain.connected[1]
+    looked = multiway.merge_scans(clouds, seed=0, join=False, second_look=True)
+    assert looked.pairs[0].confident and all(looked.connected) and looked.pairs[0].num_inliers >= 10
+    rre, rte = transform_errors(looked.T_world_scan[1], example.T_target_source)
+    assert rre < 5.0 and rte < 0.1, (rre, rte)
 
 
 def test_arbitrary_rotation_of_the_source(example):

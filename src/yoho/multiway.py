@@ -244,7 +244,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls", free_space: bool = True,
                 top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
                 workers: int = 1, scheduler: str | None = None, matching: str = "mutual",
-                turned_fit: bool = False) -> MergeResult:
+                turned_fit: bool = False, second_look: bool = False) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -272,6 +272,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         turned_fit: measure every confident registration's turned fit, so that one that fits
             about as well turned vouches for no join (:data:`AMBIGUOUS_TURNED_FIT`; issue 41's
             rule under measurement, not yet the merge's: ``benchmarks/multiview.py --turned-fit``).
+        second_look: a registration that is not confident is judged again at up to
+            ``yoho.pipeline.RETRY_ALTERNATIVES`` refits far from it, the most confident kept, as
+            ``register`` does. Measured on 2026-12-25 (``benchmarks/multiview.py --second-look``):
+            fewer scans placed on the development scenes (0.77 -> 0.69), so not the merge's.
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -304,7 +308,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         icp_refs = [None if c is None else run.share(c) for c in icp_clouds]
         def register(todo):
             jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
-                     origins[a], origins[b], True, turned_fit) for a, b in todo]
+                     origins[a], origins[b], True, turned_fit, second_look) for a, b in todo]
             return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
 
         pairs = register(candidates)
@@ -320,7 +324,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         if join:
             result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
-                                     free_space, run, turned_fit)
+                                     free_space, run, turned_fit, second_look)
         result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
@@ -348,7 +352,8 @@ def join_neighbours(pairs: list[PairRecord], part: list[int], scene: list[int], 
 
 def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: MergeResult, cfg: YohoConfig,
                     method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
-                    free_space: bool = True, run=None, turned_fit: bool = False) -> MergeResult:
+                    free_space: bool = True, run=None, turned_fit: bool = False,
+                    second_look: bool = False) -> MergeResult:
     """Register what the solve left outside the scene onto the part of the scene it overlaps,
     as one cloud each: every further component of ``JOIN_MIN_SCANS`` or more scans and every
     unplaced scan, onto its ``JOIN_NEIGHBOURS`` scene scans that its registrations found most
@@ -368,7 +373,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
 
     Returns ``result`` unchanged when nothing outside the scene has a registration with it, else
     the new solve, whose ``pairs`` end with the joins (those below ``JOIN_MIN_CONFIDENCE`` kept
-    out of the graph: :func:`place_scans`). ``turned_fit``: as :func:`merge_scans`.
+    out of the graph: :func:`place_scans`). ``turned_fit``, ``second_look``: as :func:`merge_scans`.
     """
     if not result.anchors:
         return result
@@ -401,7 +406,8 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
         icp = [run.share(c) for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
         joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[t], feats[q], icp[t], icp[q],
-                                      result.anchors[0], b, seed, origins[t], origins[q], False, turned_fit)
+                                      result.anchors[0], b, seed, origins[t], origins[q], False, turned_fit,
+                                      second_look)
                                      for (t, q), b in zip(index, frames)])
     for p in joins:
         p.round = 2
@@ -443,26 +449,27 @@ def _extract_or_skip(*job) -> tuple[dict | None, IcpCloud | None, NDArray | str]
 
 def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb: dict, ca, cb,
                a: int, b: int, seed: int, origin_a: NDArray, origin_b: NDArray, sensed: bool = True,
-               measure_turned: bool = False) -> PairRecord:
+               measure_turned: bool = False, second_look: bool = False) -> PairRecord:
     """Register scan b onto scan a (``T_a_b``, between the scans' own frames, computed between
     their local origins) and assess it. ``sensed``: each cloud was taken from the origin of its
     frame (a scan, not a component's merged cloud), which the free-space evidence needs. With
     ``measure_turned``, a confident registration's ``turned_fit`` is measured
-    (:func:`yoho.icp.turned_fit`)."""
+    (:func:`yoho.icp.turned_fit`). ``second_look``: as :func:`merge_scans`."""
     fa, fb = open_spilled(fa), open_spilled(fb)
     corr = match_descriptors(fb["descriptors"], fa["descriptors"], cfg.matching)
     nets = _networks(weights)
     verify = overlap_verifier(fb, fa, cfg)  # no free-space score: see MERGE_REFIT_TOP
     res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify, MERGE_REFIT_TOP)
-    # no alternatives judged (register's retry), and the confidence model of this selection: the
-    # merge has been measured with neither register's
-    judged = judge(nets, fb, fa, corr, res, verify, cb, ca, refine, cfg,
-                   (-origin_b, -origin_a) if sensed else None, alternatives=0, model=merge_model(cfg.matching))
+    # the confidence model of this selection (the merge has not been measured with register's);
+    # alternatives judged only with the second look
+    judged = judge(nets, fb, fa, corr, res, verify, cb, ca, refine, cfg, (-origin_b, -origin_a) if sensed else None,
+                   alternatives=None if second_look else 0, model=merge_model(cfg.matching))
     T, verdict = judged.T_target_source, judged.verdict
     # only a confident registration can vouch for a join: does it fit about as well turned?
     turned = measure_turned_fit(cb, ca, T) if measure_turned and verdict.confident else None
     T = from_local_origins(T, origin_b, origin_a)
-    return PairRecord(a, b, T, res.num_inliers, res.num_inliers / max(1, len(corr)), judged.fitness,
+    kept = judged.result  # RANSAC's pick, or the alternative the second look kept
+    return PairRecord(a, b, T, kept.num_inliers, kept.num_inliers / max(1, len(corr)), judged.fitness,
                       verdict.confidence, verdict.confident, judged.rmse, judged.evidence.to_dict(), turned_fit=turned)
 
 
