@@ -32,6 +32,19 @@ def test_local_processes_equal_sequential(scans, sequential):
     _same(merge_scans(scans, seed=0, solver="irls", workers=2), sequential)
 
 
+def test_the_first_network_again_as_the_second_changes_no_pose_in_parallel_too(scans, sequential):
+    """A second network's arrays (spilled, read by path in other processes) reach each pair's
+    RANSAC; the same network twice adds no match, so the merge is the merge without it."""
+    from yoho.errors import InputError, YohoError
+    from yoho.nn import DEFAULT_WEIGHTS
+
+    _same(merge_scans(scans, seed=0, solver="irls", workers=2, second_weights=str(DEFAULT_WEIGHTS)), sequential)
+    with pytest.raises(InputError, match="yoho-o with mutual"):
+        merge_scans(scans, method="yoho-c", second_weights=str(DEFAULT_WEIGHTS))
+    with pytest.raises(YohoError, match="not found"):
+        merge_scans(scans, second_weights="/nonexistent/w.npz")
+
+
 def test_dask_cluster_on_loopback_equals_sequential(scans, sequential):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",

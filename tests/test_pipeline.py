@@ -122,8 +122,9 @@ def test_the_merge_takes_a_second_look_only_when_asked(example, monkeypatch):
     alternative: by default (no second look) the turned pick stays, not confident, and the scan
     is left out; with second_look the true, confident one places it, with its own inliers."""
     import yoho.multiway as multiway
+    from yoho import pipeline
 
-    monkeypatch.setattr(multiway, "estimate", _turned(multiway.estimate))
+    monkeypatch.setattr(pipeline, "estimate", _turned(pipeline.estimate))  # under estimate_matched
     clouds = [example.target, example.source]
     plain = multiway.merge_scans(clouds, seed=0, join=False)
     assert not plain.pairs[0].confident and not plain.connected[1]
@@ -193,6 +194,28 @@ def test_cli_register_json_and_errors(example, tmp_path, capsys):
     code = main(["register", str(tmp_path / "missing.ply"), str(tmp_path / "t.ply")])
     err = capsys.readouterr().err
     assert code == 2 and "no such file" in err and "Traceback" not in err
+
+
+def test_a_second_network_in_register_and_its_bad_uses(example, tmp_path, capsys):
+    one = register(example.source, example.target, seed=0)
+    two = register(example.source, example.target, seed=0, second_weights=str(DEFAULT_WEIGHTS))
+    # the same network twice adds no match: the same registration, judged alike
+    np.testing.assert_allclose(two.T_target_source, one.T_target_source)
+    assert (two.num_correspondences, two.num_inliers, two.confidence) == (
+        one.num_correspondences, one.num_inliers, one.confidence)
+    for bad, said in (({"method": "yoho-c"}, "yoho-o with mutual"), ({"matching": "union"}, "yoho-o with mutual"),
+                      ({"method": "fpfh-ransac"}, "yoho-o with mutual")):
+        with pytest.raises(InputError, match=said):
+            register(example.source, example.target, second_weights=str(DEFAULT_WEIGHTS), **bad)
+    write_ply(tmp_path / "s.ply", example.source)
+    write_ply(tmp_path / "t.ply", example.target)
+    code = main(["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--second-weights",
+                 str(tmp_path / "none.npz")])
+    err = capsys.readouterr().err
+    assert code != 0 and "none.npz" in err and "not found" in err and "Traceback" not in err
+    code = main(["benchmark", "--data", str(tmp_path), "--method", "yoho-c", "--second-weights", str(DEFAULT_WEIGHTS)])
+    err = capsys.readouterr().err
+    assert code == 2 and "yoho-o with mutual" in err and "Traceback" not in err
 
 
 def test_cli_demo(capsys):

@@ -49,8 +49,8 @@ class TwoDescriptors(P.YohoMethod):
     def __init__(self, weights: str, second_weights: str):
         super().__init__("yoho-o", weights=weights, second_weights=second_weights)
 
-    def _estimate_two(self, source, target, corr, seed, verify):
-        res, info, corr = super()._estimate_two(source, target, corr, seed, verify)
+    def _estimate(self, source, target, seed, verify):
+        res, info, corr = super()._estimate(source, target, seed, verify)
         info["plain"] = res.T_target_source.tolist()
         return res, info, corr
 

@@ -30,11 +30,11 @@ from yoho.geometry import apply_transform
 from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud
 from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
-from yoho.matching import check_matching, match_descriptors
+from yoho.matching import check_matching
 from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate, judge, overlap_verifier,
-                           resolve_voxel_size)
+from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, check_second, estimate_matched,
+                           judge, overlap_verifier, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
 from yoho.posegraph import (SOLVERS, Conflict, Edge, PoseGraphResult, gross_contradictions, reindex_join,
                             solve_multiview)
@@ -244,7 +244,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 min_inliers: int = 10, refine: str = "icp", solver: str = "irls", free_space: bool = True,
                 top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
                 workers: int = 1, scheduler: str | None = None, matching: str = "mutual",
-                turned_fit: bool = False, second_look: bool = False) -> MergeResult:
+                turned_fit: bool = False, second_look: bool = False,
+                second_weights: str | None = None) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -276,6 +277,9 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             ``yoho.pipeline.RETRY_ALTERNATIVES`` refits far from it, the most confident kept, as
             ``register`` does. Measured on 2026-12-25 (``benchmarks/multiview.py --second-look``):
             fewer scans placed on the development scenes (0.77 -> 0.69), so not the merge's.
+        second_weights: a second network describes every scan's keypoints too, and each pair's
+            RANSAC gets both networks' matches (:func:`yoho.pipeline.estimate_matched`; yoho-o,
+            mutual matching). For benchmarks: the merge's rules were not measured with it.
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -289,6 +293,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers,
                      matching=matching)
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
+    if second_weights is not None:
+        check_second(method, matching)
+        YohoNetworks.load(second_weights)
+    weights = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
     bar = functools.partial(tqdm, disable=not progress)
     with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill, runner(workers, scheduler) as run:
         jobs = [(weights, cfg, c, seed + k, f"scan {k}", str(Path(spill) / str(k)), run.parallel)
@@ -323,8 +331,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 pairs = pairs + retried
                 result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         if join:
-            result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
-                                     free_space, run, turned_fit, second_look)
+            result = join_components(clouds, pairs, result, cfg, method, weights[0], refine, seed, solver,
+                                     free_space, run, turned_fit, second_look, weights[1])
         result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
@@ -353,7 +361,7 @@ def join_neighbours(pairs: list[PairRecord], part: list[int], scene: list[int], 
 def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: MergeResult, cfg: YohoConfig,
                     method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
                     free_space: bool = True, run=None, turned_fit: bool = False,
-                    second_look: bool = False) -> MergeResult:
+                    second_look: bool = False, second_weights: str | None = None) -> MergeResult:
     """Register what the solve left outside the scene onto the part of the scene it overlaps,
     as one cloud each: every further component of ``JOIN_MIN_SCANS`` or more scans and every
     unplaced scan, onto its ``JOIN_NEIGHBOURS`` scene scans that its registrations found most
@@ -385,6 +393,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
             if (near := join_neighbours(pairs, part, scene))]  # (its scans that overlap them most, those)
     if not todo:
         return result
+    weights = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
     # per join, the scene's cloud (in the frame of the scene's first scan) and the part's (in the
     # frame of its component's first scan, or the unplaced scan's own); T_a_b maps one into the
     # other. Each set of scans is extracted once (several scans can share their neighbours).
@@ -425,6 +434,12 @@ def _networks(weights: str | None) -> YohoNetworks:
     return _NETWORKS[key]
 
 
+def _extractor(weights: tuple[str | None, str | None], cfg: YohoConfig) -> YohoExtractor:
+    """The extractor of the (first, second or None) ``weights``, their networks loaded once per process."""
+    first, second = weights
+    return YohoExtractor(_networks(first), cfg, None if second is None else _networks(second))
+
+
 def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str, spill_stem: str,
                   by_path: bool) -> tuple[dict, IcpCloud, NDArray]:
     """Features of one scan, its group features spilled to ``spill_stem`` (referenced by path
@@ -434,7 +449,7 @@ def _extract_task(weights, cfg: YohoConfig, cloud: NDArray, seed: int, name: str
     pts = np.asarray(cloud, dtype=np.float64)
     origin = local_origin(pts, cfg.voxel_size)
     pts = pts - origin
-    feats = YohoExtractor(_networks(weights), cfg).extract(pts, seed, name)
+    feats = _extractor(weights, cfg).extract(pts, seed, name)
     return spill_arrays(feats, Path(spill_stem), by_path), prepare_icp_cloud(pts, cfg.voxel_size), origin
 
 
@@ -456,10 +471,10 @@ def _pair_task(weights, cfg: YohoConfig, method: str, refine: str, fa: dict, fb:
     ``measure_turned``, a confident registration's ``turned_fit`` is measured
     (:func:`yoho.icp.turned_fit`). ``second_look``: as :func:`merge_scans`."""
     fa, fb = open_spilled(fa), open_spilled(fb)
-    corr = match_descriptors(fb["descriptors"], fa["descriptors"], cfg.matching)
-    nets = _networks(weights)
+    extractor = _extractor(weights, cfg)
+    nets = extractor.networks
     verify = overlap_verifier(fb, fa, cfg)  # no free-space score: see MERGE_REFIT_TOP
-    res, _ = estimate(nets, fb, fa, corr, method, cfg.inlier_threshold, cfg.iters, seed, verify, MERGE_REFIT_TOP)
+    res, _, corr = estimate_matched(extractor, fb, fa, method, seed, verify, MERGE_REFIT_TOP)
     # the confidence model of this selection (the merge has not been measured with register's);
     # alternatives judged only with the second look
     judged = judge(nets, fb, fa, corr, res, verify, cb, ca, refine, cfg, (-origin_b, -origin_a) if sensed else None,

@@ -90,8 +90,9 @@ def runner(workers: int = 1, scheduler: str | None = None) -> Iterator[Runner]:
         yield r
 
 
-SPILLED = ("f0", "fl")
-"""The per-keypoint group features (most of a feature set's memory, ~77 MB a scan)."""
+SPILLED = ("f0", "fl", "second_f0", "second_fl")
+"""The per-keypoint group features (most of a feature set's memory, ~77 MB a scan), a second
+network's too (:class:`yoho.pipeline.YohoExtractor` ``second``)."""
 
 
 def spill_arrays(features: dict, stem: Path, by_path: bool = False) -> dict:

@@ -111,13 +111,29 @@ def check_scale(points: NDArray, voxel_size: float, name: str) -> None:
                       f"(about extent / 40 = {extent / 40:.3g})")
 
 
-class YohoExtractor:
-    """Computes YOHO features (keypoints, invariant descriptors, group features) of a cloud."""
+def check_second(method: str, matching: str) -> None:
+    """An InputError unless a second network's matches can join ``method``'s: yoho-o, whose
+    one-shot rotations come from either network, on mutual matches (as measured)."""
+    if method != "yoho-o" or matching != "mutual":
+        raise InputError(f"a second network's matches take yoho-o with mutual matching, not {method} "
+                         f"with {matching}")
 
-    def __init__(self, networks: YohoNetworks | None = None, config: YohoConfig = YohoConfig()):
+
+class YohoExtractor:
+    """Computes YOHO features (keypoints, invariant descriptors, group features) of a cloud.
+
+    ``second``: a second network describes the same keypoints too, its arrays kept under
+    "second_" + the name (:data:`SECOND_ARRAYS`); :func:`estimate_matched` then gives RANSAC
+    both networks' mutual matches."""
+
+    def __init__(self, networks: YohoNetworks | None = None, config: YohoConfig = YohoConfig(),
+                 second: YohoNetworks | None = None):
         self.networks = networks if networks is not None else YohoNetworks.load()
         # The histogram layout is part of the trained weights.
         self.config = dataclasses.replace(config, patch_reference=self.networks.patch_config)
+        if second is not None:
+            check_second("yoho-o", config.matching)
+        self.second = None if second is None else YohoExtractor(second, config)
 
     def _prepare(self, points: NDArray, name: str) -> tuple[NDArray, Support]:
         """Checked, voxelised ``points`` and the support cloud patches are read from. Raises
@@ -156,9 +172,22 @@ class YohoExtractor:
             dict with 'keypoints' (N, 3), 'descriptors' d (N, n) unit rows, 'f0' (N, 60, n0) and
             'fl' (N, 60, n) group features (float16 to halve memory), 'cloud' (M, 3) float32 the
             voxelised points (for hypothesis verification), 'timing' (3,) seconds.
+            With a ``second`` network also its 'second_descriptors', 'second_f0' and
+            'second_fl' of the same keypoints, and the timing of both.
         Raises:
             InputError: empty/NaN/too-small input, or too few non-planar keypoints.
         """
+        features = self._extract_one(points, seed, name)
+        if self.second is None:
+            return features
+        other = self.second._extract_one(points, seed, name)
+        if not np.array_equal(features["keypoints"], other["keypoints"]):
+            raise InputError(f"{name}: the two networks kept different keypoints (their patches differ in planarity)")
+        return {**features, **{"second_" + k: other[k] for k in SECOND_ARRAYS},
+                "timing": features["timing"] + other["timing"]}
+
+    def _extract_one(self, points: NDArray, seed: int, name: str) -> Features:
+        """:meth:`extract` with this extractor's own network only."""
         cfg = self.config
         t0 = time.perf_counter()
         down, support = self._prepare(points, name)
@@ -182,6 +211,14 @@ class YohoExtractor:
 
 _CHUNK = 1024
 FEATURE_ARRAYS = ("keypoints", "descriptors", "f0", "fl", "cloud", "timing")  # of YohoExtractor.extract
+
+SECOND_ARRAYS = ("descriptors", "f0", "fl")
+"""What a second network adds to a keypoint's features, under "second_" + the name."""
+
+
+def second_view(features: Features) -> Features:
+    """The features as the second network describes them (its arrays under the usual names)."""
+    return {**features, **{k: features["second_" + k] for k in SECOND_ARRAYS}}
 
 
 def _pair_group_features(source: Features, target: Features, corr: NDArray
@@ -300,6 +337,45 @@ def estimate(networks: YohoNetworks, source: Features, target: Features, corr: N
     return res, info
 
 
+def estimate_matched(extractor: YohoExtractor, source: Features, target: Features, method: str, seed: int,
+                     verify: OverlapVerifier | None = None, refine_top: int = REFIT_TOP
+                     ) -> tuple[RansacResult, dict, NDArray]:
+    """Match the features of ``extractor`` and run one estimator on the matches (:func:`estimate`):
+    (result, timings, the (C, 2) matches). With the extractor's ``second`` network (yoho-o
+    only), RANSAC gets the first network's matches and then the second's not among them, each
+    match's rotation from the network that matched it; the first network's rotations give the
+    evidence that judges the pick (``benchmarks/folds.py --second-recipe``)."""
+    cfg = extractor.config
+    if extractor.second is not None:
+        check_second(method, cfg.matching)
+    t0 = time.perf_counter()
+    corr = match_descriptors(source["descriptors"], target["descriptors"], cfg.matching)
+    if extractor.second is None:
+        matching_s = time.perf_counter() - t0
+        res, info = estimate(extractor.networks, source, target, corr, method, cfg.inlier_threshold,
+                             cfg.iters, seed, verify, refine_top)
+        return res, {"matching_s": matching_s, **info}, corr
+    views = second_view(source), second_view(target)
+    corr, from_second = merge_match_sets(corr, match_descriptors(views[0]["descriptors"],
+                                                                 views[1]["descriptors"], "mutual"))
+    matching_s = time.perf_counter() - t0
+    nets = extractor.networks, extractor.second.networks
+
+    def rotations_of(pick: NDArray) -> NDArray:
+        out = np.empty((len(pick), 3, 3))
+        for net, (s, t), mine in ((nets[0], (source, target), ~from_second[pick]),
+                                  (nets[1], views, from_second[pick])):
+            if mine.any():
+                out[mine] = one_shot_rotations(net, s, t, corr[pick[mine]])
+        return out
+
+    t1 = time.perf_counter()
+    res = ransac_one_shot(source["keypoints"][corr[:, 0]], target["keypoints"][corr[:, 1]], rotations_of,
+                          cfg.inlier_threshold, cfg.iters, seed, verify, refine_top)
+    return res, {"matching_s": matching_s, "estimate_s": time.perf_counter() - t1,
+                 "second_matches": int(from_second.sum())}, corr
+
+
 RETRY_ALTERNATIVES = 3
 """When RANSAC's pick is not confident, :func:`judge` also judges up to this many refits far
 from it (:meth:`yoho.ransac.RansacResult.alternatives`) and keeps the most confident. Screened
@@ -364,35 +440,29 @@ SENSORS_AT_ORIGIN = (np.zeros(3), np.zeros(3))
 """A benchmark's fragments were taken from the origins of their frames (3DMatch: the first camera)."""
 
 
-SECOND_ARRAYS = ("descriptors", "f0", "fl")
-"""What a second network adds to a keypoint's features, under "second_" + the name."""
-
-
-def second_view(features: Features) -> Features:
-    """The features as the second network describes them (its arrays under the usual names)."""
-    return {**features, **{k: features["second_" + k] for k in SECOND_ARRAYS}}
-
-
 class YohoMethod:
     """A YOHO estimator as a benchmark method (see :mod:`yoho.methods`).
 
     ``second_weights`` (yoho-o, mutual matching only): a second network describes the same
-    keypoints, and RANSAC gets both networks' mutual matches (:func:`yoho.matching.merge_match_sets`),
-    each match's rotation from the network that matched it; the first network's rotations give
-    the evidence that judges the pick (``benchmarks/screens/two_descriptors.py``)."""
+    keypoints, and RANSAC gets both networks' mutual matches (:func:`estimate_matched`)."""
 
     def __init__(self, variant: str = "yoho-o", iters: int = 1000, num_keypoints: int = 5000,
                  weights: str | None = None, voxel_size: float = REFERENCE_VOXEL, matching: str = "mutual",
                  second_weights: str | None = None):
         check_matching(matching)
-        if second_weights is not None and (variant != "yoho-o" or matching != "mutual"):
-            raise InputError("a second network's matches take yoho-o with mutual matching")
+        if second_weights is not None:
+            check_second(variant, matching)
         self.name = variant
         self.weights = weights
         config = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching)
-        self.extractor = YohoExtractor(YohoNetworks.load(weights), config)
-        self.second = None if second_weights is None else YohoExtractor(YohoNetworks.load(second_weights), config)
+        self.extractor = YohoExtractor(YohoNetworks.load(weights), config,
+                                       None if second_weights is None else YohoNetworks.load(second_weights))
         self.config_ = self.extractor.config
+
+    @property
+    def second(self) -> YohoExtractor | None:
+        """The second network's extractor, or None."""
+        return self.extractor.second
 
     def config(self) -> dict:
         c = self.config_
@@ -414,26 +484,14 @@ class YohoMethod:
         return cfg
 
     def extract(self, points: NDArray, seed: int = 0) -> Features:
-        features = self.extractor.extract(points, seed)
-        if self.second is None:
-            return features
-        other = self.second.extract(points, seed)
-        if not np.array_equal(features["keypoints"], other["keypoints"]):
-            raise InputError("the two networks kept different keypoints (their patches differ in planarity)")
-        return {**features, **{"second_" + k: other[k] for k in SECOND_ARRAYS},
-                "timing": features["timing"] + other["timing"]}
+        return self.extractor.extract(points, seed)
 
     def register(self, source: Features, target: Features, seed: int = 0) -> PairOutcome:
         """RANSAC's result as :func:`register` picks it (:func:`judge`, with ICP on the
         features' voxelised clouds), unrefined: the harness refines and scores it itself."""
         cfg = self.config_
-        corr = match_descriptors(source["descriptors"], target["descriptors"], cfg.matching)
         verify = overlap_verifier(source, target, cfg, SENSORS_AT_ORIGIN)
-        if self.second is None:
-            res, info = estimate(self.extractor.networks, source, target, corr, self.name,
-                                 cfg.inlier_threshold, cfg.iters, seed, verify)
-        else:
-            res, info, corr = self._estimate_two(source, target, corr, seed, verify)
+        res, info, corr = self._estimate(source, target, seed, verify)
         t0 = time.perf_counter()
         if RETRY_ALTERNATIVES > 0:
             clouds = [prepare_icp_cloud(f["cloud"].astype(np.float64), cfg.voxel_size) for f in (source, target)]
@@ -446,28 +504,10 @@ class YohoMethod:
         info["matching"] = cfg.matching  # which confidence model judges it
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
-    def _estimate_two(self, source: Features, target: Features, corr: NDArray, seed: int,
-                      verify: OverlapVerifier) -> tuple[RansacResult, dict, NDArray]:
-        """yoho-o on the first network's matches ``corr`` and the second's; (result, timings,
-        the merged (C, 2) matches)."""
-        cfg = self.config_
-        views = second_view(source), second_view(target)
-        corr, from_second = merge_match_sets(corr, match_descriptors(views[0]["descriptors"],
-                                                                     views[1]["descriptors"], "mutual"))
-        nets = self.extractor.networks, self.second.networks
-
-        def rotations_of(pick: NDArray) -> NDArray:
-            out = np.empty((len(pick), 3, 3))
-            for net, (s, t), mine in ((nets[0], (source, target), ~from_second[pick]),
-                                      (nets[1], views, from_second[pick])):
-                if mine.any():
-                    out[mine] = one_shot_rotations(net, s, t, corr[pick[mine]])
-            return out
-
-        t0 = time.perf_counter()
-        res = ransac_one_shot(source["keypoints"][corr[:, 0]], target["keypoints"][corr[:, 1]], rotations_of,
-                              cfg.inlier_threshold, cfg.iters, seed, verify)
-        return res, {"estimate_s": time.perf_counter() - t0, "second_matches": int(from_second.sum())}, corr
+    def _estimate(self, source: Features, target: Features, seed: int, verify: OverlapVerifier
+                  ) -> tuple[RansacResult, dict, NDArray]:
+        """RANSAC's pick before :func:`judge`: :func:`estimate_matched` (a screen overrides it)."""
+        return estimate_matched(self.extractor, source, target, self.name, seed, verify)
 
 
 YOHO_O = functools.partial(YohoMethod, "yoho-o")
@@ -524,7 +564,8 @@ class RegistrationResult:
 def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
              voxel_size: float | str = REFERENCE_VOXEL, iters: int | None = None, seed: int = 0,
              num_keypoints: int = 5000, weights: str | None = None, refine: str = "icp",
-             matching: str = "mutual", free_space: bool = True) -> RegistrationResult:
+             matching: str = "mutual", free_space: bool = True,
+             second_weights: str | None = None) -> RegistrationResult:
     """Register ``source`` onto ``target`` (both (N, 3) arrays in the same units).
 
     Args:
@@ -549,6 +590,10 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
             fragments, LiDAR sweeps) and use the free space it saw: to score RANSAC's hypotheses
             (:meth:`yoho.ransac.OverlapVerifier.score`) and as evidence of the confidence. False for
             clouds whose frame origin is not where they were taken from (a map).
+        second_weights: a second network's weights (yoho-o, mutual matching): it describes the
+            same keypoints and RANSAC gets both networks' matches (:func:`estimate_matched`),
+            at about twice the feature time. The confidence judges the pick by the first
+            network's evidence, as it was measured (``benchmarks/folds.py --second-recipe``).
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
     """
@@ -560,6 +605,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     check_matching_for(method, matching)
     if not peer:
         shipped_model(matching)  # a YOHO_CONFIDENCE_MODEL that names no file fails here, before the work
+    if second_weights is not None:
+        check_second(method, matching)
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
         raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
     iters_or_own = {} if iters is None else {"iters": iters}
@@ -578,20 +625,18 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         res.T_target_source = from_local_origins(res.T_target_source, o_src, o_tgt)
         return res
     extractor = YohoExtractor(YohoNetworks.load(weights), YohoConfig(
-        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching))
+        voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching),
+        None if second_weights is None else YohoNetworks.load(second_weights))
     cfg = extractor.config
     t0 = time.perf_counter()
     src_f = extractor.extract(source, seed, "source")
     tgt_f = extractor.extract(target, seed + 1, "target")
     t1 = time.perf_counter()
-    corr = match_descriptors(src_f["descriptors"], tgt_f["descriptors"], cfg.matching)
-    t2 = time.perf_counter()
     sensors = (-o_src, -o_tgt) if free_space else None  # the sensors at the files' origins
     verify = overlap_verifier(src_f, tgt_f, cfg, sensors)
-    res, info = estimate(extractor.networks, src_f, tgt_f, corr, method, cfg.inlier_threshold,
-                         iters, seed, verify)
+    res, info, corr = estimate_matched(extractor, src_f, tgt_f, method, seed, verify)
     t3 = time.perf_counter()
-    timings = {"features_s": t1 - t0, "matching_s": t2 - t1, "ransac_s": t3 - t2}
+    timings = {"features_s": t1 - t0, "matching_s": info["matching_s"], "ransac_s": t3 - t1 - info["matching_s"]}
     src_icp = prepare_icp_cloud(source, cfg.voxel_size)
     tgt_icp = prepare_icp_cloud(target, cfg.voxel_size)
     judged = judge(extractor.networks, src_f, tgt_f, corr, res, verify, src_icp, tgt_icp, refine, cfg, sensors)

@@ -7,14 +7,14 @@ import sys
 from pathlib import Path
 
 from yoho.cli.options import (add_matching_option, add_method_options, add_parallel_options, add_refine_option,
-                               positive_float, positive_int)
+                               add_second_weights_option, positive_float, positive_int)
 from yoho.errors import InputError
 
 
 def _cmd_benchmark(args) -> int:
     from yoho.benchmark import DEFAULT_CACHE, format_table, run_benchmark
     from yoho.methods import make_method
-    from yoho.pipeline import check_matching_for
+    from yoho.pipeline import check_matching_for, check_second
 
     if args.out:  # before any work: a long run must not end in a failed write
         from yoho.io import check_writable
@@ -25,8 +25,11 @@ def _cmd_benchmark(args) -> int:
             raise InputError(f"--out {args.out}: cannot create its folder ({exc})") from None
         check_writable(args.out, "--out")
     check_matching_for(args.method, args.matching)
+    if args.second_weights is not None:
+        check_second(args.method, args.matching)
     method = make_method(args.method, iters=args.iters, num_keypoints=args.keypoints,
-                         weights=args.weights, voxel_size=args.voxel_size, matching=args.matching)
+                         weights=args.weights, voxel_size=args.voxel_size, matching=args.matching,
+                         second_weights=args.second_weights)
     cache = None if args.no_cache else Path(args.cache_dir) if args.cache_dir else DEFAULT_CACHE
     results = run_benchmark(args.data, args.benchmark, method, max_pairs=args.max_pairs,
                             rotated=args.rotated, seed=args.seed, cache_dir=cache,
@@ -53,6 +56,7 @@ def add_parser(sub) -> None:
     p.add_argument("--data", required=True, help="dataset root folder")
     p.add_argument("--benchmark", default="3DMatch", help="3DMatch or 3DLoMatch")
     add_method_options(p)
+    add_second_weights_option(p)
     p.add_argument("--voxel-size", type=positive_float, default=None,
                    help="the method's voxel size in metres (default: its own, 0.025 for yoho methods, "
                         "0.05 for fpfh-ransac and kiss-matcher)")

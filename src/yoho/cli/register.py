@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from yoho.cli.options import (add_matching_option, add_method_options, add_picture_options, add_refine_option,
-                               add_voxel_option, check_outputs, load_clouds, positive_int, show)
+                              add_second_weights_option, add_voxel_option, check_outputs, load_clouds,
+                              positive_int, show)
 
 
 def _print_result(res, as_json: bool) -> None:
@@ -50,7 +51,7 @@ def _cmd_register(args) -> int:
     res = register(source, target, method=args.method, voxel_size=voxel_size,
                    iters=args.iters, seed=args.seed, num_keypoints=args.keypoints,
                    weights=args.weights, refine=args.refine, matching=args.matching,
-                   free_space=args.free_space)
+                   free_space=args.free_space, second_weights=args.second_weights)
     _print_result(res, args.json)
     if res.message:
         print(f"warning: {res.message}", file=sys.stderr)
@@ -104,6 +105,7 @@ def add_parser(sub) -> None:
     p.add_argument("source", help="source point cloud (SRC)")
     p.add_argument("target", help="target point cloud (TGT)")
     add_method_options(p)
+    add_second_weights_option(p)
     add_voxel_option(p)
     p.add_argument("--keypoints", type=positive_int, default=5000)
     add_matching_option(p)
