@@ -61,18 +61,20 @@ def is_wrong(rre: float, rte: float) -> bool:
 
 
 def _pairs_key(scene: str, ids: list[int], weights: str | None, seed: int, refine: str,
-               second_look: bool = False) -> str:
+               second_look: bool = False, second_weights: str | None = None) -> str:
     sha = hashlib.sha1(Path(weights or DEFAULT_WEIGHTS).read_bytes()).hexdigest()[:12]
     key = [scene, ids, sha, "yoho-o", seed, refine, "retry10"]  # merge_scans' retry_k
-    text = json.dumps(key + (["second-look"] if second_look else []))  # keys kept before it stay valid
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
+    key += ["second-look"] if second_look else []  # keys kept before each option stay valid
+    key += ["second", hashlib.sha1(Path(second_weights).read_bytes()).hexdigest()[:12]] if second_weights else []
+    return hashlib.sha1(json.dumps(key).encode()).hexdigest()[:16]
 
 
 def kept_pairs_path(pairs_dir: Path, scene: str, ids: list[int], weights: str | None, seed: int, refine: str,
-                    second_look: bool = False) -> Path:
+                    second_look: bool = False, second_weights: str | None = None) -> Path:
     """Where the registrations of ``scene``'s fragments ``ids`` are kept under ``pairs_dir``
     (:func:`merge_scene`), keyed by what they depend on (:func:`_pairs_key`)."""
-    return Path(pairs_dir) / f"{scene}.{_pairs_key(scene, ids, weights, seed, refine, second_look)}.json"
+    key = _pairs_key(scene, ids, weights, seed, refine, second_look, second_weights)
+    return Path(pairs_dir) / f"{scene}.{key}.json"
 
 
 def reassess(pairs: list[PairRecord], model=None, matching: str = "mutual") -> None:
@@ -118,7 +120,8 @@ def fill_turned_fits(clouds: list, pairs: list[PairRecord], workers: int = 1) ->
 
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
-                join: bool = True, matching: str = "mutual", turned_fit: bool = False, second_look: bool = False):
+                join: bool = True, matching: str = "mutual", turned_fit: bool = False, second_look: bool = False,
+                second_weights: str | None = None):
     """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
     registrations kept under ``pairs_dir`` (the component joins, ``join``, are made again from
     them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
@@ -126,13 +129,15 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     kept without one too: :func:`fill_turned_fits`) and refuse the joins only ambiguous ones
     vouch for (``yoho.multiway.merge_scans``). ``matching``: the registrations'
     correspondences; other than mutual, they are kept in a sub-folder of ``pairs_dir`` named by
-    it. ``second_look``: as ``merge_scans`` (its registrations kept under their own key)."""
+    it. ``second_look``, ``second_weights``: as ``merge_scans`` (their registrations kept under
+    their own key)."""
     ids = ids if ids is not None else scene.fragment_ids()
     if pairs_dir is not None and matching != "mutual":
         pairs_dir = Path(pairs_dir) / matching
     ids = ids[:first] if first else ids
     clouds = [bench.load_fragment(scene, k) for k in ids]
-    cached = kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine, second_look) if pairs_dir else None
+    cached = (kept_pairs_path(pairs_dir, scene.name, ids, weights, seed, refine, second_look, second_weights)
+              if pairs_dir else None)
     t0 = time.perf_counter()
     if cached is not None and cached.exists():
         pairs = load_kept_pairs(cached, matching)
@@ -143,11 +148,12 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
             with runner(workers) as run:
                 res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL, matching=matching), "yoho-o",
                                       weights, refine, seed, solver, run=run, turned_fit=turned_fit,
-                                      second_look=second_look)
+                                      second_look=second_look, second_weights=second_weights)
         registered = False
     else:
         res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join,
-                          matching=matching, turned_fit=turned_fit, second_look=second_look)
+                          matching=matching, turned_fit=turned_fit, second_look=second_look,
+                          second_weights=second_weights)
         registered = True
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)

@@ -195,16 +195,18 @@ def source_scene(data: str, scene: str) -> str:
     return scene
 
 
-def scene_weights(scene: str, weights: str | None, data: str | None = None) -> str | None:
-    """``weights`` if given; else the shipped recipe's fold model that held ``scene`` out (for a
-    re-scan under a ``yoho make-scenes`` folder ``data``, the one that held out the scene it
-    re-scans: that training saw neither); else None (the shipped weights)."""
+def scene_weights(scene: str, weights: str | None, data: str | None = None, folder: Path | None = None
+                  ) -> str | None:
+    """``weights`` if given; else the fold model under ``folder`` (default: the shipped
+    recipe's) that held ``scene`` out (for a re-scan under a ``yoho make-scenes`` folder
+    ``data``, the one that held out the scene it re-scans: that training saw neither); else None
+    (the shipped weights)."""
     if weights:
         return weights
     from suite import shipped_fold_dir
 
     held = source_scene(data, scene) if data else scene
-    for w in sorted(shipped_fold_dir().glob("*.npz")):
+    for w in sorted((folder or shipped_fold_dir()).glob("*.npz")):
         if held_out_scene(str(w)) == held:
             return str(w)
     return None
@@ -222,10 +224,26 @@ def main(argv=None) -> int:
     ap.add_argument("--second-look", action="store_true",
                     help="a registration that is not confident is judged again at refits far from it, as register "
                          "does (merge_scans second_look; measured 2026-12-25, not the merge's: RESULTS.md)")
+    ap.add_argument("--second-recipe", default=None, metavar="RECIPE",
+                    help="a second network in every registration (merge_scans second_weights): the fold model of "
+                         "this recipe that held the scene out (benchmarks/folds.py); every scene needs one")
     args = ap.parse_args(argv)
     benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
+    seconds_of = {}
+    if args.second_recipe is not None:
+        from suite import recipe_fold_dir
+
+        try:
+            folder = recipe_fold_dir(args.second_recipe)
+        except InputError as exc:
+            ap.error(str(exc))
+        seconds_of = {name: scene_weights(name, None, args.data, folder) for name in names}
+        if missing := [name for name, w in seconds_of.items() if w is None]:
+            ap.error(f"--second-recipe {args.second_recipe}: no fold model under {folder} held out "
+                     f"{', '.join(missing)}")
     out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching,
-                 "turned_fit": args.turned_fit, "second_look": args.second_look, "scenes": {}}
+                 "turned_fit": args.turned_fit, "second_look": args.second_look,
+                 "second_recipe": args.second_recipe, "scenes": {}}
     t_all = time.perf_counter()
     for name in names:
         per_bench, ids = scene_parts(benches, name)
@@ -233,13 +251,14 @@ def main(argv=None) -> int:
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching,
-            turned_fit=args.turned_fit, second_look=args.second_look)
+            turned_fit=args.turned_fit, second_look=args.second_look, second_weights=seconds_of.get(name))
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)
         joins = [p for p in res.pairs if p.round == 2]
         row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights)
-               == source_scene(args.data, name) if weights else False, "n_fragments": len(ids),
+               == source_scene(args.data, name) if weights else False,
+               **({"second_weights": seconds_of[name]} if seconds_of else {}), "n_fragments": len(ids),
                "placed_in_scene": float(np.mean(res.connected)),
                "placed_anywhere": float(np.mean([c is not None for c in res.component])),
                "components": len(res.anchors), "seconds": seconds, "registered_here": registered,

@@ -50,9 +50,20 @@ from yoho.nn import YohoNetworks
 
 def shipped_fold_dir() -> Path:
     """The shipped recipe's fold models (TRAINING.md), the default --weights."""
-    from folds import SHIPPED, WEIGHTS_DIR, load_recipes, recipe_hash, resolve_recipe
+    from folds import SHIPPED
 
-    return WEIGHTS_DIR / recipe_hash(resolve_recipe(load_recipes()[SHIPPED]["set"]))
+    return recipe_fold_dir(SHIPPED)
+
+
+def recipe_fold_dir(name: str) -> Path:
+    """The folder of the fold models of recipe ``name`` (``benchmarks/recipes.json``), or an
+    InputError for an unknown recipe."""
+    from folds import WEIGHTS_DIR, load_recipes, recipe_hash, resolve_recipe
+
+    recipes = load_recipes()
+    if name not in recipes:
+        raise InputError(f"unknown recipe '{name}' (benchmarks/recipes.json)")
+    return WEIGHTS_DIR / recipe_hash(resolve_recipe(recipes[name]["set"]))
 
 
 def pick_scenes(found: list[str], wanted: list[str] | None) -> list[str]:

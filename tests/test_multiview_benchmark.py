@@ -239,3 +239,36 @@ def test_registrations_with_the_second_look_are_kept_apart(tmp_path):
     sha = hashlib.sha1(Path(weights).read_bytes()).hexdigest()[:12]
     key = hashlib.sha1(json.dumps(["room", [0, 1], sha, "yoho-o", 0, "icp", "retry10"]).encode()).hexdigest()[:16]
     assert plain.name == f"room.{key}.json"  # the key of the registrations kept before the option
+    two = merge_eval.kept_pairs_path(tmp_path, "room", [0, 1], weights, 0, "icp", second_weights=weights)
+    assert two not in (plain, looked)  # a second network's registrations under their own key
+
+
+def test_a_second_recipe_needs_a_fold_model_for_every_scene(tmp_path, capsys, monkeypatch):
+    """--second-recipe: an unknown recipe, or one with no fold model that held a scene out, is a
+    one-line error before any work."""
+    import suite
+
+    make_tiny_benchmark(tmp_path / "data")
+    out = tmp_path / "mv.json"
+    for recipe, said in (("no-such-recipe", "unknown recipe"), ("triplet-loss-lr5e-4", "no fold model")):
+        with pytest.raises(SystemExit):
+            multiview.main(["--data", str(tmp_path / "data"), "--out", str(out), "--second-recipe", recipe])
+        assert said in capsys.readouterr().err
+    assert not out.exists()
+    folds = tmp_path / "folds"
+    folds.mkdir()
+    (folds / "synthetic-room.npz").touch()
+    shipped = suite.recipe_fold_dir
+    monkeypatch.setattr(suite, "recipe_fold_dir", lambda name: folds if name == "mine" else shipped(name))
+    monkeypatch.setattr(multiview, "held_out_scene", lambda w: Path(w).stem)
+
+    class Merged(Exception):
+        pass
+
+    def merge_scene(*args, **kwargs):
+        raise Merged(args[3], kwargs["second_weights"])
+
+    monkeypatch.setattr(multiview, "merge_scene", merge_scene)
+    with pytest.raises(Merged) as merged:
+        multiview.main(["--data", str(tmp_path / "data"), "--out", str(out), "--second-recipe", "mine"])
+    assert merged.value.args == (None, str(folds / "synthetic-room.npz"))  # the shipped weights first
