@@ -229,7 +229,7 @@ def main(argv=None) -> int:
                          "this recipe that held the scene out (benchmarks/folds.py); every scene needs one")
     args = ap.parse_args(argv)
     benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
-    seconds_of = {}
+    second_weights_of = {}
     if args.second_recipe is not None:
         from suite import recipe_fold_dir
 
@@ -237,8 +237,8 @@ def main(argv=None) -> int:
             folder = recipe_fold_dir(args.second_recipe)
         except InputError as exc:
             ap.error(str(exc))
-        seconds_of = {name: scene_weights(name, None, args.data, folder) for name in names}
-        if missing := [name for name, w in seconds_of.items() if w is None]:
+        second_weights_of = {name: scene_weights(name, None, args.data, folder) for name in names}
+        if missing := [name for name, w in second_weights_of.items() if w is None]:
             ap.error(f"--second-recipe {args.second_recipe}: no fold model under {folder} held out "
                      f"{', '.join(missing)}")
     out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching,
@@ -251,14 +251,14 @@ def main(argv=None) -> int:
         res, ids, clouds_in, seconds, registered = merge_scene(
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching,
-            turned_fit=args.turned_fit, second_look=args.second_look, second_weights=seconds_of.get(name))
+            turned_fit=args.turned_fit, second_look=args.second_look, second_weights=second_weights_of.get(name))
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver)
         joins = [p for p in res.pairs if p.round == 2]
         row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights)
                == source_scene(args.data, name) if weights else False,
-               **({"second_weights": seconds_of[name]} if seconds_of else {}), "n_fragments": len(ids),
+               **({"second_weights": second_weights_of[name]} if second_weights_of else {}), "n_fragments": len(ids),
                "placed_in_scene": float(np.mean(res.connected)),
                "placed_anywhere": float(np.mean([c is not None for c in res.component])),
                "components": len(res.anchors), "seconds": seconds, "registered_here": registered,
