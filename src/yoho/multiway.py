@@ -296,10 +296,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     if second_weights is not None:
         check_second(method, matching)
         YohoNetworks.load(second_weights)
-    weights = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
+    networks = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
     bar = functools.partial(tqdm, disable=not progress)
     with tempfile.TemporaryDirectory(prefix="yoho-merge-") as spill, runner(workers, scheduler) as run:
-        jobs = [(weights, cfg, c, seed + k, f"scan {k}", str(Path(spill) / str(k)), run.parallel)
+        jobs = [(networks, cfg, c, seed + k, f"scan {k}", str(Path(spill) / str(k)), run.parallel)
                 for k, c in enumerate(clouds)]
         prepared = run.map(_extract_or_skip, bar(jobs, desc="features", unit=" scans"))
         # a scan with too little geometry to describe is left out, with the reason, not the merge
@@ -315,7 +315,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         refs = [None if f is None else run.share(load_spilled(f) if scheduler else f) for f in feats]
         icp_refs = [None if c is None else run.share(c) for c in icp_clouds]
         def register(todo):
-            jobs = [(weights, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
+            jobs = [(networks, cfg, method, refine, refs[a], refs[b], icp_refs[a], icp_refs[b], a, b, seed,
                      origins[a], origins[b], True, turned_fit, second_look) for a, b in todo]
             return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
 
@@ -331,8 +331,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 pairs = pairs + retried
                 result = place_scans(clouds, pairs, voxel_size, solver, free_space)
         if join:
-            result = join_components(clouds, pairs, result, cfg, method, weights[0], refine, seed, solver,
-                                     free_space, run, turned_fit, second_look, weights[1])
+            result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
+                                     free_space, run, turned_fit, second_look, second_weights)
         result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
@@ -381,7 +381,8 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
 
     Returns ``result`` unchanged when nothing outside the scene has a registration with it, else
     the new solve, whose ``pairs`` end with the joins (those below ``JOIN_MIN_CONFIDENCE`` kept
-    out of the graph: :func:`place_scans`). ``turned_fit``, ``second_look``: as :func:`merge_scans`.
+    out of the graph: :func:`place_scans`). ``turned_fit``, ``second_look``, ``second_weights``: as
+    :func:`merge_scans`.
     """
     if not result.anchors:
         return result
@@ -393,7 +394,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
             if (near := join_neighbours(pairs, part, scene))]  # (its scans that overlap them most, those)
     if not todo:
         return result
-    weights = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
+    networks = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
     # per join, the scene's cloud (in the frame of the scene's first scan) and the part's (in the
     # frame of its component's first scan, or the unplaced scan's own); T_a_b maps one into the
     # other. Each set of scans is extracted once (several scans can share their neighbours).
@@ -407,14 +408,14 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
             run = stack.enter_context(runner(1, None))
         spill = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="yoho-join-")))
         prepared = run.map(_extract_task, [
-            (weights, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * len(scans), JOIN_MAX_KEYPOINTS)),
+            (networks, dataclasses.replace(cfg, num_keypoints=min(cfg.num_keypoints * len(scans), JOIN_MAX_KEYPOINTS)),
              clouds[scans[0]] if result.component[scans[0]] is None else component_cloud(
                  clouds, result, list(scans), cfg.voxel_size), seed, f"join cloud {n}", str(spill / str(n)),
              run.parallel) for n, scans in enumerate(sets)])
         feats = [run.share(load_spilled(f) if run.scheduler else f) for f, _, _ in prepared]
         icp = [run.share(c) for _, c, _ in prepared]
         origins = [o for _, _, o in prepared]
-        joins = run.map(_pair_task, [(weights, cfg, method, refine, feats[t], feats[q], icp[t], icp[q],
+        joins = run.map(_pair_task, [(networks, cfg, method, refine, feats[t], feats[q], icp[t], icp[q],
                                       result.anchors[0], b, seed, origins[t], origins[q], False, turned_fit,
                                       second_look)
                                      for (t, q), b in zip(index, frames)])
