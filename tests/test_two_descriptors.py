@@ -35,3 +35,21 @@ def test_one_network_twice_adds_no_match_and_registers_as_it_alone(tmp_path, cap
         with pytest.raises(SystemExit):  # before any work
             two_descriptors.main(["--data", str(data), "--weights", weights, "--second-weights", weights, *bad])
         assert said in capsys.readouterr().err
+
+
+def test_baseline_records_of_another_seed_or_no_header_are_refused(tmp_path, capsys):
+    import gzip
+    data = tmp_path / "data"
+    make_tiny_benchmark(data)
+    weights = str(ROOT / "src" / "yoho" / "weights" / "yoho_pn.npz")
+    other_seed, headless = tmp_path / "seed1.jsonl.gz", tmp_path / "headless.jsonl.gz"
+    with gzip.open(other_seed, "wt") as fh:
+        fh.write(json.dumps({"weights_sha1": "x", "scene": "synthetic-room", "seed": 1}) + "\n")
+    with gzip.open(headless, "wt") as fh:
+        fh.write(json.dumps({"scene": "synthetic-room", "seed": 0, "i": 0, "j": 1}) + "\n")
+    for path, said in ((other_seed, "seed 1, not of synthetic-room seed 0"), (headless, "no header")):
+        with pytest.raises(SystemExit):  # before any registration
+            two_descriptors.main(["--data", str(data), "--scene", "synthetic-room", "--weights", weights,
+                                  "--second-weights", weights, "--baseline", f"old={path}",
+                                  "--out", str(tmp_path / "r.json")])
+        assert said in capsys.readouterr().err

@@ -55,9 +55,21 @@ class TwoDescriptors(P.YohoMethod):
         return res, info, corr
 
 
-def read_records(path: Path) -> list[dict]:
-    with gzip.open(path, "rt") as fh:
-        return [json.loads(line) for line in fh.read().splitlines()[1:]]
+def read_records(path: Path, scene: str, seed: int) -> list[dict]:
+    """The records of ``benchmarks/folds.py`` in ``path`` (its first line a header naming the
+    scene, seed and weights), checked to be of ``scene`` and ``seed``: InputError otherwise."""
+    try:
+        with gzip.open(path, "rt") as fh:
+            lines = fh.read().splitlines()
+        header = json.loads(lines[0]) if lines else {}
+    except (OSError, EOFError, ValueError) as exc:
+        raise InputError(f"{path}: not records of benchmarks/folds.py ({exc})") from None
+    if not isinstance(header, dict) or "weights_sha1" not in header:
+        raise InputError(f"{path}: not records of benchmarks/folds.py (no header naming their weights)")
+    if header.get("scene") != scene or header.get("seed") != seed:
+        raise InputError(f"{path}: records of scene {header.get('scene')} seed {header.get('seed')}, "
+                         f"not of {scene} seed {seed}")
+    return [json.loads(line) for line in lines[1:]]
 
 
 def main(argv=None) -> int:
@@ -79,7 +91,10 @@ def main(argv=None) -> int:
         name, sep, path = spec.partition("=")
         if not sep or not Path(path).is_file():
             ap.error(f"--baseline {spec}: give NAME=RECORDS.jsonl.gz of an existing file")
-        baselines[name] = [r for r in read_records(Path(path)) if r["scene"] == args.scene and r["seed"] == args.seed]
+        try:
+            baselines[name] = read_records(Path(path), args.scene, args.seed)
+        except InputError as exc:
+            ap.error(f"--baseline {name}: {exc}")
     for p in (args.weights, args.second_weights, args.confidence):
         if p is not None and not Path(p).is_file():
             ap.error(f"no such file: {p}")
