@@ -412,6 +412,37 @@ def test_a_join_vouched_for_only_by_ambiguous_registrations_is_refused():
     assert res.component == [0] * 10 and res.refused == []
 
 
+def test_a_join_of_groups_that_fit_about_as_well_turned_is_refused():
+    """Two groups of five joined by two right, confident, unambiguous registrations: a group
+    turn test (``group_turn``) that finds the merged groups fitting about as well turned (a
+    symmetric room) refuses the join, with the reason and the measured fit; one that finds them
+    fitting worse turned lets it be, and the join records the fit. The test sees the two
+    clusters and the placement of B's frame in A's."""
+    truth, edges = scene_graph(n=10, steps=(1, 2), seed=3)
+    inside = [e for e in edges if (e.a < 5) == (e.b < 5)]
+    between = [Edge(2, 7, invert_transform(truth[2]) @ truth[7], 0.90),
+               Edge(4, 9, invert_transform(truth[4]) @ truth[9], 0.88)]
+    seen = []
+
+    def turned(fit):
+        def test(A, B, pose, T_AB):
+            seen.append((sorted(A), sorted(B)))
+            if {*A, *B} == set(range(10)):  # B's first scan placed in the frame of A's, as the truth has it
+                assert transform_errors(invert_transform(pose[A[0]]) @ T_AB @ pose[B[0]],
+                                        invert_transform(truth[A[0]]) @ truth[B[0]])[0] < 3.0
+            return fit if len(A) >= 2 and len(B) >= 2 else None
+        return test
+
+    res = solve_multiview(10, inside + between, threshold=0.3, group_turn=turned(0.95))
+    assert set(res.component[:5]) != set(res.component[5:])
+    assert len(res.refused) == 1 and "fit about as well turned" in res.refused[0]["reason"]
+    assert res.refused[0]["turned_fit"] == 0.95
+    assert ([0, 1, 2, 3, 4], [5, 6, 7, 8, 9]) in seen or ([5, 6, 7, 8, 9], [0, 1, 2, 3, 4]) in seen
+    res = solve_multiview(10, inside + between, threshold=0.3, group_turn=turned(0.4))
+    assert res.component == [0] * 10 and res.refused == []
+    assert any(j.get("turned_fit") == 0.4 for j in res.joins)
+
+
 def test_a_scan_another_group_claims_is_contested():
     """hotel_umd3's scan 26 (2026-12-24): placed in one group by two registrations that agree
     (a room turned 180 degrees), while two registrations of another group agree on another

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from yoho.confidence import merge_model
 from yoho.errors import DegenerateScanError, InputError
-from yoho.geometry import apply_transform
+from yoho.geometry import apply_transform, invert_transform
 from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud
 from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
@@ -36,8 +36,8 @@ from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, check_second, estimate_matched,
                            judge, overlap_verifier, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
-from yoho.posegraph import (SOLVERS, Conflict, Edge, PoseGraphResult, gross_contradictions, reindex_join,
-                            solve_multiview)
+from yoho.posegraph import (SOLVERS, Conflict, Edge, GroupTurn, PoseGraphResult, gross_contradictions,
+                            reindex_join, solve_multiview)
 from yoho.visibility import MARGIN_VOXELS, RangeImage, free_space_conflict, sensor_is_plausible
 
 ALL_PAIRS_UP_TO = 40  # scans; beyond, top-k retrieval by global descriptor
@@ -59,6 +59,10 @@ AMBIGUOUS_TURNED_FIT = 0.9
 """A registration whose best turned placement (``PairRecord.turned_fit``) fits over this
 fraction of its own fit is ambiguous and vouches for no join (``yoho.posegraph.Edge``). The
 turned fit is measured only on request (:func:`merge_scans` ``turned_fit``)."""
+GROUP_TURN_VOXELS = 2.0
+"""The group turn test (:func:`group_turn_test`) merges each group's scans at this many voxels."""
+GROUP_TURN_MIN_SCANS = 2
+"""The group turn test measures the joins of two groups of at least this many scans each."""
 JOIN_MIN_CONFIDENCE = 0.5
 """A join (:func:`join_components`) enters the graph when at least this confident (more likely
 right than wrong). A doubtful join adds little for a placement, and its mistakes are not
@@ -245,7 +249,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
                 workers: int = 1, scheduler: str | None = None, matching: str = "mutual",
                 turned_fit: bool = False, second_look: bool = False,
-                second_weights: str | None = None) -> MergeResult:
+                second_weights: str | None = None, group_turned_fit: bool = False) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -280,6 +284,9 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         second_weights: a second network describes every scan's keypoints too, and each pair's
             RANSAC gets both networks' matches (:func:`yoho.pipeline.estimate_matched`; yoho-o,
             mutual matching). For benchmarks: the merge's rules were not measured with it.
+        group_turned_fit: refuse every join of two groups of scans whose merged clouds fit
+            about as well turned (:func:`group_turn_test`; issue 41's rule under measurement,
+            not yet the merge's: ``benchmarks/multiview.py --group-turned-fit``).
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -320,7 +327,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
 
         pairs = register(candidates)
-        result = place_scans(clouds, pairs, voxel_size, solver, free_space)
+        result = place_scans(clouds, pairs, voxel_size, solver, free_space, group_turned_fit=group_turned_fit)
         outside = [k for k, c in enumerate(result.component) if c != 0]
         if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
             more = retry_pairs(descriptors, outside, set(candidates), top_k, retry_k)
@@ -329,10 +336,11 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 for p in retried:
                     p.round = 1
                 pairs = pairs + retried
-                result = place_scans(clouds, pairs, voxel_size, solver, free_space)
+                result = place_scans(clouds, pairs, voxel_size, solver, free_space,
+                                     group_turned_fit=group_turned_fit)
         if join:
             result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
-                                     free_space, run, turned_fit, second_look, second_weights)
+                                     free_space, run, turned_fit, second_look, second_weights, group_turned_fit)
         result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
@@ -361,7 +369,8 @@ def join_neighbours(pairs: list[PairRecord], part: list[int], scene: list[int], 
 def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: MergeResult, cfg: YohoConfig,
                     method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
                     free_space: bool = True, run=None, turned_fit: bool = False,
-                    second_look: bool = False, second_weights: str | None = None) -> MergeResult:
+                    second_look: bool = False, second_weights: str | None = None,
+                    group_turned_fit: bool = False) -> MergeResult:
     """Register what the solve left outside the scene onto the part of the scene it overlaps,
     as one cloud each: every further component of ``JOIN_MIN_SCANS`` or more scans and every
     unplaced scan, onto its ``JOIN_NEIGHBOURS`` scene scans that its registrations found most
@@ -381,8 +390,8 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
 
     Returns ``result`` unchanged when nothing outside the scene has a registration with it, else
     the new solve, whose ``pairs`` end with the joins (those below ``JOIN_MIN_CONFIDENCE`` kept
-    out of the graph: :func:`place_scans`). ``turned_fit``, ``second_look``, ``second_weights``: as
-    :func:`merge_scans`.
+    out of the graph: :func:`place_scans`). ``turned_fit``, ``second_look``, ``second_weights``,
+    ``group_turned_fit``: as :func:`merge_scans`.
     """
     if not result.anchors:
         return result
@@ -421,7 +430,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
                                      for (t, q), b in zip(index, frames)])
     for p in joins:
         p.round = 2
-    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space)
+    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space, group_turned_fit=group_turned_fit)
 
 
 _NETWORKS: dict = {}
@@ -511,9 +520,40 @@ def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:
     return test
 
 
+def group_turn_test(clouds: list[NDArray], voxel_size: float, min_scans: int = GROUP_TURN_MIN_SCANS
+                    ) -> GroupTurn:
+    """The symmetric alternative of a whole group (:data:`yoho.posegraph.GroupTurn`): when two
+    clusters of at least ``min_scans`` scans each are joined, the scans of each are merged in
+    its cluster's frame (at ``GROUP_TURN_VOXELS`` voxels), and the smaller cloud is turned on
+    the larger (:func:`yoho.icp.turned_fit`: nine turned starts, each refined by ICP). A room
+    that looks alike turned fits turned about as well as the join; a real scene's groups,
+    whose merged clouds see more than any scan pair, should not. Each (clusters, placement) is
+    measured once (placements within about a degree and a voxel are one)."""
+    grid = GROUP_TURN_VOXELS * voxel_size
+    points = [voxel_downsample(np.asarray(c, dtype=np.float64), grid) for c in clouds]
+    measured: dict[tuple, float | None] = {}
+
+    def test(A: list[int], B: list[int], pose: list[NDArray], T_AB: NDArray) -> float | None:
+        if min(len(A), len(B)) < min_scans:
+            return None
+        key = (tuple(sorted(A)), tuple(sorted(B)), tuple(np.round(T_AB[:3, :3], 2).ravel()),
+               tuple(np.round(T_AB[:3, 3] / grid).astype(int)))
+        if key not in measured:
+            merged = [prepare_icp_cloud(voxel_downsample(np.concatenate([apply_transform(pose[m], points[m])
+                                                                         for m in part]), grid), grid)
+                      for part in (A, B)]
+            small_is_b = len(merged[1].points[-1]) <= len(merged[0].points[-1])
+            measured[key] = (measure_turned_fit(merged[1], merged[0], T_AB) if small_is_b
+                             else measure_turned_fit(merged[0], merged[1], invert_transform(T_AB)))
+        return measured[key]
+
+    return test
+
+
 def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,
                 solver: str = "irls", free_space: bool = True,
-                ambiguous_turned_fit: float = AMBIGUOUS_TURNED_FIT, contested: bool = True) -> MergeResult:
+                ambiguous_turned_fit: float = AMBIGUOUS_TURNED_FIT, contested: bool = True,
+                group_turned_fit: bool = False) -> MergeResult:
     """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
 
     Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge (a join of
@@ -525,7 +565,9 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     ``turned_fit`` is over ``ambiguous_turned_fit`` vouches for no join. ``contested``: leave
     out every scan another group of scans claims (:func:`yoho.posegraph.claimed_elsewhere`)
     and every group of three or more apart from the scene that no confident loop checks
-    (False: the merge before 2026-12-24)."""
+    (False: the merge before 2026-12-24). ``group_turned_fit``: refuse every join of two
+    groups whose merged clouds fit about as well turned (:func:`group_turn_test`; issue 41's
+    rule under measurement, not yet the merge's)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
@@ -536,7 +578,9 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     test = free_space_test(clouds, voxel_size) if free_space else None
     graph: PoseGraphResult = solve_multiview(n, edges, AGREE_VOXELS * voxel_size,
                                              LENGTH_SCALE_VOXELS * voxel_size, solver, conflict=test,
-                                             contested=contested)
+                                             contested=contested,
+                                             group_turn=group_turn_test(clouds, voxel_size) if group_turned_fit
+                                             else None)
     unplaced = dict(graph.reasons)
     for k in unplaced:
         own = [p for p in pairs if k in (p.a, p.b)]

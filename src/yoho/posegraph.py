@@ -134,9 +134,20 @@ MAX_JOIN_CONFLICT = 0.05
 """A join whose scan pairs put more than this fraction of the points they see into each other's
 free space is refused (:func:`grow_clusters`)."""
 
+MAX_GROUP_TURNED_FIT = 0.9
+"""With a group turn test (:data:`GroupTurn`), a join of two groups whose merged clouds fit
+about as well turned (the best turned placement's fit over the join's, above this) is refused
+(:func:`grow_clusters`): in a symmetric room the join's fit is no evidence that the groups are
+not turned. The value of the pairwise rule (``yoho.multiway.AMBIGUOUS_TURNED_FIT``)."""
+
 Conflict = Callable[[int, int, NDArray], tuple[int, int]]
 """(scan a, scan b, T_a_b (4, 4)) -> (points either scan has in the other's claimed cells, those
 in the other's free space): the free-space test of :mod:`yoho.visibility`."""
+
+GroupTurn = Callable[[list[int], list[int], list[NDArray], NDArray], "float | None"]
+"""(cluster A's scans, cluster B's, each node's (4, 4) pose in its cluster's frame, T_AB (B's
+frame into A's)) -> how well the two clusters' merged clouds fit turned: the best turned
+placement's fit over the join's (``yoho.icp.turned_fit``); None where not measured."""
 
 
 @dataclass
@@ -420,7 +431,8 @@ def _two_hop_paths(A: list[int], B: list[int], confident: dict[int, list[int]], 
 def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float, length_scale: float,
                   single_edge_weight: float = SINGLE_EDGE_WEIGHT, conflict: Conflict | None = None,
                   max_conflict: float = MAX_JOIN_CONFLICT, refine_joins: bool = True,
-                  joins: list[dict] | None = None, refused: list[dict] | None = None
+                  joins: list[dict] | None = None, refused: list[dict] | None = None,
+                  group_turn: GroupTurn | None = None, max_group_turned_fit: float = MAX_GROUP_TURNED_FIT
                   ) -> list[dict[int, NDArray]]:
     """Join nodes into rigid clusters along the edges in ``order`` (best first), each join
     checked against every edge between the two clusters.
@@ -441,6 +453,11 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     ways; :mod:`yoho.visibility`), a join that puts more than ``max_conflict`` of the points
     its scan pairs see into each other's free space (:func:`join_conflict`) is refused: a
     symmetric room joined turned fits its walls but fills the space its sensors saw through.
+
+    With ``group_turn`` (:data:`GroupTurn`), a join it measures whose clusters fit over
+    ``max_group_turned_fit`` as well turned is refused, after every other check passed: the
+    symmetric alternative of the whole group, where ``Edge.ambiguous`` is that of one
+    registration.
 
     With ``refine_joins``, each joined cluster's poses are refined by :func:`irls` over every
     edge inside it before the next join is weighed: a cluster grown along a chain of edges
@@ -509,10 +526,10 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         vouching = [f for f in direct if not edges[f].ambiguous]
         strongest_plain = float(weights[vouching].max()) if vouching else 0.0
 
-        def refuse(reason: str, fraction: float | None = None) -> None:
+        def refuse(reason: str, fraction: float | None = None, **measured) -> None:
             if refused is not None:
                 tried.append({**join_record(k, members[A], members[B], direct, edges, held, strongest, against,
-                                            fraction, T_AB), "reason": reason})
+                                            fraction, T_AB), **measured, "reason": reason})
 
         if strongest < single_edge_weight:
             refuse(f"no agreeing registration is confident enough (best {strongest:.2f} < {single_edge_weight})")
@@ -534,9 +551,14 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
             refuse(f"it puts {100 * fraction:.1f} % of the points into space a sensor saw through "
                    f"(at most {100 * max_conflict:.0f} %)", fraction)
             continue
+        turned = group_turn(members[A], members[B], pose, T_AB) if group_turn is not None else None
+        if turned is not None and turned > max_group_turned_fit:
+            refuse(f"the two groups fit about as well turned (the best turned placement fits {turned:.2f} "
+                   f"as well; at most {max_group_turned_fit})", fraction, turned_fit=round(float(turned), 4))
+            continue
         if joins is not None:
-            joins.append(join_record(k, members[A], members[B], agree, edges, held, strongest, against, fraction,
-                                     T_AB))
+            joins.append({**join_record(k, members[A], members[B], agree, edges, held, strongest, against, fraction,
+                                        T_AB), **({} if turned is None else {"turned_fit": round(float(turned), 4)})})
         for m in members[B]:
             pose[m] = T_AB @ pose[m]
             cluster[m] = A
@@ -668,13 +690,14 @@ def refine_open3d(poses: dict[int, NDArray], root: int, edges: list[Edge], use: 
 def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                     solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
                     conflict: Conflict | None = None, refine_joins: bool = True,
-                    max_rounds: int = MAX_UNDO_ROUNDS, contested: bool = True) -> PoseGraphResult:
+                    max_rounds: int = MAX_UNDO_ROUNDS, contested: bool = True,
+                    group_turn: GroupTurn | None = None) -> PoseGraphResult:
     """Place ``n`` nodes from ``edges`` by components (see the module docstring), then undo
     every join that a verified registration contradicts (:func:`verified_contradictions`):
     the agreeing registrations of each such join leave the graph, all in one round, and it is
     solved again, for up to ``max_rounds`` rounds. The result lists them (``undone``).
 
-    Args: as :func:`solve_once`, and ``max_rounds``.
+    Args: as :func:`solve_once`, and ``max_rounds``; ``group_turn``: as :func:`grow_clusters`.
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver '{solver}'; choose from {', '.join(SOLVERS)}")
@@ -684,7 +707,7 @@ def solve_multiview(n: int, edges: list[Edge], threshold: float, length_scale: f
     while True:
         active = [k for k in range(len(edges)) if k not in banned]
         res = solve_once(n, [edges[k] for k in active], threshold, length_scale, solver, single_edge_weight,
-                         conflict, refine_joins, contested)
+                         conflict, refine_joins, contested, group_turn)
         res = _with_edge_indices(res, active, len(edges))
         found = verified_contradictions(edges, res, threshold, length_scale) if rounds < max_rounds else []
         culprits: list[tuple[dict, Edge]] = []
@@ -802,7 +825,7 @@ def claimed_elsewhere(i: int, cluster: list[int], poses: list[NDArray | None], e
 def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float = 1.0,
                solver: str = "irls", single_edge_weight: float = SINGLE_EDGE_WEIGHT,
                conflict: Conflict | None = None, refine_joins: bool = True,
-               contested: bool = True) -> PoseGraphResult:
+               contested: bool = True, group_turn: GroupTurn | None = None) -> PoseGraphResult:
     """One solve: place ``n`` nodes from ``edges`` by components (see the module docstring).
 
     Args:
@@ -820,6 +843,8 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
             largest whose registrations of ``single_edge_weight`` or more close no loop (a pair
             apart is one registration, as ``yoho register`` gives it); since 2026-12-24, False:
             the solve before.
+        group_turn: the turned-fit test of every join of two groups (:func:`grow_clusters`);
+            None: no such test.
     """
     refine = irls if solver == "irls" else refine_open3d
     count, tri_weight = triangle_support(n, edges, threshold, length_scale, TRIANGLE_EDGE_WEIGHT)
@@ -832,7 +857,8 @@ def solve_once(n: int, edges: list[Edge], threshold: float, length_scale: float 
     joins: list[dict] = []
     refused: list[dict] = []
     for c, start in enumerate(grow_clusters(n, edges, order, threshold, length_scale, single_edge_weight, conflict,
-                                            refine_joins=refine_joins, joins=joins, refused=refused)):
+                                            refine_joins=refine_joins, joins=joins, refused=refused,
+                                            group_turn=group_turn)):
         root = min(start)
         inside = [k for k, e in enumerate(edges) if e.a in start and e.b in start and e.a != e.b]
         for i, T in refine(start, root, edges, inside, threshold, length_scale).items():
