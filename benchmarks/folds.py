@@ -770,9 +770,14 @@ def main(argv=None) -> int:
                                 "baseline_matching": args.baseline_matching,
                                 "baseline_records": str(base_args.records_dir),
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
-            # Two recipes: widen by the spread of two trainings. One recipe, two matchings: both
-            # sides use the very same fold models, so no training spread lies between them.
-            spread = None if same_models else training_spread(recipes, scenes, args.weights_dir, args.records_dir)
+            # Two recipes, or a second network beside the baseline's own: widen by the spread of
+            # two trainings (the second network is a training of its own). One recipe, two
+            # matchings: both sides use the very same fold models, so no training spread lies
+            # between them. The seed twins' records may lie in the default folder alone.
+            spread = None
+            if not same_models or args.second_set is not None:
+                spread = (training_spread(recipes, scenes, args.weights_dir, args.records_dir)
+                          or training_spread(recipes, scenes, args.weights_dir, RECORDS_DIR))
             if spread is not None:
                 fold_pairs = {s: {b: report["folds"][s][b]["n_rr_pairs"] for b in BENCHMARKS} for s in scenes}
                 wide = widen(diffs, spread, fold_pairs)

@@ -386,3 +386,26 @@ def test_a_training_stopped_and_resumed_equals_one_run_through(tmp_path):
         config("x.npz", generated_kinds=("castle",))
     with pytest.raises(SystemExit, match="no training pairs .* with synthetic-room held out"):
         train(config("x.npz", val_scene="synthetic-room"), lambda m: None)  # its only scene
+
+
+def test_train_context_scale_is_the_two_scale_recipes_patch(tmp_path, monkeypatch, capsys):
+    """``--context-scale 0.6 0.1`` gives TrainConfig the patch of the two-scale recipe of
+    benchmarks/recipes.json (so its fold models and the weights of ``yoho train`` are one
+    recipe); a coarse scale no wider than the patch, or a non-positive one, is refused in one line."""
+    pytest.importorskip("torch")
+    from pathlib import Path
+
+    import yoho.train.trainer as trainer
+    from yoho.cli import main
+
+    seen = []
+    monkeypatch.setattr(trainer, "train", lambda cfg, log, resume=False, time_limit_s=None: seen.append(cfg) or {})
+    base = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "w.npz")]
+    assert main(base + ["--context-scale", "0.6", "0.1"]) == 0
+    recipes = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "recipes.json").read_text())
+    assert seen[0].patch == recipes["two-scale-triplet-lr5e-4"]["set"]["patch"]
+    assert main(base + ["--context-scale", "0.2", "0.1"]) == 2
+    assert "--context-scale 0.2 0.1: the coarse scale needs a radius over" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(base + ["--context-scale", "0.6", "0"])
+    assert "must be a positive number" in capsys.readouterr().err

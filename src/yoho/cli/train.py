@@ -15,6 +15,7 @@ from yoho.train.sources import GENERATED_KINDS
 
 def _cmd_train(args) -> int:
     try:
+        from yoho.features import PatchConfig
         from yoho.train.trainer import TrainConfig, train
     except ImportError as exc:
         raise InputError(f"training needs the train extra (pip install 'yoho[train]'): {exc}") from exc
@@ -50,6 +51,16 @@ def _cmd_train(args) -> int:
         cfg.lr = tuple(args.lr)
     if args.generated_pairs_per_scene:
         cfg.generated_pairs_per_scene = args.generated_pairs_per_scene
+    if args.context_scale:
+        cfg.patch = {**cfg.patch, "context_radius": args.context_scale[0], "context_voxel": args.context_scale[1]}
+        try:
+            fine = PatchConfig(**cfg.patch)
+        except ValueError as exc:
+            raise InputError(f"--context-scale: {exc}") from None
+        if not (fine.context_radius > fine.radius and fine.context_voxel >= fine.support_voxel):
+            raise InputError(f"--context-scale {args.context_scale[0]} {args.context_scale[1]}: the coarse scale "
+                             f"needs a radius over the patch's {fine.radius} m and a grid of at least its "
+                             f"{fine.support_voxel} m")
     log_file = open(args.log, "a" if args.resume else "w") if args.log else None
 
     def log(msg: str) -> None:
@@ -137,6 +148,9 @@ def add_parser(sub) -> None:
     p.add_argument("--descriptor-loss", choices=DESCRIPTOR_LOSSES, default="paper",
                    help="the descriptor loss: the paper's formula, or the authors' code's margin on squared "
                         "distances to the hardest negative (TRAINING.md)")
+    p.add_argument("--context-scale", type=positive_float, nargs=2, default=None, metavar=("RADIUS", "VOXEL"),
+                   help="a second, coarse patch scale: each keypoint's support within RADIUS metres on a VOXEL-metre "
+                        "grid, binned beside the fine one (the two-scale recipe: 0.6 0.1; default: none)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="a tiny run (about a minute), for tests")
     p.add_argument("--log", default=None, help="write the log here (and a .json summary beside it)")
