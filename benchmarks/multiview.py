@@ -137,7 +137,8 @@ def refusal_row(r: dict, ids: list[int], truth: dict) -> dict:
     a, b = ids[r["root_a"]], ids[r["root_b"]]
     row = {"group_a": [ids[k] for k in r["cluster_a"]], "group_b": [ids[k] for k in r["cluster_b"]],
            "reason": r["reason"], "strongest": r["strongest"], "evidence": r["held"], "against": r["against"],
-           "free_space_conflict": r["conflict"]}
+           "free_space_conflict": r["conflict"],
+           **{k: r[k] for k in ("turned_fit", "turned_conflict") if k in r}}  # the group turn test's
     if truth.get(a) is None or truth.get(b) is None:
         return {**row, "wrong": None}
     rre, rte = transform_errors(np.array(r["T_root_a_root_b"]), invert_transform(truth[a]) @ truth[b])

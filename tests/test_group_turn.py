@@ -43,13 +43,14 @@ def _in_cluster_frames(world):
 
 def test_merged_groups_of_a_symmetric_room_fit_as_well_turned(empty, furnished):
     """The empty box's two groups fit turned about as well as in place (over 0.9); the
-    furnished room's fit turned far worse; a join with a single scan on one side is not
-    measured."""
+    furnished room's fit turned far worse; the test gives the turned placement with the ratio;
+    a join with a single scan on one side is not measured."""
     ratios = {}
     for name, (clouds, world) in (("empty", empty), ("furnished", furnished)):
         test = group_turn_test(clouds, 0.025)
-        ratios[name] = test(list(range(6)), list(range(6, 12)), _in_cluster_frames(world),
-                            invert_transform(world[0]) @ world[6])
+        ratios[name], T_turned = test(list(range(6)), list(range(6, 12)), _in_cluster_frames(world),
+                                      invert_transform(world[0]) @ world[6])
+        assert transform_errors(T_turned, invert_transform(world[0]) @ world[6])[0] > 10.0  # a turned placement
         assert test([0], list(range(6, 12)), _in_cluster_frames(world), invert_transform(world[0]) @ world[6]) is None
     assert ratios["empty"] > 0.9 > 0.7 > ratios["furnished"], ratios
 
@@ -78,8 +79,9 @@ def test_a_symmetric_room_joined_turned_is_split_and_a_furnished_one_joined(empt
     """In the empty box two confident registrations take group B turned 180 degrees, as the
     rooms' registrations do: without the group rule the merge joins B turned (six scans placed
     wrong, no word of it); with it the join is refused with its reason, and every scan is right
-    in its own component. In the furnished room the same rule lets right registrations join
-    the groups into one scene."""
+    in its own component (the turned placement leaves the box's free space as empty as the
+    join's, so it stands as an alternative). In the furnished room the same rule lets right
+    registrations join the groups into one scene."""
     clouds, world = empty
     turned = [(1, 7, lambda T: TURN @ T), (4, 10, lambda T: TURN @ T)]
     before = place_scans(clouds, _records(world, turned), 0.025)

@@ -416,12 +416,14 @@ def test_a_join_of_groups_that_fit_about_as_well_turned_is_refused():
     """Two groups of five joined by two right, confident, unambiguous registrations: a group
     turn test (``group_turn``) that finds the merged groups fitting about as well turned (a
     symmetric room) refuses the join, with the reason and the measured fit; one that finds them
-    fitting worse turned lets it be, and the join records the fit. The test sees the two
-    clusters and the placement of B's frame in A's."""
+    fitting worse turned lets it be, and the join records the fit. A turned placement that the
+    free-space test refuses is no alternative: the join stands. The test sees the two clusters
+    and the placement of B's frame in A's."""
     truth, edges = scene_graph(n=10, steps=(1, 2), seed=3)
     inside = [e for e in edges if (e.a < 5) == (e.b < 5)]
     between = [Edge(2, 7, invert_transform(truth[2]) @ truth[7], 0.90),
                Edge(4, 9, invert_transform(truth[4]) @ truth[9], 0.88)]
+    half_turn = make_transform(Rotation.from_euler("z", 180, degrees=True).as_matrix(), np.zeros(3))
     seen = []
 
     def turned(fit):
@@ -430,8 +432,12 @@ def test_a_join_of_groups_that_fit_about_as_well_turned_is_refused():
             if {*A, *B} == set(range(10)):  # B's first scan placed in the frame of A's, as the truth has it
                 assert transform_errors(invert_transform(pose[A[0]]) @ T_AB @ pose[B[0]],
                                         invert_transform(truth[A[0]]) @ truth[B[0]])[0] < 3.0
-            return fit if len(A) >= 2 and len(B) >= 2 else None
+            return (fit, half_turn @ T_AB) if len(A) >= 2 and len(B) >= 2 else None
         return test
+
+    def free_space(a, b, T_a_b):  # 100 points seen; half in free space unless placed as the truth has it
+        right = transform_errors(T_a_b, invert_transform(truth[a]) @ truth[b])[0] < 5.0
+        return 100, 0 if right else 50
 
     res = solve_multiview(10, inside + between, threshold=0.3, group_turn=turned(0.95))
     assert set(res.component[:5]) != set(res.component[5:])
@@ -441,6 +447,9 @@ def test_a_join_of_groups_that_fit_about_as_well_turned_is_refused():
     res = solve_multiview(10, inside + between, threshold=0.3, group_turn=turned(0.4))
     assert res.component == [0] * 10 and res.refused == []
     assert any(j.get("turned_fit") == 0.4 for j in res.joins)
+    res = solve_multiview(10, inside + between, threshold=0.3, group_turn=turned(0.95), conflict=free_space)
+    assert res.component == [0] * 10 and res.refused == []
+    assert any(j.get("turned_fit") == 0.95 and j.get("turned_conflict") == 0.5 for j in res.joins)
 
 
 def test_a_scan_another_group_claims_is_contested():

@@ -190,24 +190,34 @@ def turned_placements(source: IcpCloud, target: IcpCloud, T: NDArray) -> list[ND
     return out
 
 
-def turned_fit(source: IcpCloud, target: IcpCloud, T: NDArray, distance_voxels: float = 1.0) -> float | None:
-    """How well the source fits turned: the best fitness (:func:`alignment_fitness` within
-    ``distance_voxels``) of its :func:`turned_placements`, each refined by :func:`refine_icp`,
-    over the fitness of ``T`` itself. Placements that ICP brings back within
-    ``TURNED_DISTINCT_DEG`` of ``T`` do not count (0.0 when none is distinct). Near 1 or above:
-    a turned placement fits as well (a symmetric room), so the fit of ``T`` is no evidence that
-    it is the right one. None when too little overlaps to turn or ``T`` fits nothing. Costs
-    nine ICPs (about 0.3-0.6 s at the 3DMatch voxel)."""
+def best_turned(source: IcpCloud, target: IcpCloud, T: NDArray, distance_voxels: float = 1.0
+                ) -> tuple[float, NDArray[np.float64] | None] | None:
+    """The best turned placement of the source and how well it fits: (the best fitness
+    (:func:`alignment_fitness` within ``distance_voxels``) of its :func:`turned_placements`,
+    each refined by :func:`refine_icp`, over the fitness of ``T`` itself; that placement (4, 4,
+    target <- source)). Placements that ICP brings back within ``TURNED_DISTINCT_DEG`` of ``T``
+    do not count ((0.0, None) when none is distinct). None when too little overlaps to turn or
+    ``T`` fits nothing. Costs nine ICPs (about 0.3-0.6 s at the 3DMatch voxel)."""
     fit, _ = alignment_fitness(source, target, T, distance_voxels)
     starts = turned_placements(source, target, T)
     if not starts or fit <= 0:
         return None
-    best = 0.0
+    best, best_T = 0.0, None
     for start in starts:
         U = refine_icp(source, target, start).T_target_source
         if transform_errors(U, T)[0] > TURNED_DISTINCT_DEG:
-            best = max(best, alignment_fitness(source, target, U, distance_voxels)[0])
-    return best / fit
+            f = alignment_fitness(source, target, U, distance_voxels)[0]
+            if f > best:
+                best, best_T = f, U
+    return best / fit, best_T
+
+
+def turned_fit(source: IcpCloud, target: IcpCloud, T: NDArray, distance_voxels: float = 1.0) -> float | None:
+    """How well the source fits turned: the ratio of :func:`best_turned`. Near 1 or above: a
+    turned placement fits as well (a symmetric room), so the fit of ``T`` is no evidence that
+    it is the right one. None when too little overlaps to turn or ``T`` fits nothing."""
+    turned = best_turned(source, target, T, distance_voxels)
+    return None if turned is None else turned[0]
 
 
 DEGENERATE_CONDITIONING = 0.01

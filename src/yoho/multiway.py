@@ -27,7 +27,7 @@ from tqdm import tqdm
 from yoho.confidence import merge_model
 from yoho.errors import DegenerateScanError, InputError
 from yoho.geometry import apply_transform, invert_transform
-from yoho.icp import IcpCloud, check_refine, prepare_icp_cloud
+from yoho.icp import IcpCloud, best_turned, check_refine, prepare_icp_cloud
 from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
 from yoho.matching import check_matching
@@ -525,15 +525,18 @@ def group_turn_test(clouds: list[NDArray], voxel_size: float, min_scans: int = G
     """The symmetric alternative of a whole group (:data:`yoho.posegraph.GroupTurn`): when two
     clusters of at least ``min_scans`` scans each are joined, the scans of each are merged in
     its cluster's frame (at ``GROUP_TURN_VOXELS`` voxels), and the smaller cloud is turned on
-    the larger (:func:`yoho.icp.turned_fit`: nine turned starts, each refined by ICP). A room
-    that looks alike turned fits turned about as well as the join; a real scene's groups,
-    whose merged clouds see more than any scan pair, should not. Each (clusters, placement) is
-    measured once (placements within about a degree and a voxel are one)."""
+    the larger (:func:`yoho.icp.best_turned`: nine turned starts, each refined by ICP): (the
+    best turned fit over the join's, that placement of B's frame in A's). A room that looks
+    alike turned fits turned about as well as the join. So can a small group on a large one in
+    a real room (home_at and mit_lab, 2026-12-25: right joins of two scans to a dozen at
+    0.99-1.21), which is why :func:`yoho.posegraph.grow_clusters` also asks the free-space test
+    of the turned placement. Each (clusters, placement) is measured once (placements within
+    about a degree and a voxel are one)."""
     grid = GROUP_TURN_VOXELS * voxel_size
     points = [voxel_downsample(np.asarray(c, dtype=np.float64), grid) for c in clouds]
-    measured: dict[tuple, float | None] = {}
+    measured: dict[tuple, tuple | None] = {}
 
-    def test(A: list[int], B: list[int], pose: list[NDArray], T_AB: NDArray) -> float | None:
+    def test(A: list[int], B: list[int], pose: list[NDArray], T_AB: NDArray) -> tuple | None:
         if min(len(A), len(B)) < min_scans:
             return None
         key = (tuple(sorted(A)), tuple(sorted(B)), tuple(np.round(T_AB[:3, :3], 2).ravel()),
@@ -542,9 +545,12 @@ def group_turn_test(clouds: list[NDArray], voxel_size: float, min_scans: int = G
             merged = [prepare_icp_cloud(voxel_downsample(np.concatenate([apply_transform(pose[m], points[m])
                                                                          for m in part]), grid), grid)
                       for part in (A, B)]
-            small_is_b = len(merged[1].points[-1]) <= len(merged[0].points[-1])
-            measured[key] = (measure_turned_fit(merged[1], merged[0], T_AB) if small_is_b
-                             else measure_turned_fit(merged[0], merged[1], invert_transform(T_AB)))
+            if len(merged[1].points[-1]) <= len(merged[0].points[-1]):  # the smaller cloud turned
+                measured[key] = best_turned(merged[1], merged[0], T_AB)
+            else:  # A turned on B: B's frame in A's is the inverse of A's placement in B's
+                turned = best_turned(merged[0], merged[1], invert_transform(T_AB))
+                measured[key] = None if turned is None else (
+                    turned[0], None if turned[1] is None else invert_transform(turned[1]))
         return measured[key]
 
     return test

@@ -136,18 +136,20 @@ free space is refused (:func:`grow_clusters`)."""
 
 MAX_GROUP_TURNED_FIT = 0.9
 """With a group turn test (:data:`GroupTurn`), a join of two groups whose merged clouds fit
-about as well turned (the best turned placement's fit over the join's, above this) is refused
-(:func:`grow_clusters`): in a symmetric room the join's fit is no evidence that the groups are
-not turned. The value of the pairwise rule (``yoho.multiway.AMBIGUOUS_TURNED_FIT``)."""
+about as well turned (the best turned placement's fit over the join's, above this), at a turned
+placement the free-space test would let be, is refused (:func:`grow_clusters`): in a symmetric
+room the join's fit is no evidence that the groups are not turned. The value of the pairwise
+rule (``yoho.multiway.AMBIGUOUS_TURNED_FIT``)."""
 
 Conflict = Callable[[int, int, NDArray], tuple[int, int]]
 """(scan a, scan b, T_a_b (4, 4)) -> (points either scan has in the other's claimed cells, those
 in the other's free space): the free-space test of :mod:`yoho.visibility`."""
 
-GroupTurn = Callable[[list[int], list[int], list[NDArray], NDArray], "float | None"]
+GroupTurn = Callable[[list[int], list[int], list[NDArray], NDArray], "tuple[float, NDArray | None] | None"]
 """(cluster A's scans, cluster B's, each node's (4, 4) pose in its cluster's frame, T_AB (B's
-frame into A's)) -> how well the two clusters' merged clouds fit turned: the best turned
-placement's fit over the join's (``yoho.icp.turned_fit``); None where not measured."""
+frame into A's)) -> how well the two clusters' merged clouds fit turned, and where: (the best
+turned placement's fit over the join's, that placement of B's frame in A's (4, 4), None when no
+turned placement is distinct; ``yoho.icp.best_turned``), or None where not measured."""
 
 
 @dataclass
@@ -457,7 +459,10 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
     With ``group_turn`` (:data:`GroupTurn`), a join it measures whose clusters fit over
     ``max_group_turned_fit`` as well turned is refused, after every other check passed: the
     symmetric alternative of the whole group, where ``Edge.ambiguous`` is that of one
-    registration.
+    registration. A turned placement that ``conflict`` would refuse (more than
+    ``max_conflict`` in free space) is no alternative: a small group fits a large one's walls
+    better turned in many real rooms, but only a symmetric room leaves the turned placement's
+    free space as empty as the join's.
 
     With ``refine_joins``, each joined cluster's poses are refined by :func:`irls` over every
     edge inside it before the next join is weighed: a cluster grown along a chain of edges
@@ -551,14 +556,22 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
             refuse(f"it puts {100 * fraction:.1f} % of the points into space a sensor saw through "
                    f"(at most {100 * max_conflict:.0f} %)", fraction)
             continue
-        turned = group_turn(members[A], members[B], pose, T_AB) if group_turn is not None else None
-        if turned is not None and turned > max_group_turned_fit:
-            refuse(f"the two groups fit about as well turned (the best turned placement fits {turned:.2f} "
-                   f"as well; at most {max_group_turned_fit})", fraction, turned_fit=round(float(turned), 4))
-            continue
+        measured = {}
+        if group_turn is not None and (alternative := group_turn(members[A], members[B], pose, T_AB)) is not None:
+            turned, T_turned = alternative
+            measured["turned_fit"] = round(float(turned), 4)
+            if turned > max_group_turned_fit and T_turned is not None and conflict is not None:
+                turned_conflict = join_conflict(conflict, members[A], members[B], pose, T_turned)
+                measured["turned_conflict"] = None if np.isnan(turned_conflict) else round(float(turned_conflict), 4)
+                if turned_conflict > max_conflict:  # the turned placement fills seen space: no alternative
+                    turned = 0.0
+            if turned > max_group_turned_fit:
+                refuse(f"the two groups fit about as well turned (the best turned placement fits "
+                       f"{measured['turned_fit']:.2f} as well; at most {max_group_turned_fit})", fraction, **measured)
+                continue
         if joins is not None:
             joins.append({**join_record(k, members[A], members[B], agree, edges, held, strongest, against, fraction,
-                                        T_AB), **({} if turned is None else {"turned_fit": round(float(turned), 4)})})
+                                        T_AB), **measured})
         for m in members[B]:
             pose[m] = T_AB @ pose[m]
             cluster[m] = A
