@@ -121,7 +121,7 @@ def fill_turned_fits(clouds: list, pairs: list[PairRecord], workers: int = 1) ->
 def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver: str,
                 pairs_dir: Path | None = None, workers: int = 1, refine: str = "icp", ids: list[int] | None = None,
                 join: bool = True, matching: str = "mutual", turned_fit: bool = False, second_look: bool = False,
-                second_weights: str | None = None, group_turned_fit: bool = False):
+                second_weights: str | None = None, group_turn_min_scans: int = 0):
     """Merge the scene's first ``first`` fragments (0: all; ``ids``: these), reusing the pairwise
     registrations kept under ``pairs_dir`` (the component joins, ``join``, are made again from
     them: :func:`yoho.multiway.join_components`): (MergeResult, fragment ids, clouds, seconds,
@@ -130,7 +130,7 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
     vouch for (``yoho.multiway.merge_scans``). ``matching``: the registrations'
     correspondences; other than mutual, they are kept in a sub-folder of ``pairs_dir`` named by
     it. ``second_look``, ``second_weights``: as ``merge_scans`` (their registrations kept under
-    their own key). ``group_turned_fit``: as ``merge_scans`` (the kept registrations serve it
+    their own key). ``group_turn_min_scans``: as ``merge_scans`` (the kept registrations serve it
     as they are: it changes the solve and the joins, not the pairs)."""
     ids = ids if ids is not None else scene.fragment_ids()
     if pairs_dir is not None and matching != "mutual":
@@ -144,18 +144,18 @@ def merge_scene(bench, scene, first: int, weights: str | None, seed: int, solver
         pairs = load_kept_pairs(cached, matching)
         if turned_fit:
             fill_turned_fits(clouds, pairs, workers)
-        res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver, group_turned_fit=group_turned_fit)
+        res = place_scans(clouds, pairs, REFERENCE_VOXEL, solver, group_turn_min_scans=group_turn_min_scans)
         if join:
             with runner(workers) as run:
                 res = join_components(clouds, pairs, res, YohoConfig(REFERENCE_VOXEL, matching=matching), "yoho-o",
                                       weights, refine, seed, solver, run=run, turned_fit=turned_fit,
                                       second_look=second_look, second_weights=second_weights,
-                                      group_turned_fit=group_turned_fit)
+                                      group_turn_min_scans=group_turn_min_scans)
         registered = False
     else:
         res = merge_scans(clouds, weights=weights, seed=seed, solver=solver, workers=workers, refine=refine, join=join,
                           matching=matching, turned_fit=turned_fit, second_look=second_look,
-                          second_weights=second_weights, group_turned_fit=group_turned_fit)
+                          second_weights=second_weights, group_turn_min_scans=group_turn_min_scans)
         registered = True
         if cached is not None:
             cached.parent.mkdir(parents=True, exist_ok=True)

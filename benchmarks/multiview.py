@@ -222,9 +222,10 @@ def main(argv=None) -> int:
     ap.add_argument("--turned-fit", action="store_true",
                     help="issue 41's join rule under measurement: a join only registrations that fit about as "
                          "well turned vouch for is refused (yoho.multiway.merge_scans turned_fit)")
-    ap.add_argument("--group-turned-fit", action="store_true",
-                    help="issue 41's group rule under measurement: a join of two groups whose merged clouds fit "
-                         "about as well turned is refused (yoho.multiway.merge_scans group_turned_fit)")
+    ap.add_argument("--group-turned-fit", dest="group_turn_min_scans", type=int, nargs="?", const=2, default=0,
+                    metavar="N", help="issue 41's group rule under measurement: a join of a group of N or more "
+                         "scans (default 2) with one of two or more whose merged clouds fit about as well turned is "
+                         "refused (yoho.multiway.merge_scans group_turn_min_scans)")
     ap.add_argument("--second-look", action="store_true",
                     help="a registration that is not confident is judged again at refits far from it, as register "
                          "does (merge_scans second_look; measured 2026-12-25, not the merge's: RESULTS.md)")
@@ -232,6 +233,8 @@ def main(argv=None) -> int:
                     help="a second network in every registration (merge_scans second_weights): the fold model of "
                          "this recipe that held the scene out (benchmarks/folds.py); every scene needs one")
     args = ap.parse_args(argv)
+    if args.group_turn_min_scans < 0:
+        ap.error(f"--group-turned-fit takes a count of scans >= 1, got {args.group_turn_min_scans}")
     benches, names = chosen_scenes(ap, args)  # the output and the data, before the work
     second_weights_of = {}
     if args.second_recipe is not None:
@@ -246,7 +249,7 @@ def main(argv=None) -> int:
             ap.error(f"--second-recipe {args.second_recipe}: no fold model under {folder} held out "
                      f"{', '.join(missing)}")
     out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching,
-                 "turned_fit": args.turned_fit, "group_turned_fit": args.group_turned_fit,
+                 "turned_fit": args.turned_fit, "group_turn_min_scans": args.group_turn_min_scans,
                  "second_look": args.second_look,
                  "second_recipe": args.second_recipe, "scenes": {}}
     t_all = time.perf_counter()
@@ -257,12 +260,12 @@ def main(argv=None) -> int:
             benches["3DMatch"], per_bench["3DMatch"], 0, weights, args.seed, args.solver,
             Path(args.pairs_dir) if args.pairs_dir else None, args.workers, ids=ids, matching=args.matching,
             turned_fit=args.turned_fit, second_look=args.second_look, second_weights=second_weights_of.get(name),
-            group_turned_fit=args.group_turned_fit)
+            group_turn_min_scans=args.group_turn_min_scans)
         # the same solve on the first round's registrations alone: the merge before the retry
         first = place_scans(clouds_in, [p for p in res.pairs if p.round == 0], REFERENCE_VOXEL, args.solver,
-                            group_turned_fit=args.group_turned_fit)
+                            group_turn_min_scans=args.group_turn_min_scans)
         before = place_scans(clouds_in, [p for p in res.pairs if p.round < 2], REFERENCE_VOXEL, args.solver,
-                             group_turned_fit=args.group_turned_fit)
+                             group_turn_min_scans=args.group_turn_min_scans)
         joins = [p for p in res.pairs if p.round == 2]
         row = {"weights": weights or "shipped", "weights_held_out_this_scene": held_out_scene(weights)
                == source_scene(args.data, name) if weights else False,

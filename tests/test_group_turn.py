@@ -44,7 +44,8 @@ def _in_cluster_frames(world):
 def test_merged_groups_of_a_symmetric_room_fit_as_well_turned(empty, furnished):
     """The empty box's two groups fit turned about as well as in place (over 0.9); the
     furnished room's fit turned far worse; the test gives the turned placement with the ratio;
-    a join with a single scan on one side is not measured."""
+    a join with a single scan on one side is measured only from ``min_scans=1``, and a scan on a
+    scan never."""
     ratios = {}
     for name, (clouds, world) in (("empty", empty), ("furnished", furnished)):
         test = group_turn_test(clouds, 0.025)
@@ -52,6 +53,9 @@ def test_merged_groups_of_a_symmetric_room_fit_as_well_turned(empty, furnished):
                                       invert_transform(world[0]) @ world[6])
         assert transform_errors(T_turned, invert_transform(world[0]) @ world[6])[0] > 10.0  # a turned placement
         assert test([0], list(range(6, 12)), _in_cluster_frames(world), invert_transform(world[0]) @ world[6]) is None
+        one = group_turn_test(clouds, 0.025, min_scans=1)  # a scan on a group is measured, a scan on a scan not
+        assert one([0], list(range(6, 12)), _in_cluster_frames(world), invert_transform(world[0]) @ world[6]) is not None
+        assert one([0], [6], _in_cluster_frames(world), invert_transform(world[0]) @ world[6]) is None
     assert ratios["empty"] > 0.9 > 0.7 > ratios["furnished"], ratios
 
 
@@ -86,12 +90,12 @@ def test_a_symmetric_room_joined_turned_is_split_and_a_furnished_one_joined(empt
     turned = [(1, 7, lambda T: TURN @ T), (4, 10, lambda T: TURN @ T)]
     before = place_scans(clouds, _records(world, turned), 0.025)
     assert _placed_wrong(before, world) == 6 and len(before.anchors) == 1
-    after = place_scans(clouds, _records(world, turned), 0.025, group_turned_fit=True)
+    after = place_scans(clouds, _records(world, turned), 0.025, group_turn_min_scans=2)
     assert _placed_wrong(after, world) == 0 and all(after.connected[:6]) and not any(after.connected[6:])
     assert len(after.anchors) == 2
     assert any("fit about as well turned" in r["reason"] and r["turned_fit"] > 0.9 for r in after.refused)
     clouds, world = furnished
     right = [(1, 7, lambda T: T), (4, 10, lambda T: T)]
-    res = place_scans(clouds, _records(world, right), 0.025, group_turned_fit=True)
+    res = place_scans(clouds, _records(world, right), 0.025, group_turn_min_scans=2)
     assert all(res.connected) and _placed_wrong(res, world) == 0
     assert any(j.get("turned_fit") is not None and j["turned_fit"] < 0.7 for j in res.joins)

@@ -62,7 +62,8 @@ turned fit is measured only on request (:func:`merge_scans` ``turned_fit``)."""
 GROUP_TURN_VOXELS = 2.0
 """The group turn test (:func:`group_turn_test`) merges each group's scans at this many voxels."""
 GROUP_TURN_MIN_SCANS = 2
-"""The group turn test measures the joins of two groups of at least this many scans each."""
+"""By default the group turn test measures the joins of two groups of at least this many scans
+each (:func:`group_turn_test`)."""
 JOIN_MIN_CONFIDENCE = 0.5
 """A join (:func:`join_components`) enters the graph when at least this confident (more likely
 right than wrong). A doubtful join adds little for a placement, and its mistakes are not
@@ -249,7 +250,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                 top_k: int = 10, retry_k: int = 10, join: bool = True, progress: bool = False,
                 workers: int = 1, scheduler: str | None = None, matching: str = "mutual",
                 turned_fit: bool = False, second_look: bool = False,
-                second_weights: str | None = None, group_turned_fit: bool = False) -> MergeResult:
+                second_weights: str | None = None, group_turn_min_scans: int = 0) -> MergeResult:
     """Register scans into one scene (the frame of its first scan).
 
     Args:
@@ -284,9 +285,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
         second_weights: a second network describes every scan's keypoints too, and each pair's
             RANSAC gets both networks' matches (:func:`yoho.pipeline.estimate_matched`; yoho-o,
             mutual matching). For benchmarks: the merge's rules were not measured with it.
-        group_turned_fit: refuse every join of two groups of scans whose merged clouds fit
-            about as well turned (:func:`group_turn_test`; issue 41's rule under measurement,
-            not yet the merge's: ``benchmarks/multiview.py --group-turned-fit``).
+        group_turn_min_scans: from 1, refuse every join of a group of two or more scans with
+            a group of this many or more whose merged clouds fit about as well turned
+            (:func:`group_turn_test`; issue 41's rule under measurement, not yet the merge's:
+            ``benchmarks/multiview.py --group-turned-fit N``); 0: no such test.
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -327,7 +329,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             return run.map(_pair_task, bar(jobs, desc="pairs", unit=" pairs"))
 
         pairs = register(candidates)
-        result = place_scans(clouds, pairs, voxel_size, solver, free_space, group_turned_fit=group_turned_fit)
+        result = place_scans(clouds, pairs, voxel_size, solver, free_space, group_turn_min_scans=group_turn_min_scans)
         outside = [k for k, c in enumerate(result.component) if c != 0]
         if retry_k > 0 and outside and len(clouds) > ALL_PAIRS_UP_TO:
             more = retry_pairs(descriptors, outside, set(candidates), top_k, retry_k)
@@ -337,10 +339,10 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
                     p.round = 1
                 pairs = pairs + retried
                 result = place_scans(clouds, pairs, voxel_size, solver, free_space,
-                                     group_turned_fit=group_turned_fit)
+                                     group_turn_min_scans=group_turn_min_scans)
         if join:
             result = join_components(clouds, pairs, result, cfg, method, weights, refine, seed, solver,
-                                     free_space, run, turned_fit, second_look, second_weights, group_turned_fit)
+                                     free_space, run, turned_fit, second_look, second_weights, group_turn_min_scans)
         result.unplaced.update({k: f"not registered: {why}" for k, why in skipped.items()})
         return result
 
@@ -370,7 +372,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
                     method: str, weights: str | None, refine: str, seed: int, solver: str = "irls",
                     free_space: bool = True, run=None, turned_fit: bool = False,
                     second_look: bool = False, second_weights: str | None = None,
-                    group_turned_fit: bool = False) -> MergeResult:
+                    group_turn_min_scans: int = 0) -> MergeResult:
     """Register what the solve left outside the scene onto the part of the scene it overlaps,
     as one cloud each: every further component of ``JOIN_MIN_SCANS`` or more scans and every
     unplaced scan, onto its ``JOIN_NEIGHBOURS`` scene scans that its registrations found most
@@ -391,7 +393,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
     Returns ``result`` unchanged when nothing outside the scene has a registration with it, else
     the new solve, whose ``pairs`` end with the joins (those below ``JOIN_MIN_CONFIDENCE`` kept
     out of the graph: :func:`place_scans`). ``turned_fit``, ``second_look``, ``second_weights``,
-    ``group_turned_fit``: as :func:`merge_scans`.
+    ``group_turn_min_scans``: as :func:`merge_scans`.
     """
     if not result.anchors:
         return result
@@ -430,7 +432,7 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
                                      for (t, q), b in zip(index, frames)])
     for p in joins:
         p.round = 2
-    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space, group_turned_fit=group_turned_fit)
+    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space, group_turn_min_scans=group_turn_min_scans)
 
 
 _NETWORKS: dict = {}
@@ -522,8 +524,9 @@ def free_space_test(clouds: list[NDArray], voxel_size: float) -> Conflict:
 
 def group_turn_test(clouds: list[NDArray], voxel_size: float, min_scans: int = GROUP_TURN_MIN_SCANS
                     ) -> GroupTurn:
-    """The symmetric alternative of a whole group (:data:`yoho.posegraph.GroupTurn`): when two
-    clusters of at least ``min_scans`` scans each are joined, the scans of each are merged in
+    """The symmetric alternative of a whole group (:data:`yoho.posegraph.GroupTurn`): when a
+    cluster of at least ``min_scans`` scans joins one of at least ``max(2, min_scans)`` (one
+    scan on another is the pairwise rule, ``PairRecord.turned_fit``), the scans of each are merged in
     its cluster's frame (at ``GROUP_TURN_VOXELS`` voxels), and the smaller cloud is turned on
     the larger (:func:`yoho.icp.best_turned`: nine turned starts, each refined by ICP): (the
     best turned fit over the join's, that placement of B's frame in A's). A room that looks
@@ -537,7 +540,7 @@ def group_turn_test(clouds: list[NDArray], voxel_size: float, min_scans: int = G
     measured: dict[tuple, tuple | None] = {}
 
     def test(A: list[int], B: list[int], pose: list[NDArray], T_AB: NDArray) -> tuple | None:
-        if min(len(A), len(B)) < min_scans:
+        if min(len(A), len(B)) < min_scans or max(len(A), len(B)) < 2:
             return None
         key = (tuple(sorted(A)), tuple(sorted(B)), tuple(np.round(T_AB[:3, :3], 2).ravel()),
                tuple(np.round(T_AB[:3, 3] / grid).astype(int)))
@@ -559,7 +562,7 @@ def group_turn_test(clouds: list[NDArray], voxel_size: float, min_scans: int = G
 def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: float,
                 solver: str = "irls", free_space: bool = True,
                 ambiguous_turned_fit: float = AMBIGUOUS_TURNED_FIT, contested: bool = True,
-                group_turned_fit: bool = False) -> MergeResult:
+                group_turn_min_scans: int = 0) -> MergeResult:
     """Solve the multiview pose graph of registered ``pairs`` and merge the scene's scans.
 
     Every registration with at least ``MIN_EDGE_INLIERS`` inliers is an edge (a join of
@@ -571,9 +574,9 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     ``turned_fit`` is over ``ambiguous_turned_fit`` vouches for no join. ``contested``: leave
     out every scan another group of scans claims (:func:`yoho.posegraph.claimed_elsewhere`)
     and every group of three or more apart from the scene that no confident loop checks
-    (False: the merge before 2026-12-24). ``group_turned_fit``: refuse every join of two
-    groups whose merged clouds fit about as well turned (:func:`group_turn_test`; issue 41's
-    rule under measurement, not yet the merge's)."""
+    (False: the merge before 2026-12-24). ``group_turn_min_scans``: from 1, refuse every join
+    of two groups whose merged clouds fit about as well turned (:func:`group_turn_test` with
+    that ``min_scans``; issue 41's rule under measurement, not yet the merge's)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
@@ -585,8 +588,8 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     graph: PoseGraphResult = solve_multiview(n, edges, AGREE_VOXELS * voxel_size,
                                              LENGTH_SCALE_VOXELS * voxel_size, solver, conflict=test,
                                              contested=contested,
-                                             group_turn=group_turn_test(clouds, voxel_size) if group_turned_fit
-                                             else None)
+                                             group_turn=group_turn_test(clouds, voxel_size, group_turn_min_scans)
+                                             if group_turn_min_scans > 0 else None)
     unplaced = dict(graph.reasons)
     for k in unplaced:
         own = [p for p in pairs if k in (p.a, p.b)]
