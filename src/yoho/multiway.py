@@ -287,8 +287,9 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             mutual matching). For benchmarks: the merge's rules were not measured with it.
         group_turn_min_scans: from 1, refuse every join of a group of two or more scans with
             a group of this many or more whose merged clouds fit about as well turned
-            (:func:`group_turn_test`; issue 41's rule under measurement, not yet the merge's:
-            ``benchmarks/multiview.py --group-turned-fit N``); 0: no such test.
+            (:func:`group_turn_test`; ``benchmarks/multiview.py --group-turned-fit N``); 0: no
+            such test. Measured on 2026-12-25 and not the merge's: it leaves the procedural
+            rooms' wrong placements as they were (benchmarks/RESULTS.md).
     Returns:
         A :class:`MergeResult`: the largest consistent component as the scene, further
         components, and the reason for every scan left out.
@@ -576,7 +577,7 @@ def place_scans(clouds: list[NDArray], pairs: list[PairRecord], voxel_size: floa
     and every group of three or more apart from the scene that no confident loop checks
     (False: the merge before 2026-12-24). ``group_turn_min_scans``: from 1, refuse every join
     of two groups whose merged clouds fit about as well turned (:func:`group_turn_test` with
-    that ``min_scans``; issue 41's rule under measurement, not yet the merge's)."""
+    that ``min_scans``; measured, not the merge's: :func:`merge_scans`)."""
     check_solver(solver)
     n = len(clouds)
     usable = [k for k, p in enumerate(pairs) if p.num_inliers >= MIN_EDGE_INLIERS
