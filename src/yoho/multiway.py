@@ -433,7 +433,8 @@ def join_components(clouds: list[NDArray], pairs: list[PairRecord], result: Merg
                                      for (t, q), b in zip(index, frames)])
     for p in joins:
         p.round = 2
-    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space, group_turn_min_scans=group_turn_min_scans)
+    return place_scans(clouds, pairs + joins, cfg.voxel_size, solver, free_space,
+                       group_turn_min_scans=group_turn_min_scans)
 
 
 _NETWORKS: dict = {}
