@@ -43,7 +43,7 @@ import numpy as np
 from common import write_report
 from evidence.harness import held_out_scene, peak_rss_mb
 from merge_eval import is_wrong, merge_scene
-from yoho.multiway import place_scans
+from yoho.multiway import GROUP_TURN_MIN_SCANS, place_scans
 from yoho.datasets import BENCHMARKS, load_benchmark
 from yoho.errors import InputError
 from yoho.geometry import invert_transform, transform_errors
@@ -222,9 +222,10 @@ def main(argv=None) -> int:
     ap.add_argument("--turned-fit", action="store_true",
                     help="issue 41's join rule under measurement: a join only registrations that fit about as "
                          "well turned vouch for is refused (yoho.multiway.merge_scans turned_fit)")
-    ap.add_argument("--group-turned-fit", dest="group_turn_min_scans", type=int, nargs="?", const=2, default=0,
-                    metavar="N", help="issue 41's group rule under measurement: a join of a group of N or more "
-                         "scans (default 2) with one of two or more whose merged clouds fit about as well turned is "
+    ap.add_argument("--group-turned-fit", dest="group_turn_min_scans", type=int, nargs="?",
+                    const=GROUP_TURN_MIN_SCANS, default=0, metavar="N",
+                    help="issue 41's group rule under measurement: a join of a group of N or more "
+                         f"scans (default {GROUP_TURN_MIN_SCANS}) with one of two or more whose merged clouds fit about as well turned is "
                          "refused (yoho.multiway.merge_scans group_turn_min_scans)")
     ap.add_argument("--second-look", action="store_true",
                     help="a registration that is not confident is judged again at refits far from it, as register "

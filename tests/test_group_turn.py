@@ -2,6 +2,9 @@
 looks alike turned, two groups of scans fit about as well turned as in place, so a join of
 them is no evidence; in a furnished room they do not."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -9,6 +12,9 @@ from scipy.spatial.transform import Rotation
 from yoho.geometry import invert_transform, make_transform, transform_errors
 from yoho.multiway import PairRecord, group_turn_test, place_scans
 from yoho.synthetic import Box, look_at, make_room, render_depth_scan
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import multiview  # noqa: E402
 
 EMPTY = [Box(np.array([0.0, 0.0, 1.3]), np.array([2.5, 2.0, 1.3]), inside=True)]  # 5 x 4 x 2.6 m
 TURN = make_transform(Rotation.from_euler("z", 180, degrees=True).as_matrix(), np.zeros(3))  # the box onto itself
@@ -70,13 +76,7 @@ def _records(world, between):
 
 
 def _placed_wrong(res, world):
-    wrong = 0
-    for k, T in enumerate(res.T_component_scan):
-        if T is not None and res.component[k] is not None:
-            root = res.anchors[res.component[k]]
-            rot, trans = transform_errors(T, invert_transform(world[root]) @ world[k])
-            wrong += rot > 15.0 or trans > 0.5
-    return wrong
+    return len(multiview.wrong_placements(res, world))  # the benchmark's rule: 15 degrees or 0.5 m
 
 
 def test_a_symmetric_room_joined_turned_is_split_and_a_furnished_one_joined(empty, furnished):

@@ -560,12 +560,13 @@ def grow_clusters(n: int, edges: list[Edge], order: list[int], threshold: float,
         if group_turn is not None and (alternative := group_turn(members[A], members[B], pose, T_AB)) is not None:
             turned, T_turned = alternative
             measured["turned_fit"] = round(float(turned), 4)
-            if turned > max_group_turned_fit and T_turned is not None and conflict is not None:
+            ambiguous = turned > max_group_turned_fit
+            if ambiguous and T_turned is not None and conflict is not None:
                 turned_conflict = join_conflict(conflict, members[A], members[B], pose, T_turned)
                 measured["turned_conflict"] = None if np.isnan(turned_conflict) else round(float(turned_conflict), 4)
-                if turned_conflict > max_conflict:  # the turned placement fills seen space: no alternative
-                    turned = 0.0
-            if turned > max_group_turned_fit:
+                # a turned placement that fills seen space is no alternative
+                ambiguous = not turned_conflict > max_conflict
+            if ambiguous:
                 refuse(f"the two groups fit about as well turned (the best turned placement fits "
                        f"{measured['turned_fit']:.2f} as well; at most {max_group_turned_fit})", fraction, **measured)
                 continue
