@@ -218,6 +218,30 @@ def test_a_second_network_in_register_and_its_bad_uses(example, tmp_path, capsys
     assert code == 2 and "yoho-o with mutual" in err and "Traceback" not in err
 
 
+def test_the_shipped_second_network_by_name(example, tmp_path, monkeypatch, capsys):
+    import yoho.nn
+
+    # "shipped" names the package's second network; here a copy of the first stands in for it
+    stand_in = tmp_path / "yoho_pn_two_scale.npz"
+    stand_in.write_bytes(DEFAULT_WEIGHTS.read_bytes())
+    monkeypatch.setattr(yoho.nn, "SECOND_WEIGHTS", stand_in)
+    assert yoho.nn.second_weights_path("shipped") == str(stand_in)
+    assert yoho.nn.second_weights_path("w.npz") == "w.npz" and yoho.nn.second_weights_path(None) is None
+    one = register(example.source, example.target, seed=0)
+    two = register(example.source, example.target, seed=0, second_weights="shipped")
+    np.testing.assert_allclose(two.T_target_source, one.T_target_source)
+    from yoho.pipeline import YohoMethod
+
+    assert YohoMethod("yoho-o", num_keypoints=100, second_weights="shipped").second is not None
+    # a package without it says so in one line, before the work
+    monkeypatch.setattr(yoho.nn, "SECOND_WEIGHTS", tmp_path / "absent.npz")
+    write_ply(tmp_path / "s.ply", example.source)
+    write_ply(tmp_path / "t.ply", example.target)
+    code = main(["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--second-weights", "shipped"])
+    err = capsys.readouterr().err
+    assert code != 0 and "no shipped second network" in err and "Traceback" not in err
+
+
 def test_cli_demo(capsys):
     assert main(["demo"]) == 0
     assert "success" in capsys.readouterr().out

@@ -31,7 +31,7 @@ from yoho.icp import IcpCloud, best_turned, check_refine, prepare_icp_cloud
 from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
 from yoho.matching import check_matching
-from yoho.nn import YohoNetworks
+from yoho.nn import YohoNetworks, second_weights_path
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
 from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, check_second, estimate_matched,
                            judge, overlap_verifier, resolve_voxel_size)
@@ -284,7 +284,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
             fewer scans placed on the development scenes (0.77 -> 0.69), so not the merge's.
         second_weights: a second network describes every scan's keypoints too, and each pair's
             RANSAC gets both networks' matches (:func:`yoho.pipeline.estimate_matched`; yoho-o,
-            mutual matching). For benchmarks: the merge's rules were not measured with it.
+            mutual matching; "shipped": :data:`yoho.nn.SECOND_WEIGHTS`). For benchmarks: the
+            merge's rules were not measured with it.
         group_turn_min_scans: from 1, refuse every join of a group of two or more scans with
             a group of this many or more whose merged clouds fit about as well turned
             (:func:`group_turn_test`; ``benchmarks/multiview.py --group-turned-fit N``); 0: no
@@ -305,6 +306,7 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
     if second_weights is not None:
         check_second(method, matching)
+        second_weights = second_weights_path(second_weights)
         YohoNetworks.load(second_weights)
     networks = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
     bar = functools.partial(tqdm, disable=not progress)

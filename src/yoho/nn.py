@@ -35,6 +35,20 @@ from yoho.features import PatchConfig
 from yoho.geometry import matrix_to_quaternion
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "yoho_pn.npz"
+SECOND_WEIGHTS = DEFAULT_WEIGHTS.with_name("yoho_pn_two_scale.npz")
+"""The shipped second network (the two-scale recipe: a second, coarse patch scale), which
+``second_weights="shipped"`` names (:func:`second_weights_path`)."""
+
+
+def second_weights_path(name: str | None) -> str | None:
+    """The weights file of a second network: "shipped" is :data:`SECOND_WEIGHTS`, None none,
+    anything else a path. Raises YohoError when "shipped" is asked of a package without it."""
+    if name != "shipped":
+        return name
+    if not SECOND_WEIGHTS.is_file():
+        raise YohoError(f"this installation has no shipped second network ({SECOND_WEIGHTS.name}); "
+                        "give a weights .npz instead")
+    return str(SECOND_WEIGHTS)
 
 
 def _conjugation_matrices() -> NDArray[np.float64]:

@@ -27,7 +27,7 @@ from yoho.icp import (DEGENERATE_CONDITIONING, check_refine, final_alignment, ov
 from yoho.io import validate_points
 from yoho.matching import check_matching, match_descriptors, merge_match_sets
 from yoho.methods import Features, PairOutcome
-from yoho.nn import YohoNetworks
+from yoho.nn import YohoNetworks, second_weights_path
 from yoho.pointops import auto_voxel_size, bounding_extent, from_local_origins, local_origin, voxel_downsample
 from yoho.ransac import (AGREEMENT_DEG, REFIT_TOP, OverlapVerifier, RansacResult, ransac_coarse_verified, ransac_one_shot,
                          ransac_triplets)
@@ -452,6 +452,7 @@ class YohoMethod:
         check_matching(matching)
         if second_weights is not None:
             check_second(variant, matching)
+        second_weights = second_weights_path(second_weights)
         self.name = variant
         self.weights = weights
         config = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching)
@@ -590,9 +591,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
             fragments, LiDAR sweeps) and use the free space it saw: to score RANSAC's hypotheses
             (:meth:`yoho.ransac.OverlapVerifier.score`) and as evidence of the confidence. False for
             clouds whose frame origin is not where they were taken from (a map).
-        second_weights: a second network's weights (yoho-o, mutual matching): it describes the
-            same keypoints and RANSAC gets both networks' matches (:func:`estimate_matched`),
-            at about twice the feature time. The confidence judges the pick by the first
+        second_weights: a second network's weights (yoho-o, mutual matching), or "shipped"
+            (:data:`yoho.nn.SECOND_WEIGHTS`): it describes the same keypoints and RANSAC gets
+            both networks' matches (:func:`estimate_matched`), at about twice the feature time. The confidence judges the pick by the first
             network's evidence, as it was measured (``benchmarks/folds.py --second-recipe``).
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
@@ -607,6 +608,7 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
         shipped_model(matching)  # a YOHO_CONFIDENCE_MODEL that names no file fails here, before the work
     if second_weights is not None:
         check_second(method, matching)
+    second_weights = second_weights_path(second_weights)
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
         raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
     iters_or_own = {} if iters is None else {"iters": iters}

@@ -94,8 +94,9 @@ def add_method_options(p) -> None:
 def add_second_weights_option(p) -> None:
     """The ``--second-weights`` option of register and benchmark (the merge has not measured it)."""
     p.add_argument("--second-weights", default=None, metavar="NPZ",
-                   help="a second network's weights .npz (yoho-o, mutual matching): it describes the same "
-                        "keypoints and RANSAC gets both networks' matches, at about twice the feature time")
+                   help="a second network's weights .npz, or 'shipped' for the shipped two-scale one (yoho-o, "
+                        "mutual matching): it describes the same keypoints and RANSAC gets both networks' "
+                        "matches, at about twice the feature time")
 
 
 def add_matching_option(p) -> None:
