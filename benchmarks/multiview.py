@@ -51,6 +51,7 @@ from yoho.icp import prepare_icp_cloud
 from yoho.io import check_writable
 from yoho.matching import MATCHINGS
 from yoho.pipeline import REFERENCE_VOXEL
+from yoho.nn import second_weights_path
 from yoho.metrics import counts_for_registration_recall, information_is_scorable, is_registration_success
 
 ROTATION_STEPS_DEG = (1.0, 2.0, 5.0, 10.0, 15.0, 30.0)
@@ -232,7 +233,8 @@ def main(argv=None) -> int:
                          "does (merge_scans second_look; measured 2026-12-25, not the merge's: RESULTS.md)")
     ap.add_argument("--second-recipe", default=None, metavar="RECIPE",
                     help="a second network in every registration (merge_scans second_weights): the fold model of "
-                         "this recipe that held the scene out (benchmarks/folds.py); every scene needs one")
+                         "this recipe that held the scene out (benchmarks/folds.py); a scene that no fold holds out "
+                         "(a procedural room: the shipped weights describe it) takes the shipped second network")
     args = ap.parse_args(argv)
     if args.group_turn_min_scans < 0:
         ap.error(f"--group-turned-fit takes a count of scans >= 1, got {args.group_turn_min_scans}")
@@ -245,10 +247,17 @@ def main(argv=None) -> int:
             folder = recipe_fold_dir(args.second_recipe)
         except InputError as exc:
             ap.error(str(exc))
-        second_weights_of = {name: scene_weights(name, None, args.data, folder) for name in names}
+        # a scene that no fold holds out (a procedural room) takes the shipped pair of networks
+        second_weights_of = {name: scene_weights(name, None, args.data, folder)
+                             or (None if scene_weights(name, args.weights, args.data) else "shipped") for name in names}
         if missing := [name for name, w in second_weights_of.items() if w is None]:
             ap.error(f"--second-recipe {args.second_recipe}: no fold model under {folder} held out "
                      f"{', '.join(missing)}")
+        try:
+            if "shipped" in second_weights_of.values():
+                second_weights_path("shipped")
+        except InputError as exc:
+            ap.error(f"--second-recipe {args.second_recipe}: {', '.join(n for n, w in second_weights_of.items() if w == 'shipped')}: {exc}")
     out: dict = {"data": args.data, "seed": args.seed, "solver": args.solver, "matching": args.matching,
                  "turned_fit": args.turned_fit, "group_turn_min_scans": args.group_turn_min_scans,
                  "second_look": args.second_look,

@@ -244,23 +244,14 @@ def test_registrations_with_the_second_look_are_kept_apart(tmp_path):
 
 
 def test_a_second_recipe_needs_a_fold_model_for_every_scene(tmp_path, capsys, monkeypatch):
-    """--second-recipe: an unknown recipe, or one with no fold model that held a scene out, is a
-    one-line error before any work."""
+    """--second-recipe: an unknown recipe, or one with no fold model that held out a scene that
+    the shipped recipe's folds hold out, is a one-line error before any work; a scene that no
+    fold holds out takes the shipped second network, as it takes the shipped first."""
     import suite
+    import yoho.nn
 
     make_tiny_benchmark(tmp_path / "data")
     out = tmp_path / "mv.json"
-    for recipe, said in (("no-such-recipe", "unknown recipe"), ("triplet-loss-lr5e-4", "no fold model")):
-        with pytest.raises(SystemExit):
-            multiview.main(["--data", str(tmp_path / "data"), "--out", str(out), "--second-recipe", recipe])
-        assert said in capsys.readouterr().err
-    assert not out.exists()
-    folds = tmp_path / "folds"
-    folds.mkdir()
-    (folds / "synthetic-room.npz").touch()
-    shipped = suite.recipe_fold_dir
-    monkeypatch.setattr(suite, "recipe_fold_dir", lambda name: folds if name == "mine" else shipped(name))
-    monkeypatch.setattr(multiview, "held_out_scene", lambda w: Path(w).stem)
 
     class Merged(Exception):
         pass
@@ -269,6 +260,34 @@ def test_a_second_recipe_needs_a_fold_model_for_every_scene(tmp_path, capsys, mo
         raise Merged(args[3], kwargs["second_weights"])
 
     monkeypatch.setattr(multiview, "merge_scene", merge_scene)
+
+    def run(recipe):
+        return multiview.main(["--data", str(tmp_path / "data"), "--out", str(out), "--second-recipe", recipe])
+
+    monkeypatch.setattr(yoho.nn, "SECOND_WEIGHTS", tmp_path / "absent.npz")
+    for recipe, said in (("no-such-recipe", "unknown recipe"), ("triplet-loss-lr5e-4", "no shipped second network")):
+        with pytest.raises(SystemExit):
+            run(recipe)
+        assert said in capsys.readouterr().err
+    assert not out.exists()
+    monkeypatch.setattr(yoho.nn, "SECOND_WEIGHTS", tmp_path / "two.npz")
+    (tmp_path / "two.npz").touch()
     with pytest.raises(Merged) as merged:
-        multiview.main(["--data", str(tmp_path / "data"), "--out", str(out), "--second-recipe", "mine"])
-    assert merged.value.args == (None, str(folds / "synthetic-room.npz"))  # the shipped weights first
+        run("triplet-loss-lr5e-4")
+    assert merged.value.args == (None, "shipped")  # no fold holds the room out: the shipped pair
+
+    folds, first_folds = tmp_path / "folds", tmp_path / "first_folds"
+    folds.mkdir()
+    first_folds.mkdir()
+    (first_folds / "synthetic-room.npz").touch()
+    shipped = suite.recipe_fold_dir
+    monkeypatch.setattr(suite, "recipe_fold_dir", lambda name: folds if name == "mine" else shipped(name))
+    monkeypatch.setattr(suite, "shipped_fold_dir", lambda: first_folds)
+    monkeypatch.setattr(multiview, "held_out_scene", lambda w: Path(w).stem)
+    with pytest.raises(SystemExit):  # a development scene: its second network must be a fold model too
+        run("mine")
+    assert "no fold model" in capsys.readouterr().err
+    (folds / "synthetic-room.npz").touch()
+    with pytest.raises(Merged) as merged:
+        run("mine")
+    assert merged.value.args == (str(first_folds / "synthetic-room.npz"), str(folds / "synthetic-room.npz"))

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from yoho import group as G
-from yoho.errors import YohoError
+from yoho.errors import InputError, YohoError
 from yoho.features import PatchConfig
 from yoho.geometry import matrix_to_quaternion
 
@@ -42,11 +42,11 @@ SECOND_WEIGHTS = DEFAULT_WEIGHTS.with_name("yoho_pn_two_scale.npz")
 
 def second_weights_path(name: str | None) -> str | None:
     """The weights file of a second network: "shipped" is :data:`SECOND_WEIGHTS`, None none,
-    anything else a path. Raises YohoError when "shipped" is asked of a package without it."""
+    anything else a path. Raises InputError when "shipped" is asked of a package without it."""
     if name != "shipped":
         return name
     if not SECOND_WEIGHTS.is_file():
-        raise YohoError(f"this installation has no shipped second network ({SECOND_WEIGHTS.name}); "
+        raise InputError(f"this installation has no shipped second network ({SECOND_WEIGHTS.name}); "
                         "give a weights .npz instead")
     return str(SECOND_WEIGHTS)
 
