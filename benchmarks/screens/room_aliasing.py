@@ -1,0 +1,110 @@
+"""Issue 41's screen of perceptual aliasing: do the confident wrong registrations join places that do not overlap?
+
+For every registration the merge kept (``benchmarks/multiview.py --pairs-dir``, the
+registrations ``benchmarks/merge_cached.py`` solves) of confidence ``CONFIDENT`` or more, right
+or wrong by ``merge_eval.WRONG`` against the recorded poses, it measures how much of scan b lies
+within ``FIT_M`` of scan a under the registration and under the recorded poses (``overlap``: a
+share of scan b's points, every ``STRIDE``-th one). A wrong registration that overlays most of
+its scans where the recorded poses say they do not overlap at all has matched two different
+places that look alike (congruent corners of a box room): no test of the pair itself can tell
+it from a right one. A wrong registration of scans that do overlap under the truth is a
+turned or slid view of one place.
+
+Registrations of consecutive scans (``|a - b| == 1``, the order the fragments were captured in)
+are counted apart: an odometry-like prior is only worth building if they are right where the
+others are not.
+
+    python benchmarks/screens/room_aliasing.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
+        --pairs-dir ~/.cache/yoho/mv_rooms_2026-12-25d --data ../shared/data/3dmatch_test_predator \\
+        --pairs-dir ~/.cache/yoho/mv_dev_2026-12-25d --out benchmarks/screens/results/room_aliasing_2026-12-25.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
+from common import write_report  # noqa: E402
+from merge_cached import kept_scenes  # noqa: E402
+from merge_eval import is_wrong  # noqa: E402
+from yoho.geometry import apply_transform, invert_transform  # noqa: E402
+
+CONFIDENT = 0.8  # yoho.posegraph.SINGLE_EDGE_WEIGHT: a registration that may place a scan alone
+FIT_M = 0.05  # metres: scan b's points this close to scan a overlap it (2 registration voxels)
+STRIDE = 10  # every STRIDE-th point of scan b is tested
+NO_OVERLAP = 0.05  # under the truth, at most this share of scan b overlaps scan a: different places
+ALIKE = 0.5  # under the registration, at least this share overlaps: the places look alike
+
+
+def overlap(a: NDArray, b: NDArray, T_a_b: NDArray, tree: cKDTree | None = None) -> float:
+    """The share of scan b's (N, 3) points (every STRIDE-th) within FIT_M of scan a's (M, 3)
+    once b is mapped by ``T_a_b`` (4, 4) into a's frame."""
+    d, _ = (tree or cKDTree(a)).query(apply_transform(T_a_b, b[::STRIDE]), distance_upper_bound=FIT_M)
+    return float(np.mean(np.isfinite(d)))
+
+
+def summary(rows: list[dict]) -> dict:
+    """Counts of one set of registrations: wrong, and of the wrong ones those that join two
+    places that do not overlap under the truth but look alike under the registration."""
+    wrong = [r for r in rows if r["wrong"]]
+    aliased = [r for r in wrong if r["overlap_truth"] <= NO_OVERLAP and r["overlap_registered"] >= ALIKE]
+    return {"n": len(rows), "wrong": len(wrong),
+            "wrong_without_overlap_in_truth": sum(r["overlap_truth"] <= NO_OVERLAP for r in wrong),
+            "aliased": len(aliased),
+            "overlap_registered_median_of_wrong": float(np.median([r["overlap_registered"] for r in wrong]))
+            if wrong else None}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
+    ap.add_argument("--pairs-dir", action="append", required=True,
+                    help="the registrations kept for the --data of the same place")
+    ap.add_argument("--scenes", nargs="*", default=None)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    if len(args.data) != len(args.pairs_dir):
+        ap.error("give one --pairs-dir for each --data")
+    t0 = time.perf_counter()
+    scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
+    if not scenes:
+        ap.error("no scene has kept registrations under --pairs-dir")
+    out: dict = {"data": args.data, "confident": CONFIDENT, "fit_m": FIT_M, "no_overlap": NO_OVERLAP,
+                 "alike": ALIKE, "scenes": {}}
+    groups: dict[str, list[dict]] = {}
+    for s in scenes:
+        trees: dict[int, cKDTree] = {}
+        rows = []
+        for p, (rre, rte) in zip(s["pairs"], s["errors"]):
+            if p.confidence < CONFIDENT or p.a == p.b:
+                continue
+            tree = trees.setdefault(p.a, cKDTree(s["clouds"][p.a]))
+            T_truth = invert_transform(s["truth"][p.a]) @ s["truth"][p.b]
+            rows.append({"a": s["ids"][p.a], "b": s["ids"][p.b], "consecutive": abs(p.a - p.b) == 1,
+                         "confidence": p.confidence, "wrong": is_wrong(rre, rte), "RRE_deg": rre, "RTE_m": rte,
+                         "overlap_registered": overlap(s["clouds"][p.a], s["clouds"][p.b], p.T_a_b, tree),
+                         "overlap_truth": overlap(s["clouds"][p.a], s["clouds"][p.b], T_truth, tree)})
+        scene = {"consecutive": summary([r for r in rows if r["consecutive"]]),
+                 "others": summary([r for r in rows if not r["consecutive"]]), "pairs": rows}
+        out["scenes"][s["name"]] = scene
+        for kind in ("consecutive", "others"):
+            groups.setdefault(f"{Path(s['root']).name} {kind}", []).extend(
+                r for r in rows if r["consecutive"] == (kind == "consecutive"))
+        print(f"{s['name'][:40]:40s} consecutive {scene['consecutive']}  others {scene['others']}", flush=True)
+    out["groups"] = {g: summary(v) for g, v in sorted(groups.items())}
+    for g, v in out["groups"].items():
+        print(f"{g:40s} {v}")
+    out["wall_s"] = time.perf_counter() - t0
+    write_report(args.out, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
