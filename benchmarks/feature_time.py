@@ -5,7 +5,10 @@ fragments (default 6):
 * ``one-pass``: the same weights, backbone + embedder over all patches at once (before the verification round);
 * ``density``: the old density-only encoding (fold 1's before-weights), chunked;
 * every ``--candidate NAME=WEIGHTS`` (a candidate encoding, e.g. the two-scale patch), chunked,
-  so that each candidate's time stands beside the shipped one's in the same run.
+  so that each candidate's time stands beside the shipped one's in the same run;
+* every ``--second NAME=WEIGHTS``: the shipped weights with this second network on the same
+  keypoints, as ``register --second-weights`` runs them (the split printed is the first
+  network's; the total is both).
 
 Prints the median per fragment and its split, checks that chunked and one-pass features are
 equal, and writes benchmarks/results/feature_time.json.
@@ -38,6 +41,8 @@ def main() -> None:
     ap.add_argument("--data", default="../shared/data/3dmatch_test_predator")
     ap.add_argument("--fragments", type=int, default=6)
     ap.add_argument("--candidate", action="append", default=[], help="NAME=WEIGHTS, timed beside the shipped")
+    ap.add_argument("--second", action="append", default=[],
+                    help="NAME=WEIGHTS, a second network beside the shipped one, timed as a pair")
     ap.add_argument("--out", default="benchmarks/results/feature_time.json")
     args = ap.parse_args()
     try:
@@ -54,6 +59,9 @@ def main() -> None:
     for spec in args.candidate:
         name, path = spec.split("=", 1)
         extractors[name] = YohoExtractor(YohoNetworks.load(path))
+    for spec in args.second:
+        name, path = spec.split("=", 1)
+        extractors[name] = YohoExtractor(YohoNetworks.load(shipped), second=YohoNetworks.load(path))
     for e in extractors.values():  # warm-up: caches, derived kernels
         e.extract(frags[0])
     rows = {name: [] for name in extractors}
@@ -75,7 +83,8 @@ def main() -> None:
     print(f"chunked / one-pass: x{ratio:.2f}; features equal: {equal}")
     result = {"scene": scene.name, "fragments": args.fragments, "keypoints": 5000, "median": summary,
               "chunked_over_one_pass": ratio, "chunked_equals_one_pass": bool(equal),
-              "candidates": dict(s.split("=", 1) for s in args.candidate)}
+              "candidates": dict(s.split("=", 1) for s in args.candidate),
+              "seconds": dict(s.split("=", 1) for s in args.second)}
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
 
 

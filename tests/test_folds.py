@@ -161,6 +161,19 @@ def test_the_shipped_recipe_made_the_shipped_weights_and_has_its_fold_models():
     assert [f"{held_out_scene(str(w))}.npz" for w in models] == [w.name for w in models]
 
 
+def test_the_shipped_second_network_is_the_two_scale_recipe_with_its_fold_models():
+    """yoho.nn.SECOND_WEIGHTS (``--second-weights shipped``) was trained with the recipe whose
+    fold models the yardstick carried as the second network (TRAINING.md), and has them stored."""
+    from yoho.nn import SECOND_WEIGHTS
+
+    recipe = folds.resolve_recipe(folds.load_recipes()["two-scale-triplet-lr5e-4"]["set"])
+    assert folds.stored_recipe(SECOND_WEIGHTS) == recipe
+    assert recipe["patch"]["context_radius"] == 0.6
+    assert len(list((folds.WEIGHTS_DIR / folds.recipe_hash(recipe)).glob("*.npz"))) == len(
+        list((folds.WEIGHTS_DIR / folds.recipe_hash(folds.resolve_recipe(
+            folds.load_recipes()[folds.SHIPPED]["set"]))).glob("*.npz")))
+
+
 # ----------------------------------------------------------------------------- figures
 
 def _records(success: dict, seeds=(0, 1), scene="a", bench="3DMatch"):
