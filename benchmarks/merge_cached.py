@@ -47,6 +47,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +88,38 @@ def kept_scenes(ap: argparse.ArgumentParser, data: list[str], pairs_dirs: list[s
                           "errors": [transform_errors(p.T_a_b, invert_transform(truth[p.a]) @ truth[p.b])
                                      for p in pairs]})  # each registration's (degrees, metres) off the truth
     return found
+
+
+def add_kept_options(ap: argparse.ArgumentParser) -> None:
+    """The options of a screen over kept registrations: --data and --pairs-dir (repeatable, in
+    pairs), --scenes, --out."""
+    ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
+    ap.add_argument("--pairs-dir", action="append", required=True,
+                    help="the registrations kept for the --data of the same place")
+    ap.add_argument("--scenes", nargs="*", default=None)
+    ap.add_argument("--out", required=True)
+
+
+def screened_scenes(ap: argparse.ArgumentParser, args: argparse.Namespace) -> list[dict]:
+    """:func:`kept_scenes` of a screen's options (:func:`add_kept_options`), or the parser's
+    one-line error when they do not pair up or name no kept registrations."""
+    if len(args.data) != len(args.pairs_dir):
+        ap.error("give one --pairs-dir for each --data")
+    scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
+    if not scenes:
+        ap.error("no scene has kept registrations under --pairs-dir")
+    return scenes
+
+
+def write_groups(out: dict, groups: dict[str, list[dict]], summary: Callable[[list[dict]], dict], t0: float,
+                 path: str) -> None:
+    """A screen's summary of each group of rows into ``out["groups"]``, printed, with the wall
+    time since ``t0`` (perf_counter), written to ``path``."""
+    out["groups"] = {g: summary(v) for g, v in sorted(groups.items())}
+    for g, v in out["groups"].items():
+        print(f"{g:40s} {v}")
+    out["wall_s"] = time.perf_counter() - t0
+    write_report(path, out)
 
 
 CONFLICT_MIN_SEEN = 50  # points of either scan in the other's claimed cells, for a pair to count

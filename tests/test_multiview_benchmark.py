@@ -291,3 +291,22 @@ def test_a_second_recipe_needs_a_fold_model_for_every_scene(tmp_path, capsys, mo
     with pytest.raises(Merged) as merged:
         run("mine")
     assert merged.value.args == (str(first_folds / "synthetic-room.npz"), str(folds / "synthetic-room.npz"))
+
+
+def test_the_aliasing_screen_tells_places_that_look_alike_from_a_turned_view():
+    """screens/room_aliasing.py: a wrong registration that lays a scan onto another where the
+    recorded poses say they do not overlap is aliased; one of scans that do overlap is not."""
+    sys.path.insert(0, str(ROOT / "benchmarks" / "screens"))
+    import room_aliasing
+
+    rng = np.random.default_rng(0)
+    wall = np.c_[rng.uniform(0, 2, 3000), rng.uniform(0, 2, 3000), np.zeros(3000)]
+    assert room_aliasing.overlap(wall, wall, np.eye(4)) == 1.0
+    assert room_aliasing.overlap(wall, wall, make_transform(np.eye(3), [5.0, 0, 0])) == 0.0
+    half = room_aliasing.overlap(wall, wall, make_transform(np.eye(3), [1.0, 0, 0]))
+    assert 0.4 < half < 0.6
+    rows = [{"wrong": True, "overlap_truth": 0.0, "overlap_registered": 0.9},  # two places alike
+            {"wrong": True, "overlap_truth": 0.6, "overlap_registered": 0.9},  # one place, turned
+            {"wrong": False, "overlap_truth": 0.7, "overlap_registered": 0.7}]
+    got = room_aliasing.summary(rows)
+    assert (got["n"], got["wrong"], got["wrong_without_overlap_in_truth"], got["aliased"]) == (3, 2, 1, 1)

@@ -31,8 +31,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
-from common import write_report  # noqa: E402
-from merge_cached import kept_scenes  # noqa: E402
+from merge_cached import add_kept_options, screened_scenes, write_groups  # noqa: E402
 from merge_eval import is_wrong  # noqa: E402
 from yoho.geometry import apply_transform, invert_transform  # noqa: E402
 
@@ -64,18 +63,10 @@ def summary(rows: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
-    ap.add_argument("--pairs-dir", action="append", required=True,
-                    help="the registrations kept for the --data of the same place")
-    ap.add_argument("--scenes", nargs="*", default=None)
-    ap.add_argument("--out", required=True)
+    add_kept_options(ap)
     args = ap.parse_args(argv)
-    if len(args.data) != len(args.pairs_dir):
-        ap.error("give one --pairs-dir for each --data")
     t0 = time.perf_counter()
-    scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
-    if not scenes:
-        ap.error("no scene has kept registrations under --pairs-dir")
+    scenes = screened_scenes(ap, args)
     out: dict = {"data": args.data, "confident": CONFIDENT, "fit_m": FIT_M, "no_overlap": NO_OVERLAP,
                  "alike": ALIKE, "scenes": {}}
     groups: dict[str, list[dict]] = {}
@@ -98,11 +89,7 @@ def main(argv=None) -> int:
             groups.setdefault(f"{Path(s['root']).name} {kind}", []).extend(
                 r for r in rows if r["consecutive"] == (kind == "consecutive"))
         print(f"{s['name'][:40]:40s} consecutive {scene['consecutive']}  others {scene['others']}", flush=True)
-    out["groups"] = {g: summary(v) for g, v in sorted(groups.items())}
-    for g, v in out["groups"].items():
-        print(f"{g:40s} {v}")
-    out["wall_s"] = time.perf_counter() - t0
-    write_report(args.out, out)
+    write_groups(out, groups, summary, t0, args.out)
     return 0
 
 

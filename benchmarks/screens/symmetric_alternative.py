@@ -34,8 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
-from common import write_report  # noqa: E402
-from merge_cached import kept_scenes  # noqa: E402
+from merge_cached import add_kept_options, screened_scenes, write_groups  # noqa: E402
 from merge_eval import is_wrong  # noqa: E402
 from yoho.geometry import transform_errors  # noqa: E402
 from yoho.icp import (TURNED_ANGLES_DEG, TURNED_DISTINCT_DEG, IcpCloud, alignment_fitness,  # noqa: E402
@@ -86,19 +85,11 @@ def summary(rows: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", action="append", required=True, help="a 3DMatch-layout root (repeatable)")
-    ap.add_argument("--pairs-dir", action="append", required=True,
-                    help="the registrations kept for the --data of the same place")
-    ap.add_argument("--scenes", nargs="*", default=None)
+    add_kept_options(ap)
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    if len(args.data) != len(args.pairs_dir):
-        ap.error("give one --pairs-dir for each --data")
     t0 = time.perf_counter()
-    scenes = kept_scenes(ap, args.data, args.pairs_dir, args.scenes, args.out)
-    if not scenes:
-        ap.error("no scene has kept registrations under --pairs-dir")
+    scenes = screened_scenes(ap, args)
     out: dict = {"data": args.data, "confident": CONFIDENT, "angles_deg": TURNED_ANGLES_DEG,
                  "distinct_deg": TURNED_DISTINCT_DEG,
                  "fit_voxels": FIT_VOXELS, "scenes": {}}
@@ -123,11 +114,7 @@ def main(argv=None) -> int:
                                     "wrong": summary([x for x in rows if x["wrong"]]), "pairs": rows}
         print(f"{s['name'][:40]:40s} right {out['scenes'][s['name']]['right']}  "
               f"wrong {out['scenes'][s['name']]['wrong']}", flush=True)
-    out["groups"] = {g: summary(v) for g, v in sorted(groups.items())}
-    for g, v in out["groups"].items():
-        print(f"{g:30s} {v}")
-    out["wall_s"] = time.perf_counter() - t0
-    write_report(args.out, out)
+    write_groups(out, groups, summary, t0, args.out)
     return 0
 
 
