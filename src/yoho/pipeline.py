@@ -593,7 +593,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
             clouds whose frame origin is not where they were taken from (a map).
         second_weights: a second network's weights (yoho-o, mutual matching), or "shipped"
             (:data:`yoho.nn.SECOND_WEIGHTS`): it describes the same keypoints and RANSAC gets
-            both networks' matches (:func:`estimate_matched`), at about twice the feature time. The confidence judges the pick by the first
+            both networks' matches (:func:`estimate_matched`), at about 2.7 times the feature
+            time (3.8 s a fragment against 1.4 s). The confidence judges the pick by the first
             network's evidence, as it was measured (``benchmarks/folds.py --second-recipe``).
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.

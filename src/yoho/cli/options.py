@@ -96,7 +96,7 @@ def add_second_weights_option(p) -> None:
     p.add_argument("--second-weights", default=None, metavar="NPZ",
                    help="a second network's weights .npz, or 'shipped' for the shipped two-scale one (yoho-o, "
                         "mutual matching): it describes the same keypoints and RANSAC gets both networks' "
-                        "matches, at about twice the feature time")
+                        "matches, at about 2.7 times the feature time (3.8 s a fragment against 1.4 s)")
 
 
 def add_matching_option(p) -> None:
