@@ -94,9 +94,10 @@ def _rows_from_pairs(path: str, method: str, data: str) -> list[dict]:
 
 
 def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int]], n: int, seed: int,
-               method_name: str, cache_dir: str | None, matching: str = "mutual") -> list[dict]:
+               method_name: str, cache_dir: str | None, matching: str = "mutual",
+               second_weights: str | None = None) -> list[dict]:
     """``n`` non-overlapping same-scene pairs and ``n`` pairs with a fragment of another scene,
-    registered with ``weights``; all labelled 0 and attributed to ``scene_name``. Fragments
+    registered with ``weights`` (and ``second_weights``' matches beside its own); all labelled 0 and attributed to ``scene_name``. Fragments
     are drawn from those the pairs files used (``used``: scene -> ids), whose features the
     benchmark cache holds (same key and seeds as ``yoho benchmark``)."""
     from yoho.benchmark import FeatureCache, _pair_seed
@@ -107,7 +108,7 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
     others = [scenes[s] for s in sorted(used) if s != scene_name and s in scenes] or \
         [s for s in bench.scenes if s.name != scene_name]
     rng = np.random.default_rng(seed)
-    method = make_method(method_name, weights=weights, matching=matching)
+    method = make_method(method_name, weights=weights, matching=matching, second_weights=second_weights)
     cache = FeatureCache(Path(cache_dir) if cache_dir else None, method, {"rotation_seed": None, "seed": 0})
     ids = sorted(used[scene_name])
     poses = {k: bench.fragment_pose(scene, k) for k in ids}
@@ -159,13 +160,14 @@ def build_rows(args) -> list[dict]:
         for r in _records(path):
             used.setdefault(r["scene"], set()).update((r["i"], r["j"]))
     negatives_for: set[str] = set()
-    for path, weights in zip(args.pairs, args.pair_weights):
+    seconds = args.pair_second_weights or [None] * len(args.pairs)
+    for path, weights, second in zip(args.pairs, args.pair_weights, seconds):
         own = _rows_from_pairs(path, args.method, args.data)
         rows += own
         for scene in sorted({r["scene"] for r in own} - negatives_for):  # once per scene
             negatives_for.add(scene)
             rows += _negatives(args.data, weights, scene, used, args.negatives, args.seed, args.method,
-                               args.cache_dir, args.matching)
+                               args.cache_dir, args.matching, second)
     return rows
 
 
@@ -175,6 +177,8 @@ def _rows_key(args) -> dict:
 
     return {"pairs": [sha1(Path(p).read_bytes()).hexdigest()[:12] for p in args.pairs],
             "pair_weights": [sha1(Path(w).read_bytes()).hexdigest()[:12] for w in args.pair_weights],
+            **({"pair_second_weights": [sha1(Path(w).read_bytes()).hexdigest()[:12] for w in args.pair_second_weights]}
+               if args.pair_second_weights else {}),
             "method": args.method, "matching": args.matching, "negatives": args.negatives, "seed": args.seed, "features": list(FEATURES)}
 
 
@@ -281,6 +285,9 @@ def main(argv=None) -> int:
                     help="screens/compare.py --pairs-out (.jsonl) or yoho benchmark --refine icp --out (.json) files")
     ap.add_argument("--pair-weights", nargs="+", required=True,
                     help="the weights that scored each --pairs file (for the negatives)")
+    ap.add_argument("--pair-second-weights", nargs="+", default=None,
+                    help="the second network that matched beside each --pair-weights (folds.py --second-recipe; "
+                         "the model goes to yoho.confidence.SECOND_MODEL_PATH)")
     ap.add_argument("--weights-for", required=True, help="the shipped weights this model goes with")
     ap.add_argument("--method", default="yoho-o")
     ap.add_argument("--matching", choices=MATCHINGS, default="mutual",
@@ -304,7 +311,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if len(args.pairs) != len(args.pair_weights):
         ap.error("give one --pair-weights per --pairs file")
-    missing = [f for f in [*args.pairs, *args.pair_weights, args.weights_for] if not Path(f).is_file()]
+    if args.pair_second_weights is not None and len(args.pair_second_weights) != len(args.pairs):
+        ap.error("give one --pair-second-weights per --pairs file")
+    missing = [f for f in [*args.pairs, *args.pair_weights, *(args.pair_second_weights or []), args.weights_for]
+               if not Path(f).is_file()]
     if missing:
         ap.error(f"not found: {missing[0]}")
     other = [f for f in args.pairs if f.endswith(".jsonl.gz") and _matching_of(f) != args.matching]
@@ -340,7 +350,7 @@ def main(argv=None) -> int:
     base_p = held_out([FEATURES.index(f) for f in BASE_FEATURES])
     base_precision, base_recall = precision_recall(base_p[ok], y[ok])
     # and with the shipped model's features (what this fit would replace)
-    shipped = shipped_model(args.matching)
+    shipped = shipped_model(args.matching, second=args.pair_second_weights is not None)
     shipped_features = list(shipped.features) if shipped is not None else list(BASE_FEATURES)
     shipped_p = held_out([FEATURES.index(f) for f in shipped_features])
     shipped_sweep = {float(t): precision_recall(shipped_p[ok], y[ok], t) for t in (0.5, 0.6, 0.7, 0.8, 0.9)}
@@ -378,7 +388,8 @@ def main(argv=None) -> int:
     from hashlib import sha1
 
     model = fit(x, y, info={"weights_sha1": sha1(Path(args.weights_for).read_bytes()).hexdigest()[:12],
-                            "matching": args.matching, "fitted_on_scenes": scenes, "n_pairs": len(rows),
+                            "matching": args.matching, "two_networks": args.pair_second_weights is not None,
+                            "fitted_on_scenes": scenes, "n_pairs": len(rows),
                             "held_out_precision": precision, "held_out_recall": recall,
                             "command": " ".join(sys.argv)})
     model.threshold = threshold

@@ -34,6 +34,12 @@ records go to another ``--records-dir`` and the baseline's are read, as stored, 
 
     python benchmarks/folds.py --data ../shared/data --recipe triplet-loss-lr5e-4 --workers 2 \
         --records-dir benchmarks/results/folds/estimator-CHANGE --baseline-records-dir benchmarks/results/folds
+
+A second network trained another way is scored beside the same first network, against the
+second network it would replace (``--baseline-second-recipe``):
+
+    python benchmarks/folds.py --data ../shared/data --recipe triplet-loss-lr5e-4 --screen --workers 2 \
+        --second-recipe two-scale-triplet-lr5e-4-embedder-4-epochs --baseline-second-recipe two-scale-triplet-lr5e-4
 """
 
 from __future__ import annotations
@@ -653,6 +659,10 @@ def main(argv=None) -> int:
                     help="a recipe whose fold model of each fold matches beside the recipe's own (both networks' "
                          "mutual matches, yoho.pipeline.YohoMethod second_weights; trained where missing); the "
                          "baseline registers with its own network alone")
+    ap.add_argument("--baseline-second-recipe", default=None,
+                    help="the baseline's second network: a recipe whose fold model matches beside the baseline's "
+                         "own (default: none, the baseline's network alone); e.g. a second network against the same "
+                         "second network trained another way")
     ap.add_argument("--baseline-confidence-folds", type=Path, default=None,
                     help="with --baseline-records-dir: the baseline's records were judged by FOLDER/SCENE.json "
                          "(default: by the shipped model)")
@@ -686,6 +696,13 @@ def main(argv=None) -> int:
             if args.matching != "mutual":
                 ap.error("--second-recipe takes mutual matching")
         args.second_set = recipes[args.second_recipe]["set"] if args.second_recipe else None
+        if args.baseline_second_recipe is not None:
+            if args.baseline_second_recipe not in recipes:
+                ap.error(f"--baseline-second-recipe {args.baseline_second_recipe}: not one of {', '.join(recipes)}")
+            if args.baseline == "none":
+                ap.error("--baseline-second-recipe needs a --baseline")
+        args.baseline_second_set = (recipes[args.baseline_second_recipe]["set"] if args.baseline_second_recipe
+                                    else None)
         if args.generated and args.second_set is not None:
             locate_generated(args.second_set, args.generated)
         if args.generated:  # a wrong folder is an error now, not after the first fold
@@ -718,6 +735,7 @@ def main(argv=None) -> int:
     tail = (("" if args.matching == "mutual" else f".{args.matching}")
             + ("" if args.second_recipe is None else f".second-{args.second_recipe}")
             + ("" if args.baseline_matching == "mutual" else f".against-{args.baseline_matching}")
+            + ("" if args.baseline_second_recipe is None else f".against-second-{args.baseline_second_recipe}")
             + (".screen" if args.screen else ""))
     out = Path(args.out) if args.out else args.records_dir / f"{name}{tail}.json"
     try:
@@ -746,10 +764,10 @@ def main(argv=None) -> int:
         base_args = args
         if args.baseline_records_dir is not None:
             base_args = argparse.Namespace(**{**vars(args), "records_dir": args.baseline_records_dir,
-                                              "stored_only": True, "second_set": None,
+                                              "stored_only": True, "second_set": args.baseline_second_set,
                                               "confidence_folds": args.baseline_confidence_folds})
-        elif args.second_set is not None:  # the baseline's network alone
-            base_args = argparse.Namespace(**{**vars(args), "second_set": None})
+        elif args.second_set != args.baseline_second_set:  # the baseline's network alone, or with its own second
+            base_args = argparse.Namespace(**{**vars(args), "second_set": args.baseline_second_set})
         if same_models and args.matching == args.baseline_matching and base_args is args:
             report["paired"] = None
         else:
@@ -766,7 +784,9 @@ def main(argv=None) -> int:
             diffs["both"] = paired(base_pairs, pairs, BENCHMARKS, args.bootstrap, 0)
             for b in BENCHMARKS:  # each scene weighing the same, as the held-out benchmark's mean
                 diffs[f"{b}, mean of scenes"] = paired(base_pairs, pairs, (b,), args.bootstrap, 0, per_scene=True)
-            report["paired"] = {"baseline": args.baseline, "baseline_hash": base_report["hash"],
+            report["paired"] = {"baseline": args.baseline + ("" if args.baseline_second_recipe is None
+                                                             else f" + {args.baseline_second_recipe}"),
+                                "baseline_hash": base_report["hash"],
                                 "baseline_matching": args.baseline_matching,
                                 "baseline_records": str(base_args.records_dir),
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}

@@ -65,7 +65,7 @@ def test_fit_separates_and_reports_precision_recall(rng):
 def test_without_any_model_the_inlier_rule_decides(monkeypatch):
     import yoho.confidence
 
-    monkeypatch.setattr(yoho.confidence, "shipped_model", lambda matching="mutual": None)
+    monkeypatch.setattr(yoho.confidence, "shipped_model", lambda matching="mutual", second=False: None)
     assert assess(_evidence(num_inliers=12), 0.025, min_inliers=10).confidence == 1.0
     assert assess(_evidence(num_inliers=9), 0.025, min_inliers=10).confidence == 0.0
 
@@ -279,8 +279,8 @@ def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
     pairs, weights = tmp_path / "p.jsonl", tmp_path / "w.npz"
     pairs.write_text("{}\n")
     weights.write_bytes(b"w")
-    args = argparse.Namespace(pairs=[str(pairs)], pair_weights=[str(weights)], method="yoho-o", matching="mutual",
-                              negatives=30, seed=0)
+    args = argparse.Namespace(pairs=[str(pairs)], pair_weights=[str(weights)], pair_second_weights=None,
+                              method="yoho-o", matching="mutual", negatives=30, seed=0)
     rows = [{"scene": "s", "kind": "3DMatch", "label": 1, "rre_deg": 1.0, "x": [0.0] * len(FEATURES)}]
     cache = tmp_path / "rows.json.gz"
     assert fc.load_rows(str(cache), args) is None
@@ -293,6 +293,9 @@ def test_fit_confidence_rows_cache_is_keyed_by_its_inputs(tmp_path):
     assert fc.load_rows(str(cache), args) is None
     args.matching = "mutual"
     assert fc.load_rows(str(cache), args) == rows
+    args.pair_second_weights = [str(weights)]  # negatives registered with two networks are other rows
+    assert fc.load_rows(str(cache), args) is None
+    args.pair_second_weights = None
     pairs.write_text("{}\n{}\n")
     assert fc.load_rows(str(cache), args) is None
 
@@ -372,3 +375,24 @@ def test_a_model_named_by_the_environment_replaces_the_shipped_mutual_one(tmp_pa
         shipped_model("mutual")
     monkeypatch.delenv(MODEL_ENV)
     assert shipped_model("mutual") is shipped
+
+
+def test_two_networks_registrations_are_judged_by_their_own_model(tmp_path, monkeypatch):
+    """shipped_model(second=True): the model of two networks' matches where the package has it,
+    the one-network model where it does not; YOHO_CONFIDENCE_MODEL still names the mutual one."""
+    from yoho import confidence
+    from yoho.confidence import MODEL_ENV
+
+    one = shipped_model("mutual")
+    two = ConfidenceModel(list(np.zeros(len(one.coef))), -1.0, one.mean, one.scale, one.features)
+    two.save(tmp_path / "two.json")
+    monkeypatch.setattr(confidence, "SECOND_MODEL_PATH", tmp_path / "two.json")
+    expected = 1.0 / (1.0 + np.exp(1.0))
+    assert assess(_evidence(), 0.025, second=True).confidence == pytest.approx(expected)
+    assert assess(_evidence(), 0.025).confidence != pytest.approx(expected)
+    assert shipped_model("union", second=True) is shipped_model("union")  # union has no such model
+    monkeypatch.setenv(MODEL_ENV, str(tmp_path / "two.json"))
+    assert shipped_model("mutual", second=True) is shipped_model("mutual")
+    monkeypatch.delenv(MODEL_ENV)
+    monkeypatch.setattr(confidence, "SECOND_MODEL_PATH", tmp_path / "absent.json")
+    assert shipped_model("mutual", second=True) is one

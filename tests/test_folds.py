@@ -328,6 +328,13 @@ def test_folds_trains_scores_and_then_reuses(tmp_path, capsys, monkeypatch):
     assert two["time"]["evaluate_s"] > 0 and two["baseline_report"]["pooled"] == report["pooled"]
     assert all(d["diff"] == 0.0 for d in two["paired"]["diffs"]["both"].values())
     assert len(list((tmp_path / "r").glob(f"*/*.seed0.second-{report['hash']}.jsonl.gz"))) == 2
+    # the baseline with the same second network: the same models on both sides, nothing to pair
+    assert folds.main([*second_argv, "--baseline-second-recipe", "tiny"]) == 0
+    same_two = json.loads((tmp_path / "out.json").read_text())
+    assert same_two["paired"] is None and same_two["time"]["evaluate_s"] == 0.0
+    with pytest.raises(SystemExit) as exc:
+        folds.main([*second_argv, "--baseline-second-recipe", "no-such-recipe"])
+    assert exc.value.code == 2 and "--baseline-second-recipe no-such-recipe" in capsys.readouterr().err
 
 
 def test_folds_rejects_an_unknown_recipe_or_fold(tmp_path, capsys):

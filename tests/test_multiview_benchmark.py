@@ -310,3 +310,8 @@ def test_the_aliasing_screen_tells_places_that_look_alike_from_a_turned_view():
             {"wrong": False, "overlap_truth": 0.7, "overlap_registered": 0.7}]
     got = room_aliasing.summary(rows)
     assert (got["n"], got["wrong"], got["wrong_without_overlap_in_truth"], got["aliased"]) == (3, 2, 1, 1)
+    # consecutive scans under the recorded poses: a trajectory (each overlapping the next) or not
+    far = make_transform(np.eye(3), [5.0, 0, 0])
+    scene = {"clouds": [wall, wall, wall], "truth": [np.eye(4), np.eye(4), far]}
+    along = room_aliasing.consecutive_in_truth(scene)
+    assert (along["pairs"], along["min"], along["median"], along["at_most_no_overlap"]) == (2, 0.0, 0.5, 1)

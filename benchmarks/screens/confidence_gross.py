@@ -7,7 +7,9 @@ shipped features, no negatives of other scenes or without overlap: those need re
 ``fit_confidence.py``'s report counts them). At the shipped threshold: precision and recall by
 the RR test, and the wrong confident registrations split into near misses (at most 10 degrees
 and 0.5 m from the truth) and gross failures (beyond either), pooled and by scene. The same with
-the shipped model itself (fitted on these pairs: in-sample, for comparison).
+the shipped model itself (fitted on these pairs: in-sample, for comparison), and with the
+confidence each record was judged by when it was registered (``as_recorded``: e.g. a model
+fitted on one network's registrations, judging two networks' ones).
 
     python benchmarks/screens/confidence_gross.py --data ../shared/data/3dmatch_test_predator \
         --pairs benchmarks/results/folds/0502bb83c7e6/*.seed0.jsonl.gz \
@@ -42,7 +44,8 @@ def rows_of(paths: list[str], method: str = "yoho-o") -> list[dict]:
             if r.get("method") != method or "success" not in r or "evidence" not in r:
                 continue
             rows.append({"scene": r["scene"], "label": int(r["success"]), "rre": float(r["RRE_deg"]),
-                         "rte": float(r["RTE_m"]), "x": feature_vector(Evidence(**r["evidence"]), VOXEL, FEATURES)})
+                         "rte": float(r["RTE_m"]), "recorded": float(r.get("confidence", np.nan)),
+                         "x": feature_vector(Evidence(**r["evidence"]), VOXEL, FEATURES)})
     return rows
 
 
@@ -89,7 +92,10 @@ def main(argv=None) -> int:
               "held_out_by_scene": {s: split(held[scene == s] >= t, [r for r in rows if r["scene"] == s])
                                     for s in sorted(set(scene.tolist()))},
               "shipped_in_sample": split(shipped >= t, rows)}
-    for name in ("held_out", "shipped_in_sample"):
+    recorded = np.array([r["recorded"] for r in rows])
+    if np.isfinite(recorded).all():  # the confidence the registrations were judged by when they were made
+        report["as_recorded"] = split(recorded >= t, rows)
+    for name in ("held_out", "shipped_in_sample", "as_recorded")[:2 + ("as_recorded" in report)]:
         d = report[name]
         print(f"{name}: {d['confident']} confident of {d['pairs']} (right {d['right']}): precision {d['precision']:.3f}, "
               f"recall {d['recall']:.3f}; wrong: {d['near_misses']} near misses, {d['gross']} gross "

@@ -12,7 +12,8 @@ turned or slid view of one place.
 
 Registrations of consecutive scans (``|a - b| == 1``, the order the fragments were captured in)
 are counted apart: an odometry-like prior is only worth building if they are right where the
-others are not.
+others are not, and if consecutive scans overlap under the recorded poses
+(``consecutive_in_truth``: every consecutive pair, registered or not).
 
     python benchmarks/screens/room_aliasing.py --data ~/.cache/yoho/scenes-rough-2026-12-17 \\
         --pairs-dir ~/.cache/yoho/mv_rooms_2026-12-25d --data ../shared/data/3dmatch_test_predator \\
@@ -61,6 +62,17 @@ def summary(rows: list[dict]) -> dict:
             if wrong else None}
 
 
+def consecutive_in_truth(s: dict) -> dict:
+    """How much every two consecutive scans of scene ``s`` overlap under the recorded poses,
+    registered or not: whether the scans' order is a capture trajectory that an odometry-like
+    prior could lean on (quantiles of :func:`overlap`, and how many pairs overlap at most
+    ``NO_OVERLAP``)."""
+    ov = np.array([overlap(s["clouds"][k], s["clouds"][k + 1], invert_transform(s["truth"][k]) @ s["truth"][k + 1])
+                   for k in range(len(s["clouds"]) - 1)])
+    return {"pairs": len(ov), "min": float(ov.min()), "q10": float(np.quantile(ov, 0.1)),
+            "median": float(np.median(ov)), "at_most_no_overlap": int(np.sum(ov <= NO_OVERLAP))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_kept_options(ap)
@@ -83,7 +95,8 @@ def main(argv=None) -> int:
                          "overlap_registered": overlap(s["clouds"][p.a], s["clouds"][p.b], p.T_a_b, tree),
                          "overlap_truth": overlap(s["clouds"][p.a], s["clouds"][p.b], T_truth, tree)})
         scene = {"consecutive": summary([r for r in rows if r["consecutive"]]),
-                 "others": summary([r for r in rows if not r["consecutive"]]), "pairs": rows}
+                 "others": summary([r for r in rows if not r["consecutive"]]),
+                 "consecutive_in_truth": consecutive_in_truth(s), "pairs": rows}
         out["scenes"][s["name"]] = scene
         for kind in ("consecutive", "others"):
             groups.setdefault(f"{Path(s['root']).name} {kind}", []).extend(

@@ -202,7 +202,8 @@ def _confidence(outcome: PairOutcome, evidence: dict, fitness: float, rmse: floa
                 voxel_size: float) -> dict:
     """The pair's calibrated confidence (as ``register`` reports it) and the evidence behind it."""
     ev = Evidence(outcome.num_inliers, len(outcome.correspondences), fitness, rmse, **evidence)
-    verdict = assess(ev, voxel_size, matching=outcome.info.get("matching", "mutual"))
+    verdict = assess(ev, voxel_size, matching=outcome.info.get("matching", "mutual"),
+                     second=outcome.info.get("second", False))
     return {"confidence": verdict.confidence, "confident": verdict.confident, "evidence": ev.to_dict()}
 
 

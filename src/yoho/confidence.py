@@ -37,6 +37,11 @@ DEFAULT_PATH = Path(__file__).parent / "weights" / "confidence.json"
 MODEL_PATHS = {"mutual": DEFAULT_PATH, "union": DEFAULT_PATH.with_name("confidence_union.json")}
 """The shipped model of each matching (:data:`yoho.matching.MATCHINGS`): union matches give
 several times the inliers at a lower ratio, so each set has a model fitted on its own evidence."""
+SECOND_MODEL_PATH = DEFAULT_PATH.with_name("confidence_two_networks.json")
+"""The shipped model of registrations on two networks' mutual matches (``second_weights``):
+the pick is judged by the first network's evidence as with one network, but the matches and
+their inliers are both networks', so it was fitted on such registrations (TRAINING.md). A
+package without it judges them by the one-network model, as the four-fold yardstick measured."""
 MERGE_MODEL_PATHS = {"mutual": DEFAULT_PATH.with_name("confidence_merge.json"), "union": MODEL_PATHS["union"]}
 """The models the merge's registrations are judged by (:func:`merge_model`). They keep the
 hypothesis selection of 2026-12-23 (``yoho.multiway.MERGE_REFIT_TOP``), and the mutual model
@@ -244,13 +249,16 @@ shipped mutual-matching model: how ``benchmarks/folds.py --confidence-folds`` ju
 development scene with the model fitted without it (its worker processes inherit it)."""
 
 
-def shipped_model(matching: str = "mutual") -> ConfidenceModel | None:
+def shipped_model(matching: str = "mutual", second: bool = False) -> ConfidenceModel | None:
     """The shipped model for registrations on ``matching`` correspondences (loaded once a path),
     or None when the package has none; for mutual matching the file ``YOHO_CONFIDENCE_MODEL``
-    names, when set."""
+    names, when set. ``second``: the registrations matched two networks' descriptors
+    (:data:`SECOND_MODEL_PATH`, where the package has it)."""
     override = os.environ.get(MODEL_ENV) if matching == "mutual" else None
     if override and not Path(override).is_file():
         raise InputError(f"{MODEL_ENV}={override}: no such confidence model file")
+    if not override and second and matching == "mutual" and SECOND_MODEL_PATH.is_file():
+        return _load(SECOND_MODEL_PATH)
     return _load(override or MODEL_PATHS[matching])
 
 
@@ -279,11 +287,11 @@ class Assessment:
 
 
 def assess(evidence: Evidence, voxel_size: float, model: ConfidenceModel | None = None,
-           min_inliers: int = 10, matching: str = "mutual") -> Assessment:
+           min_inliers: int = 10, matching: str = "mutual", second: bool = False) -> Assessment:
     """The calibrated confidence of a registration (``model`` defaults to the shipped one of the
-    ``matching`` its correspondences came from; with no model at all, the plain rule
-    ``num_inliers >= min_inliers`` gives 0 or 1)."""
-    model = model or shipped_model(matching)
+    ``matching`` its correspondences came from, and of two networks' matches with ``second``;
+    with no model at all, the plain rule ``num_inliers >= min_inliers`` gives 0 or 1)."""
+    model = model or shipped_model(matching, second)
     e = evidence
     ratio = e.num_inliers / e.num_correspondences if e.num_correspondences else 0.0
     if model is None:

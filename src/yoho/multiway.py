@@ -31,10 +31,10 @@ from yoho.icp import IcpCloud, best_turned, check_refine, prepare_icp_cloud
 from yoho.icp import turned_fit as measure_turned_fit
 from yoho.io import validate_points
 from yoho.matching import check_matching
-from yoho.nn import YohoNetworks, second_weights_path
+from yoho.nn import YohoNetworks
 from yoho.parallel import load_spilled, open_spilled, runner, spill_arrays
-from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, check_second, estimate_matched,
-                           judge, overlap_verifier, resolve_voxel_size)
+from yoho.pipeline import (METHODS, REFERENCE_VOXEL, YohoConfig, YohoExtractor, estimate_matched, judge,
+                           overlap_verifier, resolve_second, resolve_voxel_size)
 from yoho.pointops import from_local_origins, local_origin, voxel_downsample
 from yoho.posegraph import (SOLVERS, Conflict, Edge, GroupTurn, PoseGraphResult, gross_contradictions,
                             reindex_join, solve_multiview)
@@ -304,9 +304,8 @@ def merge_scans(clouds: list[NDArray], method: str = "yoho-o", voxel_size: float
     cfg = YohoConfig(voxel_size=voxel_size, iters=1000 if iters is None else iters, min_inliers=min_inliers,
                      matching=matching)
     YohoNetworks.load(weights)  # a missing weights file fails here, before any work
+    second_weights = resolve_second(second_weights, method, matching)
     if second_weights is not None:
-        check_second(method, matching)
-        second_weights = second_weights_path(second_weights)
         YohoNetworks.load(second_weights)
     networks = (weights, second_weights)  # what the tasks load (:func:`_extractor`)
     bar = functools.partial(tqdm, disable=not progress)

@@ -119,6 +119,16 @@ def check_second(method: str, matching: str) -> None:
                          f"with {matching}")
 
 
+def resolve_second(second_weights: str | None, method: str, matching: str) -> str | None:
+    """The weights file of a second network for ``method`` on ``matching`` correspondences:
+    None stays None; otherwise checked (:func:`check_second`) and "shipped" resolved
+    (:func:`yoho.nn.second_weights_path`). Raises InputError."""
+    if second_weights is None:
+        return None
+    check_second(method, matching)
+    return second_weights_path(second_weights)
+
+
 class YohoExtractor:
     """Computes YOHO features (keypoints, invariant descriptors, group features) of a cloud.
 
@@ -450,9 +460,7 @@ class YohoMethod:
                  weights: str | None = None, voxel_size: float = REFERENCE_VOXEL, matching: str = "mutual",
                  second_weights: str | None = None):
         check_matching(matching)
-        if second_weights is not None:
-            check_second(variant, matching)
-        second_weights = second_weights_path(second_weights)
+        second_weights = resolve_second(second_weights, variant, matching)
         self.name = variant
         self.weights = weights
         config = YohoConfig(voxel_size=voxel_size, num_keypoints=num_keypoints, iters=iters, matching=matching)
@@ -497,12 +505,13 @@ class YohoMethod:
         if RETRY_ALTERNATIVES > 0:
             clouds = [prepare_icp_cloud(f["cloud"].astype(np.float64), cfg.voxel_size) for f in (source, target)]
             judged = judge(self.extractor.networks, source, target, corr, res, verify, *clouds, "icp", cfg,
-                           SENSORS_AT_ORIGIN)
+                           SENSORS_AT_ORIGIN, model=shipped_model(cfg.matching, self.extractor.second is not None))
             res, info["evidence"] = judged.result, judged.ransac_extra
         else:
             info["evidence"] = ransac_evidence(self.extractor.networks, source, target, corr, res, verify)
         info["judge_s"] = time.perf_counter() - t0
         info["matching"] = cfg.matching  # which confidence model judges it
+        info["second"] = self.extractor.second is not None
         return PairOutcome(res.T_target_source, corr, res.num_inliers, info)
 
     def _estimate(self, source: Features, target: Features, seed: int, verify: OverlapVerifier
@@ -595,7 +604,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
             (:data:`yoho.nn.SECOND_WEIGHTS`): it describes the same keypoints and RANSAC gets
             both networks' matches (:func:`estimate_matched`), at about 2.7 times the feature
             time (3.8 s a fragment against 1.4 s). The confidence judges the pick by the first
-            network's evidence, as it was measured (``benchmarks/folds.py --second-recipe``).
+            network's evidence, as it was measured (``benchmarks/folds.py --second-recipe``),
+            with the model fitted on two networks' registrations
+            (:data:`yoho.confidence.SECOND_MODEL_PATH`).
     Returns:
         A :class:`RegistrationResult`; check ``confident`` before trusting the transform.
     """
@@ -605,11 +616,9 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     factory = method_factory(method) if peer else None  # an unknown name fails here
     check_refine(refine)
     check_matching_for(method, matching)
-    if not peer:
-        shipped_model(matching)  # a YOHO_CONFIDENCE_MODEL that names no file fails here, before the work
-    if second_weights is not None:
-        check_second(method, matching)
-    second_weights = second_weights_path(second_weights)
+    if not peer:  # a YOHO_CONFIDENCE_MODEL that names no file fails here, before the work
+        model = shipped_model(matching, second=second_weights is not None)
+    second_weights = resolve_second(second_weights, method, matching)
     if peer and iters is not None and "iters" not in inspect.signature(factory).parameters:
         raise InputError(f"{method} has no iteration budget; leave out iters (--iters)")
     iters_or_own = {} if iters is None else {"iters": iters}
@@ -642,7 +651,8 @@ def register(source: NDArray, target: NDArray, method: str = "yoho-o", *,
     timings = {"features_s": t1 - t0, "matching_s": info["matching_s"], "ransac_s": t3 - t1 - info["matching_s"]}
     src_icp = prepare_icp_cloud(source, cfg.voxel_size)
     tgt_icp = prepare_icp_cloud(target, cfg.voxel_size)
-    judged = judge(extractor.networks, src_f, tgt_f, corr, res, verify, src_icp, tgt_icp, refine, cfg, sensors)
+    judged = judge(extractor.networks, src_f, tgt_f, corr, res, verify, src_icp, tgt_icp, refine, cfg, sensors,
+                   model=model)
     res, T, fitness, rmse, verdict = judged.result, judged.T_target_source, judged.fitness, judged.rmse, judged.verdict
     if refine == "icp":
         timings["icp_s"] = time.perf_counter() - t3  # with any alternatives judged
