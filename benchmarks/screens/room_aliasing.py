@@ -76,6 +76,9 @@ def consecutive_in_truth(s: dict) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_kept_options(ap)
+    ap.add_argument("--consecutive-only", action="store_true",
+                    help="measure only consecutive scans' overlap under the recorded poses (about a minute), "
+                         "not the kept registrations'")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     scenes = screened_scenes(ap, args)
@@ -86,7 +89,7 @@ def main(argv=None) -> int:
         trees: dict[int, cKDTree] = {}
         rows = []
         for p, (rre, rte) in zip(s["pairs"], s["errors"]):
-            if p.confidence < CONFIDENT or p.a == p.b:
+            if p.confidence < CONFIDENT or p.a == p.b or args.consecutive_only:
                 continue
             tree = trees.setdefault(p.a, cKDTree(s["clouds"][p.a]))
             T_truth = invert_transform(s["truth"][p.a]) @ s["truth"][p.b]
@@ -101,7 +104,8 @@ def main(argv=None) -> int:
         for kind in ("consecutive", "others"):
             groups.setdefault(f"{Path(s['root']).name} {kind}", []).extend(
                 r for r in rows if r["consecutive"] == (kind == "consecutive"))
-        print(f"{s['name'][:40]:40s} consecutive {scene['consecutive']}  others {scene['others']}", flush=True)
+        print(f"{s['name'][:40]:40s} consecutive {scene['consecutive']}  others {scene['others']}  "
+              f"consecutive in truth {scene['consecutive_in_truth']}", flush=True)
     write_groups(out, groups, summary, t0, args.out)
     return 0
 
