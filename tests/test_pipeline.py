@@ -196,13 +196,17 @@ def test_cli_register_json_and_errors(example, tmp_path, capsys):
     assert code == 2 and "no such file" in err and "Traceback" not in err
 
 
-def test_a_second_network_in_register_and_its_bad_uses(example, tmp_path, capsys):
+def test_a_second_network_in_register_and_its_bad_uses(example, tmp_path, capsys, monkeypatch):
+    from yoho import confidence
+
     one = register(example.source, example.target, seed=0)
+    # the same network twice adds no match: the same registration, judged alike by the same model
+    monkeypatch.setattr(confidence, "SECOND_MODEL_PATH", tmp_path / "absent.json")
     two = register(example.source, example.target, seed=0, second_weights=str(DEFAULT_WEIGHTS))
-    # the same network twice adds no match: the same registration, judged alike
     np.testing.assert_allclose(two.T_target_source, one.T_target_source)
     assert (two.num_correspondences, two.num_inliers, two.confidence) == (
         one.num_correspondences, one.num_inliers, one.confidence)
+    monkeypatch.undo()
     for bad, said in (({"method": "yoho-c"}, "yoho-o with mutual"), ({"matching": "union"}, "yoho-o with mutual"),
                       ({"method": "fpfh-ransac"}, "yoho-o with mutual")):
         with pytest.raises(InputError, match=said):
@@ -240,6 +244,32 @@ def test_the_shipped_second_network_by_name(example, tmp_path, monkeypatch, caps
     code = main(["register", str(tmp_path / "s.ply"), str(tmp_path / "t.ply"), "--second-weights", "shipped"])
     err = capsys.readouterr().err
     assert code != 0 and "no shipped second network" in err and "Traceback" not in err
+
+
+def test_two_networks_registrations_are_judged_by_the_two_networks_model(example, tmp_path, monkeypatch):
+    """register(second_weights=...) takes its confidence from confidence.SECOND_MODEL_PATH; one
+    network keeps the one-network model."""
+    from yoho import confidence
+
+    one = confidence.shipped_model("mutual")
+    flat = confidence.ConfidenceModel([0.0] * len(one.coef), -3.0, one.mean, one.scale, one.features)
+    flat.save(tmp_path / "two.json")
+    monkeypatch.setattr(confidence, "SECOND_MODEL_PATH", tmp_path / "two.json")
+    two = register(example.source, example.target, seed=0, second_weights=str(DEFAULT_WEIGHTS))
+    assert two.confidence == pytest.approx(1.0 / (1.0 + np.exp(3.0))) and not two.confident
+    assert register(example.source, example.target, seed=0).confident
+
+
+def test_the_shipped_two_networks_confidence_goes_with_the_shipped_weights():
+    import hashlib
+
+    from yoho.confidence import FEATURES, SECOND_MODEL_PATH, shipped_model
+
+    model = shipped_model("mutual", second=True)
+    assert SECOND_MODEL_PATH.is_file() and model is not shipped_model("mutual")
+    assert model.info["two_networks"] and model.info["matching"] == "mutual"
+    assert model.info["weights_sha1"] == hashlib.sha1(DEFAULT_WEIGHTS.read_bytes()).hexdigest()[:12]
+    assert set(model.features) <= set(FEATURES) and 0.5 <= model.threshold < 1.0
 
 
 def test_cli_demo(capsys):
