@@ -790,12 +790,13 @@ def main(argv=None) -> int:
                                 "baseline_matching": args.baseline_matching,
                                 "baseline_records": str(base_args.records_dir),
                                 "diffs": diffs, "verdict": verdict(diffs["both"])}
-            # Two recipes, or a second network beside the baseline's own: widen by the spread of
-            # two trainings (the second network is a training of its own). One recipe, two
-            # matchings: both sides use the very same fold models, so no training spread lies
-            # between them. The seed twins' records may lie in the default folder alone.
+            # Two recipes, or a second network beside the baseline's own (or another one): widen
+            # by the spread of two trainings (the second network is a training of its own). One
+            # recipe, two matchings or two confidences: both sides use the very same fold models,
+            # so no training spread lies between them. The seed twins' records may lie in the
+            # default folder alone.
             spread = None
-            if not same_models or args.second_set is not None:
+            if not same_models or args.second_set != args.baseline_second_set:
                 spread = (training_spread(recipes, scenes, args.weights_dir, args.records_dir)
                           or training_spread(recipes, scenes, args.weights_dir, RECORDS_DIR))
             if spread is not None:
