@@ -97,9 +97,10 @@ def _negatives(data: str, weights: str, scene_name: str, used: dict[str, set[int
                method_name: str, cache_dir: str | None, matching: str = "mutual",
                second_weights: str | None = None) -> list[dict]:
     """``n`` non-overlapping same-scene pairs and ``n`` pairs with a fragment of another scene,
-    registered with ``weights`` (and ``second_weights``' matches beside its own); all labelled 0 and attributed to ``scene_name``. Fragments
-    are drawn from those the pairs files used (``used``: scene -> ids), whose features the
-    benchmark cache holds (same key and seeds as ``yoho benchmark``)."""
+    registered with ``weights`` (and ``second_weights``' matches beside its own); all labelled
+    0 and attributed to ``scene_name``. Fragments are drawn from those the pairs files used
+    (``used``: scene -> ids), whose features the benchmark cache holds (same key and seeds as
+    ``yoho benchmark``)."""
     from yoho.benchmark import FeatureCache, _pair_seed
 
     bench = load_benchmark(data, "3DMatch")

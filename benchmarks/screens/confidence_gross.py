@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     recorded = np.array([r["recorded"] for r in rows])
     if np.isfinite(recorded).all():  # the confidence the registrations were judged by when they were made
         report["as_recorded"] = split(recorded >= t, rows)
-    for name in ("held_out", "shipped_in_sample", "as_recorded")[:2 + ("as_recorded" in report)]:
+    for name in [n for n in ("held_out", "shipped_in_sample", "as_recorded") if n in report]:
         d = report[name]
         print(f"{name}: {d['confident']} confident of {d['pairs']} (right {d['right']}): precision {d['precision']:.3f}, "
               f"recall {d['recall']:.3f}; wrong: {d['near_misses']} near misses, {d['gross']} gross "
