@@ -111,6 +111,19 @@ def screened_scenes(ap: argparse.ArgumentParser, args: argparse.Namespace) -> li
     return scenes
 
 
+def split_rows(rows: list[dict], root: str, picks: dict[str, Callable[[dict], bool]],
+               summary: Callable[[list[dict]], dict], groups: dict[str, list[dict]]) -> dict[str, dict]:
+    """A screen's rows of one scene split by ``picks`` (label -> test of a row): the summary of
+    each label's rows, which also join ``groups["ROOT label"]`` (ROOT the --data folder's name:
+    generated scenes apart from real ones) for :func:`write_groups`."""
+    out = {}
+    for label, pick in picks.items():
+        chosen = [r for r in rows if pick(r)]
+        groups.setdefault(f"{Path(root).name} {label}", []).extend(chosen)
+        out[label] = summary(chosen)
+    return out
+
+
 def write_groups(out: dict, groups: dict[str, list[dict]], summary: Callable[[list[dict]], dict], t0: float,
                  path: str) -> None:
     """A screen's summary of each group of rows into ``out["groups"]``, printed, with the wall

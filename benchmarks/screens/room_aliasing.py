@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
-from merge_cached import add_kept_options, screened_scenes, write_groups  # noqa: E402
+from merge_cached import add_kept_options, screened_scenes, split_rows, write_groups  # noqa: E402
 from merge_eval import is_wrong  # noqa: E402
 from yoho.geometry import apply_transform, invert_transform  # noqa: E402
 
@@ -97,13 +97,10 @@ def main(argv=None) -> int:
                          "confidence": p.confidence, "wrong": is_wrong(rre, rte), "RRE_deg": rre, "RTE_m": rte,
                          "overlap_registered": overlap(s["clouds"][p.a], s["clouds"][p.b], p.T_a_b, tree),
                          "overlap_truth": overlap(s["clouds"][p.a], s["clouds"][p.b], T_truth, tree)})
-        scene = {"consecutive": summary([r for r in rows if r["consecutive"]]),
-                 "others": summary([r for r in rows if not r["consecutive"]]),
+        scene = {**split_rows(rows, s["root"], {"consecutive": lambda r: r["consecutive"],
+                                                "others": lambda r: not r["consecutive"]}, summary, groups),
                  "consecutive_in_truth": consecutive_in_truth(s), "pairs": rows}
         out["scenes"][s["name"]] = scene
-        for kind in ("consecutive", "others"):
-            groups.setdefault(f"{Path(s['root']).name} {kind}", []).extend(
-                r for r in rows if r["consecutive"] == (kind == "consecutive"))
         print(f"{s['name'][:40]:40s} consecutive {scene['consecutive']}  others {scene['others']}  "
               f"consecutive in truth {scene['consecutive_in_truth']}", flush=True)
     write_groups(out, groups, summary, t0, args.out)

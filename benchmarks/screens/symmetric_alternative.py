@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: common.py, merge_cached.py
-from merge_cached import add_kept_options, screened_scenes, write_groups  # noqa: E402
+from merge_cached import add_kept_options, screened_scenes, split_rows, write_groups  # noqa: E402
 from merge_eval import is_wrong  # noqa: E402
 from yoho.geometry import transform_errors  # noqa: E402
 from yoho.icp import (TURNED_ANGLES_DEG, TURNED_DISTINCT_DEG, IcpCloud, alignment_fitness,  # noqa: E402
@@ -107,11 +107,9 @@ def main(argv=None) -> int:
             rows.append({"a": s["ids"][s["pairs"][k].a], "b": s["ids"][s["pairs"][k].b],
                          "wrong": is_wrong(rre, rte), "RRE_deg": rre, "RTE_m": rte,
                          "confidence": s["pairs"][k].confidence, **r})
-        for label in ("right", "wrong"):  # grouped by --data root: generated scenes, real ones
-            groups.setdefault(f"{Path(s['root']).name} {label}", []).extend(
-                x for x in rows if x["wrong"] == (label == "wrong"))
-        out["scenes"][s["name"]] = {"right": summary([x for x in rows if not x["wrong"]]),
-                                    "wrong": summary([x for x in rows if x["wrong"]]), "pairs": rows}
+        out["scenes"][s["name"]] = {**split_rows(rows, s["root"], {"right": lambda x: not x["wrong"],
+                                                                   "wrong": lambda x: x["wrong"]}, summary, groups),
+                                    "pairs": rows}
         print(f"{s['name'][:40]:40s} right {out['scenes'][s['name']]['right']}  "
               f"wrong {out['scenes'][s['name']]['wrong']}", flush=True)
     write_groups(out, groups, summary, t0, args.out)
